@@ -1,0 +1,22 @@
+# The README's two commands: `make demo` (the main job) and `make test`.
+# Each sets itself up (scripts/setup.sh finds a Python >= 3.12 and fills .venv).
+VENV := .venv
+PY := $(VENV)/bin/python
+export MUJOCO_GL ?= egl
+
+.PHONY: setup demo test bench clean
+
+setup:
+	@scripts/setup.sh dev,sim
+
+demo: setup
+	$(VENV)/bin/cyberpilot demo $(ARGS)
+
+test: setup
+	$(PY) -m pytest $(ARGS)
+
+bench: setup
+	$(PY) -m bench.run_all $(ARGS)
+
+clean:
+	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -1,0 +1,1 @@
+"""ONNX policy runtime with guard and PID fallback; on-board service files."""

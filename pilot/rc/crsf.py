@@ -1,0 +1,215 @@
+"""CRSF (Crossfire, ExpressLRS): CRC8, the RC-channels frame codec and a stream parser.
+
+Wire format (TBS CRSF spec; as ExpressLRS and Betaflight rx/crsf.c use it): 420000 baud 8N1
+(416666 on some flight controllers). A frame is
+
+    address (sync) | length | type | payload | CRC8
+
+where length counts type + payload + CRC (2..62, so a frame is at most 64 bytes) and the CRC8
+(polynomial 0xD5, DVB-S2) covers type + payload. RC channels packed (type 0x16) carries a
+22-byte payload: 16 channels x 11 bits, least significant bit first, raw 172..1811 for
+988..2012 us. CRSF frames carry no failsafe flag: a receiver in failsafe stops sending RC
+frames (or sends its configured failsafe positions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pilot.rc import channels
+from pilot.rc.frame import NUM_CHANNELS, RcFrame, Received
+from pilot.rc.stream_clock import StreamClock
+
+BAUD = 420_000
+BYTE_TIME_S = 10 / BAUD  # 8N1: 23.8 us
+
+ADDRESS_FLIGHT_CONTROLLER = 0xC8  # the "sync byte" receivers send to the FC
+ADDRESS_RADIO_TRANSMITTER = 0xEA
+ADDRESS_RECEIVER = 0xEC
+ADDRESS_TX_MODULE = 0xEE
+ADDRESSES = frozenset((ADDRESS_FLIGHT_CONTROLLER, ADDRESS_RADIO_TRANSMITTER, ADDRESS_RECEIVER, ADDRESS_TX_MODULE))
+
+TYPE_LINK_STATISTICS = 0x14
+TYPE_RC_CHANNELS_PACKED = 0x16
+# Payload lengths of the frame types we accept; other types are counted and dropped, since an
+# 8-bit CRC alone lets too many random byte strings through.
+PAYLOAD_LEN = {TYPE_LINK_STATISTICS: 10, TYPE_RC_CHANNELS_PACKED: 22}
+
+MIN_LENGTH = 2  # type + CRC
+MAX_FRAME_LEN = 64
+MAX_LENGTH = MAX_FRAME_LEN - 2
+RC_FRAME_LEN = 2 + 1 + 22 + 1  # 26 bytes
+
+_CHANNEL_BITS = 11
+_CHANNEL_MASK = 0x7FF
+
+
+class CrsfFrameError(ValueError):
+    """A byte string that is not a valid CRSF frame."""
+
+
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for i in range(256):
+        crc = i
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8_D5 = _crc8_table(0xD5)
+
+
+def crc8(data: bytes | bytearray | memoryview) -> int:
+    """CRC8 DVB-S2 (poly 0xD5, init 0), as CRSF computes it over type + payload."""
+    crc = 0
+    for b in data:
+        crc = _CRC8_D5[crc ^ b]
+    return crc
+
+
+def encode_packet(frame_type: int, payload: bytes, address: int = ADDRESS_FLIGHT_CONTROLLER) -> bytes:
+    """address | length | type | payload | crc8."""
+    if len(payload) + 2 > MAX_LENGTH:
+        raise CrsfFrameError(f"payload of {len(payload)} bytes exceeds the 64-byte frame limit")
+    body = bytes((frame_type,)) + payload
+    return bytes((address, len(body) + 1)) + body + bytes((crc8(body),))
+
+
+def encode_raw(raw: list[int] | tuple[int, ...], address: int = ADDRESS_FLIGHT_CONTROLLER) -> bytes:
+    """16 raw 11-bit channel values -> a 26-byte RC-channels-packed frame."""
+    if len(raw) != NUM_CHANNELS:
+        raise CrsfFrameError(f"CRSF RC frame needs {NUM_CHANNELS} channels, got {len(raw)}")
+    packed = 0
+    for i, value in enumerate(raw):
+        if not 0 <= value <= _CHANNEL_MASK:
+            raise CrsfFrameError(f"channel {i + 1} raw value {value} is outside 0..2047")
+        packed |= value << (_CHANNEL_BITS * i)
+    return encode_packet(TYPE_RC_CHANNELS_PACKED, packed.to_bytes(22, "little"), address)
+
+
+def encode_frame(frame: RcFrame, address: int = ADDRESS_FLIGHT_CONTROLLER) -> bytes:
+    """RcFrame (us) -> 26 CRSF bytes. The SBUS flags have no place in CRSF and are dropped."""
+    return encode_raw([channels.crsf_us_to_raw(us) for us in frame.channels_us], address)
+
+
+def check_packet(data: bytes) -> None:
+    """Raise CrsfFrameError saying what is wrong with one whole frame, or return."""
+    if len(data) < 4:
+        raise CrsfFrameError(f"CRSF frame must be at least 4 bytes, got {len(data)}")
+    if data[0] not in ADDRESSES:
+        raise CrsfFrameError(f"unknown address/sync byte 0x{data[0]:02X}")
+    length = data[1]
+    if not MIN_LENGTH <= length <= MAX_LENGTH:
+        raise CrsfFrameError(f"length byte {length} outside {MIN_LENGTH}..{MAX_LENGTH}")
+    if len(data) != length + 2:
+        raise CrsfFrameError(f"length byte says {length + 2} bytes, got {len(data)}")
+    want = crc8(data[2:-1])
+    if data[-1] != want:
+        raise CrsfFrameError(f"CRC8 mismatch: frame has 0x{data[-1]:02X}, computed 0x{want:02X}")
+
+
+def decode_raw(data: bytes) -> list[int]:
+    """26-byte RC-channels frame -> 16 raw values. Raises CrsfFrameError."""
+    check_packet(data)
+    if data[2] != TYPE_RC_CHANNELS_PACKED:
+        raise CrsfFrameError(f"frame type 0x{data[2]:02X} is not RC channels packed (0x16)")
+    if len(data) != RC_FRAME_LEN:
+        raise CrsfFrameError(f"RC channels frame must be {RC_FRAME_LEN} bytes, got {len(data)}")
+    packed = int.from_bytes(data[3:25], "little")
+    return [(packed >> (_CHANNEL_BITS * i)) & _CHANNEL_MASK for i in range(NUM_CHANNELS)]
+
+
+def decode_frame(data: bytes) -> RcFrame:
+    """26 CRSF bytes -> RcFrame (us). Raises CrsfFrameError."""
+    return _frame_from_raw(decode_raw(data))
+
+
+def _frame_from_raw(raw: list[int]) -> RcFrame:
+    return RcFrame(tuple(channels.crsf_raw_to_us(v) for v in raw))
+
+
+@dataclass
+class CrsfStats:
+    """frames: RC frames reported; other_frames: valid frames of other accepted types;
+    crc_errors: well-formed frames with a bad CRC; dropped_types: valid frames of types we do
+    not accept; skipped_bytes: bytes discarded while searching for a frame start."""
+
+    frames: int = 0
+    other_frames: int = 0
+    crc_errors: int = 0
+    dropped_types: int = 0
+    skipped_bytes: int = 0
+
+
+class CrsfParser:
+    """Finds CRSF frames in a byte stream fed in chunks of any size (resyncs byte by byte on
+    a bad address, length, type or CRC). RC frames are returned by feed(); other accepted
+    frames (link statistics) wait in `take_other()` so a CRSF-to-CRSF relay can pass them on."""
+
+    def __init__(self) -> None:
+        self.stats = CrsfStats()
+        self._buf = bytearray()
+        self._base = 0  # stream offset of _buf[0]
+        self._clock = StreamClock(BYTE_TIME_S)
+        self._other: list[bytes] = []
+
+    def reset(self) -> None:
+        self._consume(len(self._buf))
+        self._clock.clear()
+
+    def take_other(self) -> list[bytes]:
+        """Valid non-RC frames seen since the last call, as raw bytes."""
+        other, self._other = self._other, []
+        return other
+
+    def feed(self, data: bytes, t: float | None = None) -> list[Received]:
+        if not data:
+            return []
+        self._clock.record(self._base + len(self._buf), t)
+        self._buf += data
+        out: list[Received] = []
+        buf = self._buf
+        while buf:
+            if buf[0] not in ADDRESSES:
+                self._skip(1)
+                continue
+            if len(buf) < 2:
+                break
+            length = buf[1]
+            if not MIN_LENGTH <= length <= MAX_LENGTH:
+                self._skip(1)
+                continue
+            if len(buf) < length + 2:
+                break
+            frame_type = buf[2]
+            expected = PAYLOAD_LEN.get(frame_type)
+            if expected is not None and length != expected + 2:
+                self._skip(1)
+                continue
+            if buf[length + 1] != crc8(memoryview(buf)[2 : length + 1]):
+                self.stats.crc_errors += 1
+                self._skip(1)
+                continue
+            raw = bytes(buf[: length + 2])
+            frame_t = self._clock.time_of(self._base)
+            self._consume(length + 2)
+            if frame_type == TYPE_RC_CHANNELS_PACKED:
+                self.stats.frames += 1
+                out.append(Received(decode_frame(raw), raw, frame_t))
+            elif expected is not None:
+                self.stats.other_frames += 1
+                self._other.append(raw)
+            else:
+                self.stats.dropped_types += 1
+        return out
+
+    def _skip(self, n: int) -> None:
+        self.stats.skipped_bytes += n
+        self._consume(n)
+
+    def _consume(self, n: int) -> None:
+        del self._buf[:n]
+        self._base += n
+        self._clock.forget_before(self._base)

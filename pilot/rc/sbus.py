@@ -1,0 +1,357 @@
+"""SBUS: the codec for one 25-byte frame, a resyncing stream parser, and a vectorized decoder.
+
+Wire format (Futaba; as Betaflight rx/sbus.c, PX4 and bolderflight/sbus read it):
+100000 baud, 8E2, inverted line; 25 bytes = 3.0 ms on the wire.
+
+    byte 0      header 0x0F
+    bytes 1-22  16 channels x 11 bits, least significant bit first
+    byte 23     flags: 0x01 ch17, 0x02 ch18, 0x04 frame lost, 0x08 failsafe (bits 4-7 zero)
+    byte 24     footer 0x00, or SBUS2 0x04/0x14/0x24/0x34 (telemetry slots follow those)
+
+The codec is pure (no I/O); the parser only buffers bytes it is fed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pilot.rc import channels
+from pilot.rc.frame import NUM_CHANNELS, RcFrame, Received
+from pilot.rc.stream_clock import StreamClock
+
+BAUD = 100_000
+BITS_PER_BYTE = 12  # start + 8 data + even parity + 2 stop
+BYTE_TIME_S = BITS_PER_BYTE / BAUD  # 120 us
+FRAME_LEN = 25
+FRAME_WIRE_TIME_S = FRAME_LEN * BYTE_TIME_S  # 3.0 ms
+
+HEADER = 0x0F
+FOOTER = 0x00
+SBUS2_FOOTERS = (0x04, 0x14, 0x24, 0x34)
+VALID_FOOTERS = frozenset((FOOTER, *SBUS2_FOOTERS))
+
+FLAG_CH17 = 0x01
+FLAG_CH18 = 0x02
+FLAG_FRAME_LOST = 0x04
+FLAG_FAILSAFE = 0x08
+FLAGS_RESERVED = 0xF0  # always zero on the wire; a set bit marks a false frame
+
+_CHANNEL_BITS = 11
+_CHANNEL_MASK = 0x7FF
+_PAYLOAD = slice(1, 23)  # the 22 channel bytes
+
+# SBUS2 telemetry: after a frame with an SBUS2 footer, sensors answer in up to 8 slots of
+# 3 bytes (slot id, 2 data bytes). Slot ids of all 32 slots (Futaba; as in PX4 and OpenTX).
+TELEMETRY_SLOT_LEN = 3
+TELEMETRY_SLOTS_PER_FRAME = 8
+TELEMETRY_SLOT_IDS = frozenset(
+    (0x03, 0x83, 0x43, 0xC3, 0x23, 0xA3, 0x63, 0xE3,
+     0x13, 0x93, 0x53, 0xD3, 0x33, 0xB3, 0x73, 0xF3,
+     0x0B, 0x8B, 0x4B, 0xCB, 0x2B, 0xAB, 0x6B, 0xEB,
+     0x1B, 0x9B, 0x5B, 0xDB, 0x3B, 0xBB, 0x7B, 0xFB)
+)  # fmt: skip
+
+# Gap that marks a frame boundary when byte times are known. Bytes inside a frame are 120 us
+# apart; frames are at least 4 ms apart (7 ms period - 3 ms wire time). Flight controllers
+# resync on ~3 ms; 2 ms sits safely between.
+DEFAULT_GAP_S = 2.0e-3
+
+
+class SbusFrameError(ValueError):
+    """A byte string that is not a valid SBUS frame."""
+
+
+# --- codec ------------------------------------------------------------------------------
+
+
+def encode_raw(raw: list[int] | tuple[int, ...], flags: int = 0, footer: int = FOOTER) -> bytes:
+    """Encode 16 raw 11-bit channel values, the flags byte and a footer into 25 bytes."""
+    if len(raw) != NUM_CHANNELS:
+        raise SbusFrameError(f"SBUS frame needs {NUM_CHANNELS} channels, got {len(raw)}")
+    if footer not in VALID_FOOTERS:
+        raise SbusFrameError(f"footer 0x{footer:02X} is not 0x00 or an SBUS2 footer {SBUS2_FOOTERS}")
+    if flags & ~0x0F:
+        raise SbusFrameError(f"flags 0x{flags:02X} use reserved bits 4-7")
+    packed = 0
+    for i, value in enumerate(raw):
+        if not 0 <= value <= _CHANNEL_MASK:
+            raise SbusFrameError(f"channel {i + 1} raw value {value} is outside 0..2047")
+        packed |= value << (_CHANNEL_BITS * i)
+    return bytes((HEADER,)) + packed.to_bytes(22, "little") + bytes((flags, footer))
+
+
+def decode_raw(data: bytes) -> tuple[list[int], int]:
+    """Decode 25 bytes into (16 raw channel values, flags byte). Raises SbusFrameError."""
+    check_frame(data)
+    packed = int.from_bytes(data[_PAYLOAD], "little")
+    return [(packed >> (_CHANNEL_BITS * i)) & _CHANNEL_MASK for i in range(NUM_CHANNELS)], data[23]
+
+
+def check_frame(data: bytes) -> None:
+    """Raise SbusFrameError saying what is wrong, or return if `data` is a valid frame."""
+    if len(data) != FRAME_LEN:
+        raise SbusFrameError(f"SBUS frame must be {FRAME_LEN} bytes, got {len(data)}")
+    if data[0] != HEADER:
+        raise SbusFrameError(f"bad header 0x{data[0]:02X} (expected 0x{HEADER:02X})")
+    if data[24] not in VALID_FOOTERS:
+        raise SbusFrameError(f"bad footer 0x{data[24]:02X} (expected 0x00 or SBUS2 0x04/0x14/0x24/0x34)")
+    if data[23] & FLAGS_RESERVED:
+        raise SbusFrameError(f"flags byte 0x{data[23]:02X} has reserved bits 4-7 set")
+
+
+def is_valid_frame(data: bytes | bytearray | memoryview) -> bool:
+    """Fast check of a 25-byte window: header, footer and reserved flag bits."""
+    return data[0] == HEADER and data[24] in VALID_FOOTERS and not data[23] & FLAGS_RESERVED
+
+
+def encode_frame(frame: RcFrame, footer: int = FOOTER) -> bytes:
+    """RcFrame (us) -> 25 SBUS bytes."""
+    raw = [channels.sbus_us_to_raw(us) for us in frame.channels_us]
+    flags = (
+        (FLAG_CH17 if frame.ch17 else 0)
+        | (FLAG_CH18 if frame.ch18 else 0)
+        | (FLAG_FRAME_LOST if frame.frame_lost else 0)
+        | (FLAG_FAILSAFE if frame.failsafe else 0)
+    )
+    return encode_raw(raw, flags, footer)
+
+
+def decode_frame(data: bytes) -> RcFrame:
+    """25 SBUS bytes -> RcFrame (us). Raises SbusFrameError on an invalid frame."""
+    raw, flags = decode_raw(data)
+    return _frame_from_raw(raw, flags)
+
+
+def _frame_from_raw(raw: list[int], flags: int) -> RcFrame:
+    return RcFrame(
+        tuple(channels.sbus_raw_to_us(v) for v in raw),
+        ch17=bool(flags & FLAG_CH17),
+        ch18=bool(flags & FLAG_CH18),
+        frame_lost=bool(flags & FLAG_FRAME_LOST),
+        failsafe=bool(flags & FLAG_FAILSAFE),
+    )
+
+
+# --- vectorized decoder (logs) ----------------------------------------------------------
+
+# Channel i starts at payload bit 11*i: byte 1 + (11*i)//8 of the frame, shifted by (11*i)%8.
+_BIT0 = np.arange(NUM_CHANNELS) * _CHANNEL_BITS
+_BYTE0 = 1 + _BIT0 // 8
+_SHIFT = (_BIT0 % 8).astype(np.uint32)
+
+
+@dataclass(frozen=True)
+class DecodedFrames:
+    """Many frames decoded at once. raw: (N, 16) uint16 counts; flags: (N,) uint8;
+    valid: (N,) bool (header, footer and reserved bits checked; invalid rows hold garbage)."""
+
+    raw: np.ndarray
+    flags: np.ndarray
+    valid: np.ndarray
+
+    @property
+    def channels_us(self) -> np.ndarray:
+        """(N, 16) float64 microseconds."""
+        return channels.sbus_raw_to_us(self.raw.astype(np.float64))
+
+    @property
+    def failsafe(self) -> np.ndarray:
+        return (self.flags & FLAG_FAILSAFE) != 0
+
+    @property
+    def frame_lost(self) -> np.ndarray:
+        return (self.flags & FLAG_FRAME_LOST) != 0
+
+
+def decode_many(frames: np.ndarray | bytes) -> DecodedFrames:
+    """Decode N aligned frames, an (N, 25) uint8 array (or N*25 bytes), without a Python loop."""
+    arr = np.frombuffer(frames, dtype=np.uint8) if isinstance(frames, (bytes, bytearray)) else np.asarray(frames)
+    if arr.ndim == 1:
+        if arr.size % FRAME_LEN:
+            raise SbusFrameError(f"{arr.size} bytes is not a whole number of {FRAME_LEN}-byte frames")
+        arr = arr.reshape(-1, FRAME_LEN)
+    if arr.ndim != 2 or arr.shape[1] != FRAME_LEN or arr.dtype != np.uint8:
+        raise SbusFrameError(f"expected an (N, {FRAME_LEN}) uint8 array, got {arr.shape} {arr.dtype}")
+    b = arr.astype(np.uint32)
+    # Three consecutive bytes hold any 11-bit field that starts at bit offset 0..7.
+    word = b[:, _BYTE0] | (b[:, _BYTE0 + 1] << 8) | (b[:, _BYTE0 + 2] << 16)
+    raw = ((word >> _SHIFT) & _CHANNEL_MASK).astype(np.uint16)
+    flags = arr[:, 23]
+    footer_ok = np.isin(arr[:, 24], np.array(sorted(VALID_FOOTERS), dtype=np.uint8))
+    valid = (arr[:, 0] == HEADER) & footer_ok & ((flags & FLAGS_RESERVED) == 0)
+    return DecodedFrames(raw=raw, flags=flags.copy(), valid=valid)
+
+
+# --- stream parser ----------------------------------------------------------------------
+
+
+@dataclass
+class ParserStats:
+    """Counters of a stream parser.
+
+    frames: valid frames reported.
+    dropped: frames that started in sync but were broken (missing bytes, bad footer, cut by a gap).
+    resyncs: times the parser lost alignment and searched for a frame start again.
+    skipped_bytes: bytes discarded while searching (noise, partial frames before the first sync).
+    telemetry_bytes: SBUS2 telemetry-slot bytes skipped.
+    """
+
+    frames: int = 0
+    dropped: int = 0
+    resyncs: int = 0
+    skipped_bytes: int = 0
+    telemetry_bytes: int = 0
+
+
+class SbusParser:
+    """Finds SBUS frames in a byte stream fed in chunks of any size.
+
+    In sync, a frame must start where the previous one ended (after any SBUS2 telemetry
+    slots), or after a gap of `gap_s` when byte times are fed. Out of sync, a candidate header
+    is trusted only after a time gap or when a second valid frame follows it back to back
+    (footer-then-header), so random bytes do not make false frames; both frames are then
+    reported. A frame that is broken while in sync is dropped and counted.
+
+    feed(data, t): t is the arrival time (s) of data's first byte, or None. Times matter only
+    for gap detection and for Received.t.
+    """
+
+    def __init__(self, gap_s: float | None = DEFAULT_GAP_S):
+        if gap_s is not None and gap_s <= BYTE_TIME_S:
+            raise ValueError(f"gap_s must exceed the {BYTE_TIME_S * 1e6:.0f} us byte time, got {gap_s}")
+        self.gap_s = gap_s
+        self.stats = ParserStats()
+        self._buf = bytearray()
+        self._base = 0  # stream offset of _buf[0]
+        self._locked = False
+        self._after_gap = False  # _buf[0] arrived after a gap: a header there is a frame start
+        self._slots_left = 0  # SBUS2 telemetry slots that may still follow the last frame
+        self._clock = StreamClock(BYTE_TIME_S)
+        self._last_end_t: float | None = None  # estimated arrival of the last byte fed
+
+    def reset(self) -> None:
+        """Forget buffered bytes and sync (e.g. after the port was reopened). Keeps stats."""
+        self._consume(len(self._buf))
+        self._locked = False
+        self._slots_left = 0
+        self._clock.clear()
+        self._last_end_t = None
+
+    def feed(self, data: bytes, t: float | None = None) -> list[Received]:
+        if not data:
+            return []
+        if t is not None:
+            if self.gap_s is not None and self._last_end_t is not None and t - self._last_end_t >= self.gap_s:
+                self._on_gap()
+            self._clock.record(self._base + len(self._buf), t)
+            self._last_end_t = t + (len(data) - 1) * BYTE_TIME_S
+        self._buf += data
+        out: list[Received] = []
+        while (self._step_locked if self._locked else self._step_searching)(out):
+            pass
+        return out
+
+    # Each step does one unit of work on the buffer and returns False when it needs more bytes.
+
+    def _step_locked(self, out: list[Received]) -> bool:
+        buf = self._buf
+        if not buf:
+            return False
+        if buf[0] != HEADER:
+            if self._slots_left and buf[0] in TELEMETRY_SLOT_IDS:
+                if len(buf) < TELEMETRY_SLOT_LEN:
+                    return False
+                self._slots_left -= 1
+                self.stats.telemetry_bytes += TELEMETRY_SLOT_LEN
+                self._consume(TELEMETRY_SLOT_LEN)
+                return True
+            self._lose_lock()
+            return True
+        if len(buf) < FRAME_LEN:
+            return False
+        if is_valid_frame(buf):
+            out.append(self._take_frame())
+        else:
+            self.stats.dropped += 1
+            self._lose_lock()
+        return True
+
+    def _step_searching(self, out: list[Received]) -> bool:
+        buf = self._buf
+        idx = buf.find(HEADER)
+        if idx < 0:
+            self._skip(len(buf))
+            return False
+        if idx:
+            self._skip(idx)
+            return True
+        if len(buf) < FRAME_LEN:
+            return False
+        if not is_valid_frame(buf):
+            self._skip(1)
+            return True
+        if not self._after_gap:
+            # Footer-then-header: trust the candidate only if a valid frame follows it.
+            confirmed = self._confirmed_by_next_frame()
+            if confirmed is None:
+                return False
+            if not confirmed:
+                self._skip(1)
+                return True
+        self._locked = True
+        out.append(self._take_frame())  # a confirming frame is then taken in sync
+        return True
+
+    def _confirmed_by_next_frame(self) -> bool | None:
+        """Is the candidate at _buf[0] followed, after any telemetry slots, by a valid frame?
+        None: not enough bytes yet."""
+        buf = self._buf
+        pos = FRAME_LEN
+        slots = TELEMETRY_SLOTS_PER_FRAME if buf[FRAME_LEN - 1] in SBUS2_FOOTERS else 0
+        while True:
+            if pos >= len(buf):
+                return None
+            if buf[pos] == HEADER:
+                break
+            if not slots or buf[pos] not in TELEMETRY_SLOT_IDS:
+                return False
+            slots -= 1
+            pos += TELEMETRY_SLOT_LEN
+        if len(buf) < pos + FRAME_LEN:
+            return None
+        return is_valid_frame(memoryview(buf)[pos : pos + FRAME_LEN])
+
+    def _take_frame(self) -> Received:
+        raw = bytes(self._buf[:FRAME_LEN])
+        t = self._clock.time_of(self._base)
+        self._consume(FRAME_LEN)
+        self._slots_left = TELEMETRY_SLOTS_PER_FRAME if raw[24] in SBUS2_FOOTERS else 0
+        self.stats.frames += 1
+        values, flags = decode_raw(raw)
+        return Received(_frame_from_raw(values, flags), raw, t)
+
+    def _lose_lock(self) -> None:
+        self._locked = False
+        self._slots_left = 0
+        self.stats.resyncs += 1
+
+    def _on_gap(self) -> None:
+        if self._buf:
+            if self._locked and self._buf[0] == HEADER:
+                self.stats.dropped += 1  # a frame cut short by the gap
+                self._consume(len(self._buf))
+            else:
+                self._skip(len(self._buf))
+        self._after_gap = True
+
+    def _skip(self, n: int) -> None:
+        self.stats.skipped_bytes += n
+        self._consume(n)
+
+    def _consume(self, n: int) -> None:
+        del self._buf[:n]
+        self._base += n
+        self._after_gap = False
+        self._clock.forget_before(self._base)

@@ -1,0 +1,1 @@
+"""Imitation learning: MCAP -> LeRobot conversion, policies, training, evaluation, ONNX export."""
