@@ -1,0 +1,159 @@
+"""The `cyberpilot` command. The one place that wires the packages together (lazy imports,
+so the on-board commands never load the simulator or torch)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+
+
+def _add_midlevel(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("midlevel", help="relay receiver frames to the flight controller, switching on channel 8")
+    p.add_argument("--rx", required=True, help="receiver serial port (e.g. /dev/ttyTHS1)")
+    p.add_argument("--fc", required=True, help="flight-controller serial port")
+    p.add_argument("--rx-protocol", choices=("sbus", "crsf"), default="sbus")
+    p.add_argument("--fc-protocol", choices=("sbus", "crsf"), default="sbus")
+    p.add_argument("--replace", choices=("sticks", "all"), default="sticks",
+                   help="channels the cyber pilot sets when engaged: 1-4, or all 16")
+    p.add_argument("--engage-channel", type=int, default=8, help="1-based channel of the engage switch")
+    p.add_argument("--debounce", type=float, default=0.2, help="s the engage channel must stay high")
+    p.add_argument("--stale-after", type=float, default=0.1, help="s after which a command is stale")
+    p.add_argument("--command-port", type=int, default=None, help="UDP port for high-level commands (loopback)")
+    p.add_argument("--stats", action="store_true", help="print live stats once a second (stderr)")
+    p.set_defaults(func=_cmd_midlevel)
+
+
+def _cmd_midlevel(args: argparse.Namespace) -> int:
+    from pilot.command_link import DEFAULT_COMMAND_PORT, CommandGate, CommandListener
+    from pilot.midlevel.relay import MidLevel, SerialRelay
+    from pilot.midlevel.switch import MidLevelSwitch, SwitchConfig
+    from pilot.serial_port import PortError
+
+    try:
+        config = SwitchConfig(engage_channel=args.engage_channel, replace=args.replace,
+                              debounce_s=args.debounce, stale_after_s=args.stale_after)
+    except ValueError as e:
+        print(f"cyberpilot midlevel: {e}", file=sys.stderr)
+        return 2
+    core = MidLevel(MidLevelSwitch(config), args.rx_protocol, args.fc_protocol)
+    try:
+        listener = CommandListener(CommandGate(max_age_s=config.stale_after_s),
+                                   port=args.command_port or DEFAULT_COMMAND_PORT)
+        relay = SerialRelay(core, args.rx, args.fc, listener)
+    except (PortError, OSError) as e:
+        print(f"cyberpilot midlevel: {e}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"midlevel: {args.rx} ({args.rx_protocol}) -> {args.fc} ({args.fc_protocol}), "
+          f"commands on udp 127.0.0.1:{listener.port}, engage channel {config.engage_channel}", file=sys.stderr, flush=True)
+    last = [time.monotonic(), 0]
+
+    def tick() -> None:
+        now = time.monotonic()
+        if args.stats and now - last[0] >= 1.0:
+            print(_stats_line(relay, now - last[0], last[1]), file=sys.stderr, flush=True)
+            last[0], last[1] = now, core.stats.frames_out
+
+    try:
+        relay.run(stop, tick)
+    finally:
+        relay.close()
+    return 0
+
+
+def _stats_line(relay, dt: float, frames_before: int) -> str:
+    core, st = relay.core, relay.stats
+    lat = sorted(st.latency_s)
+    p50 = lat[len(lat) // 2] * 1e6 if lat else float("nan")
+    p99 = lat[int(len(lat) * 0.99)] * 1e6 if lat else float("nan")
+    ps = core.parser.stats
+    return (f"midlevel: {(core.stats.frames_out - frames_before) / dt:5.1f} frames/s out | "
+            f"{core.switch.authority.name:5s} | in {core.stats.frames_in} out {core.stats.frames_out} | "
+            f"relay {p50:.0f}/{p99:.0f} us p50/p99 | cmds ok {relay.listener.gate.stats.accepted} "
+            f"rejected {relay.listener.gate.stats.rejected} | parser {ps}")
+
+
+def _add_sbus(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sbus", help="SBUS tools")
+    ssub = p.add_subparsers(dest="sbus_command", required=True)
+    d = ssub.add_parser("decode", help="decode a raw byte dump or a logic-analyser CSV export")
+    d.add_argument("file")
+    d.add_argument("--json", action="store_true", help="one JSON object per frame, then a summary object")
+    d.add_argument("--gap", type=float, default=2.0e-3, help="s; a gap this long marks a frame boundary (CSV times)")
+    d.set_defaults(func=_cmd_sbus_decode)
+
+
+def _cmd_sbus_decode(args: argparse.Namespace) -> int:
+    from pilot.rc import sbus
+    from pilot.rc.capture import CaptureError, read_capture
+
+    try:
+        cap = read_capture(args.file)
+    except CaptureError as e:
+        print(f"cyberpilot sbus decode: {e}", file=sys.stderr)
+        return 1
+    parser = sbus.SbusParser(gap_s=args.gap)
+    frames = []
+    if cap.times is None:
+        frames = parser.feed(cap.data)
+    else:
+        for i, t in enumerate(cap.times):
+            frames += parser.feed(cap.data[i : i + 1], t)
+    out = sys.stdout
+    for r in frames:
+        f = r.frame
+        if args.json:
+            out.write(json.dumps({"t": r.t, "channels_us": f.channels_us, "ch17": f.ch17, "ch18": f.ch18,
+                                  "frame_lost": f.frame_lost, "failsafe": f.failsafe,
+                                  "footer": r.raw[24], "raw": r.raw.hex()}) + "\n")
+        else:
+            t = f"{r.t:10.6f}" if r.t is not None else "         -"
+            flags = "".join(c for c, on in (("L", f.frame_lost), ("F", f.failsafe), ("7", f.ch17), ("8", f.ch18)) if on)
+            out.write(f"{t} " + " ".join(f"{v:7.2f}" for v in f.channels_us) + f" {flags or '-'} 0x{r.raw[24]:02X}\n")
+    st = parser.stats
+    summary = {"frames": st.frames, "dropped": st.dropped, "resyncs": st.resyncs, "skipped_bytes": st.skipped_bytes,
+               "telemetry_bytes": st.telemetry_bytes, "frame_lost": sum(r.frame.frame_lost for r in frames),
+               "failsafe": sum(r.frame.failsafe for r in frames), "bytes": len(cap.data)}
+    if args.json:
+        out.write(json.dumps({"summary": summary}) + "\n")
+    else:
+        out.write("summary: " + ", ".join(f"{k} {v}" for k, v in summary.items()) + "\n")
+    return 0
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the main job: the real mid-level relaying a simulated receiver to a "
+                                    "simulated flight controller over pty pairs, with live stats")
+    p.add_argument("--duration", type=float, default=20.0, help="s of flight")
+    p.add_argument("--period", type=float, default=7e-3, help="s between receiver frames (7, 9 or 14 ms)")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from pilot.midlevel.sitl import run_demo
+
+    return run_demo(duration_s=args.duration, period_s=args.period)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cyberpilot", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_midlevel(sub)
+    _add_sbus(sub)
+    _add_demo(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

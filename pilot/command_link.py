@@ -1,0 +1,317 @@
+"""The local link between the high level and the mid-level: small versioned UDP messages.
+
+The high level sends a StickCommand at its control rate; the mid-level answers each with a
+MidLevelStatus (who has authority, the human's channels) to the command's source address.
+Both sides run on one companion computer, so timestamps are on one monotonic clock (or on
+simulated time in lockstep) and a command's age is meaningful to the receiver.
+
+Wire format, little-endian, version 1 (86 bytes for a command):
+
+    magic "CP" | version u8 | kind u8 | session u32 | seq u32 | t_ns i64 | <kind body> | crc32 u32
+
+    command body: mask u16 (bit i: channel i+1 provided) | 16 x f32 channel values in us
+    status body:  authority u8 | flags u8 | last_command_seq u32 | 16 x f32 input channels us
+                  | frames_in u32 | frames_out u32 | commands_rejected u32
+
+The crc32 (zlib) covers everything before it. `session` is a random id the sender picks at
+start, so a restarted high level is not mistaken for a replay of the old one.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+import socket
+import struct
+import zlib
+from dataclasses import dataclass, field
+
+from pilot.rc import channels
+from pilot.rc.frame import NUM_CHANNELS
+
+MAGIC = b"CP"
+VERSION = 1
+DEFAULT_COMMAND_PORT = 14650  # UDP port the mid-level listens on (loopback)
+
+_HEAD = struct.Struct("<2sBBIIq")  # magic, version, kind, session, seq, t_ns
+_CRC = struct.Struct("<I")
+_COMMAND_BODY = struct.Struct("<H16f")
+_STATUS_BODY = struct.Struct("<BBI16fIII")
+
+COMMAND_SIZE = _HEAD.size + _COMMAND_BODY.size + _CRC.size
+STATUS_SIZE = _HEAD.size + _STATUS_BODY.size + _CRC.size
+
+# Command values are clamped to full stick travel: the cyber pilot gets the same authority as
+# the human's sticks, never more.
+COMMAND_US_MIN = channels.US_MIN
+COMMAND_US_MAX = channels.US_MAX
+
+STICK_MASK = 0x000F  # channels 1-4
+ALL_MASK = 0xFFFF
+
+
+class Kind(enum.IntEnum):
+    COMMAND = 1
+    STATUS = 2
+
+
+class Authority(enum.IntEnum):
+    """Who flies: the human's sticks, or the cyber pilot's commands."""
+
+    HUMAN = 0
+    CYBER = 1
+
+
+class StatusFlag(enum.IntFlag):
+    RX_ALIVE = 0x01  # receiver frames are arriving
+    FAILSAFE = 0x02  # the receiver reports failsafe
+    FRAME_LOST = 0x04  # the last frame had the frame-lost flag
+    COMMAND_FRESH = 0x08  # the last command is younger than the stale limit
+    ENGAGE_HIGH = 0x10  # the engage channel reads high
+
+
+class LinkMessageError(ValueError):
+    """A datagram that is not a valid link message (the text says what was wrong)."""
+
+
+@dataclass(frozen=True)
+class StickCommand:
+    """What the high level wants on the wire.
+
+    channels_us: 16 values in us (only those in `mask` are used; others may be anything finite).
+    mask: bit i set = channel i+1 is provided. t: s, when the command was made (shared clock).
+    """
+
+    session: int
+    seq: int
+    t: float
+    mask: int
+    channels_us: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class MidLevelStatus:
+    session: int
+    seq: int
+    t: float
+    authority: Authority
+    flags: StatusFlag
+    last_command_seq: int
+    channels_us: tuple[float, ...]  # the receiver's (human's) latest channels, us
+    frames_in: int
+    frames_out: int
+    commands_rejected: int
+
+
+def _seal(body: bytes) -> bytes:
+    return body + _CRC.pack(zlib.crc32(body))
+
+
+def _open(data: bytes, kind: Kind, size: int) -> tuple[int, int, int, memoryview]:
+    if len(data) != size:
+        raise LinkMessageError(f"{kind.name.lower()} must be {size} bytes, got {len(data)}")
+    magic, version, got_kind, session, seq, t_ns = _HEAD.unpack_from(data)
+    if magic != MAGIC:
+        raise LinkMessageError(f"bad magic {magic!r} (expected {MAGIC!r})")
+    if version != VERSION:
+        raise LinkMessageError(f"unsupported link version {version} (this side speaks {VERSION})")
+    if got_kind != kind:
+        raise LinkMessageError(f"message kind {got_kind} is not {kind.name} ({int(kind)})")
+    (crc,) = _CRC.unpack_from(data, size - _CRC.size)
+    if crc != zlib.crc32(data[: size - _CRC.size]):
+        raise LinkMessageError("crc32 mismatch (corrupted datagram)")
+    return session, seq, t_ns, memoryview(data)[_HEAD.size : size - _CRC.size]
+
+
+def encode_command(cmd: StickCommand) -> bytes:
+    if len(cmd.channels_us) != NUM_CHANNELS:
+        raise LinkMessageError(f"command needs {NUM_CHANNELS} channel values, got {len(cmd.channels_us)}")
+    head = _HEAD.pack(MAGIC, VERSION, Kind.COMMAND, cmd.session, cmd.seq & 0xFFFFFFFF, round(cmd.t * 1e9))
+    return _seal(head + _COMMAND_BODY.pack(cmd.mask, *cmd.channels_us))
+
+
+def decode_command(data: bytes) -> StickCommand:
+    """Parse and validate a command datagram (format only; freshness is the listener's job)."""
+    session, seq, t_ns, body = _open(data, Kind.COMMAND, COMMAND_SIZE)
+    mask, *values = _COMMAND_BODY.unpack(body)
+    if mask == 0:
+        raise LinkMessageError("command provides no channel (mask 0)")
+    for i, v in enumerate(values):
+        if mask >> i & 1 and not math.isfinite(v):
+            raise LinkMessageError(f"channel {i + 1} value {v} is not finite")
+    return StickCommand(session, seq, t_ns * 1e-9, mask, tuple(values))
+
+
+def encode_status(st: MidLevelStatus) -> bytes:
+    head = _HEAD.pack(MAGIC, VERSION, Kind.STATUS, st.session, st.seq & 0xFFFFFFFF, round(st.t * 1e9))
+    body = _STATUS_BODY.pack(
+        st.authority, st.flags, st.last_command_seq & 0xFFFFFFFF, *st.channels_us,
+        st.frames_in & 0xFFFFFFFF, st.frames_out & 0xFFFFFFFF, st.commands_rejected & 0xFFFFFFFF,
+    )  # fmt: skip
+    return _seal(head + body)
+
+
+def decode_status(data: bytes) -> MidLevelStatus:
+    session, seq, t_ns, body = _open(data, Kind.STATUS, STATUS_SIZE)
+    authority, flags, last_seq, *rest = _STATUS_BODY.unpack(body)
+    ch, (frames_in, frames_out, rejected) = rest[:NUM_CHANNELS], rest[NUM_CHANNELS:]
+    return MidLevelStatus(
+        session, seq, t_ns * 1e-9, Authority(authority), StatusFlag(flags), last_seq, tuple(ch),
+        frames_in, frames_out, rejected,
+    )  # fmt: skip
+
+
+# --- acceptance of commands (pure) ------------------------------------------------------
+
+
+@dataclass
+class CommandStats:
+    accepted: int = 0
+    malformed: int = 0  # bad size, magic, version, kind, crc or non-finite values
+    old_or_duplicate: int = 0  # sequence not newer within a session, or an older session
+    too_old: int = 0  # older than the stale limit when it arrived
+    from_future: int = 0  # stamped ahead of the receiver's clock
+    clamped: int = 0  # accepted with values clamped to full stick travel
+
+    @property
+    def rejected(self) -> int:
+        return self.malformed + self.old_or_duplicate + self.too_old + self.from_future
+
+
+@dataclass
+class CommandGate:
+    """Decides which command datagrams the mid-level accepts (no I/O, caller's clock).
+
+    Accepts a command only if it is well formed, newer than the last accepted one (higher seq
+    in the same session; a later timestamp from a new session), not older than `max_age_s`
+    and not from the future (beyond `future_tolerance_s`). Values are clamped to 988..2012 us.
+    """
+
+    max_age_s: float = 0.1
+    future_tolerance_s: float = 0.005
+    stats: CommandStats = field(default_factory=CommandStats)
+    last: StickCommand | None = None
+
+    def offer(self, data: bytes, now: float) -> StickCommand | None:
+        try:
+            cmd = decode_command(data)
+        except LinkMessageError:
+            self.stats.malformed += 1
+            return None
+        last = self.last
+        if last is not None and (
+            (cmd.session == last.session and cmd.seq <= last.seq)
+            or (cmd.session != last.session and cmd.t <= last.t)
+        ):
+            self.stats.old_or_duplicate += 1
+            return None
+        if now - cmd.t > self.max_age_s:
+            self.stats.too_old += 1
+            return None
+        if cmd.t - now > self.future_tolerance_s:
+            self.stats.from_future += 1
+            return None
+        clamped = tuple(min(COMMAND_US_MAX, max(COMMAND_US_MIN, v)) for v in cmd.channels_us)
+        if any(cmd.mask >> i & 1 and clamped[i] != cmd.channels_us[i] for i in range(NUM_CHANNELS)):
+            self.stats.clamped += 1
+        cmd = StickCommand(cmd.session, cmd.seq, cmd.t, cmd.mask, clamped)
+        self.stats.accepted += 1
+        self.last = cmd
+        return cmd
+
+
+# --- UDP endpoints (I/O edge) -----------------------------------------------------------
+
+
+def new_session_id() -> int:
+    return int.from_bytes(os.urandom(4), "little")
+
+
+class CommandSender:
+    """High-level side: sends StickCommands to the mid-level and reads its status replies."""
+
+    def __init__(self, port: int = DEFAULT_COMMAND_PORT, host: str = "127.0.0.1", session: int | None = None):
+        self.address = (host, port)
+        self.session = new_session_id() if session is None else session
+        self.seq = 0
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind((host, 0))
+        self.latest_status: MidLevelStatus | None = None
+
+    def send(self, channels_us: tuple[float, ...] | list[float], t: float, mask: int = STICK_MASK) -> None:
+        self.seq += 1
+        cmd = StickCommand(self.session, self.seq, t, mask, tuple(float(v) for v in channels_us))
+        try:
+            self.sock.sendto(encode_command(cmd), self.address)
+        except OSError:
+            pass  # nobody listening yet (ECONNREFUSED on loopback): the mid-level will see staleness
+
+    def poll_status(self) -> MidLevelStatus | None:
+        """The newest status received since the last call (None if none arrived)."""
+        newest = None
+        while True:
+            try:
+                data = self.sock.recv(512)
+            except (BlockingIOError, ConnectionRefusedError):
+                break
+            try:
+                newest = decode_status(data)
+            except LinkMessageError:
+                continue
+        if newest is not None:
+            self.latest_status = newest
+        return newest
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> "CommandSender":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class CommandListener:
+    """Mid-level side: a non-blocking UDP socket feeding a CommandGate; replies with status."""
+
+    def __init__(self, gate: CommandGate, port: int = DEFAULT_COMMAND_PORT, host: str = "127.0.0.1"):
+        self.gate = gate
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        try:
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.sock.close()
+            raise OSError(f"cannot listen for commands on udp {host}:{port}: {e.strerror}; "
+                          f"is another mid-level running? pick another --command-port") from e
+        self.port = self.sock.getsockname()[1]
+        self.peer: tuple[str, int] | None = None
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def drain(self, now: float) -> StickCommand | None:
+        """Offer every pending datagram to the gate; return the newest accepted (or None)."""
+        newest = None
+        while True:
+            try:
+                data, peer = self.sock.recvfrom(512)
+            except (BlockingIOError, ConnectionRefusedError):
+                return newest
+            cmd = self.gate.offer(data, now)
+            if cmd is not None:
+                newest = cmd
+                self.peer = peer
+
+    def reply(self, status: MidLevelStatus) -> None:
+        if self.peer is not None:
+            try:
+                self.sock.sendto(encode_status(status), self.peer)
+            except OSError:
+                pass  # the high level is gone; it will be back or the commands go stale
+
+    def close(self) -> None:
+        self.sock.close()

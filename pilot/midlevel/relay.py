@@ -1,0 +1,323 @@
+"""The mid-level relay: decode -> decide -> encode, for every receiver frame.
+
+`MidLevel` is the I/O-free core (bytes in, bytes out, on the caller's clock); it runs in
+lockstep against the simulator through byte channels. `SerialRelay` is the on-board edge
+around it: two serial ports, the UDP command listener, port recovery, live stats.
+
+Like bolderflight/sbus's two-line relay (`tx.data(rx.data()); tx.Write()`), a frame goes out
+as soon as it is decoded; when a read brings several frames, the newest wins. Recording
+happens after the write, through one hook, so a slow or failing recorder never delays or
+stops the relay.
+"""
+
+from __future__ import annotations
+
+import selectors
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Union
+
+import serial
+
+from pilot.command_link import Authority, CommandListener, MidLevelStatus, StatusFlag, StickCommand
+from pilot.midlevel.switch import MidLevelSwitch, SwitchEvent
+from pilot.rc import crsf, sbus
+from pilot.rc.channels import Protocol
+from pilot.rc.frame import RcFrame, Received
+from pilot.serial_port import PortError, open_port
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """One frame on one wire, as offered to the recorder.
+
+    t: s, caller's clock. wire: "rx" (from the receiver) or "fc" (to the flight controller).
+    raw: the bytes exactly as on that wire. frame: decoded (None for non-RC CRSF frames).
+    """
+
+    t: float
+    wire: Literal["rx", "fc"]
+    protocol: Protocol
+    raw: bytes
+    frame: RcFrame | None
+    authority: Authority
+
+
+RelayRecord = Union[FrameRecord, SwitchEvent]
+RelayHook = Callable[[RelayRecord], None]
+
+
+def make_parser(protocol: Protocol) -> sbus.SbusParser | crsf.CrsfParser:
+    if protocol == "sbus":
+        return sbus.SbusParser(gap_s=None)  # chunk read times are not byte times on a busy host
+    if protocol == "crsf":
+        return crsf.CrsfParser()
+    raise ValueError(f"unknown protocol {protocol!r}; expected 'sbus' or 'crsf'")
+
+
+@dataclass
+class MidLevelStats:
+    frames_in: int = 0
+    frames_out: int = 0
+    coalesced: int = 0  # frames superseded by a newer one from the same read
+    suppressed: int = 0  # failsafe frames not re-encoded because the output protocol has no flag
+    hook_errors: int = 0
+    last_hook_error: str = ""
+
+
+class MidLevel:
+    """Decode, decide, encode. No I/O: feed receiver bytes, get flight-controller bytes."""
+
+    def __init__(
+        self,
+        switch: MidLevelSwitch | None = None,
+        rx_protocol: Protocol = "sbus",
+        fc_protocol: Protocol = "sbus",
+        rx_timeout_s: float = 0.1,
+        hook: RelayHook | None = None,
+    ):
+        self.switch = switch or MidLevelSwitch()
+        self.rx_protocol = rx_protocol
+        self.fc_protocol = fc_protocol
+        self.parser = make_parser(rx_protocol)
+        # s without a valid receiver frame before the receiver counts as lost (Betaflight
+        # declares RX loss after 150 ms; we stop overriding sooner).
+        self.rx_timeout_s = rx_timeout_s
+        self.hook = hook
+        self.stats = MidLevelStats()
+        self.last_rx_t: float | None = None  # s, when the last valid frame arrived
+        self.last_input: RcFrame | None = None
+
+    def on_rx_bytes(self, data: bytes, now: float, command: StickCommand | None) -> bytes:
+        """Bytes from the receiver at `now` -> bytes for the flight controller (maybe empty)."""
+        received = self.parser.feed(data)
+        out = b""
+        records: list[RelayRecord] = []
+        if received:
+            self.stats.frames_in += len(received)
+            self.stats.coalesced += len(received) - 1
+            newest = received[-1]
+            self.last_rx_t = now
+            self.last_input = newest.frame
+            decision = self.switch.decide(newest.frame, now, command)
+            out = self._encode(newest, decision.frame, decision.passthrough)
+            authority = decision.authority
+            records += [FrameRecord(now, "rx", self.rx_protocol, r.raw, r.frame, authority) for r in received]
+            records += decision.events
+            if out:
+                self.stats.frames_out += 1
+                records.append(FrameRecord(now, "fc", self.fc_protocol, out, decision.frame, authority))
+        if self.rx_protocol == "crsf" and self.fc_protocol == "crsf":
+            other = self.parser.take_other()  # link statistics: the FC uses them for RSSI/LQ
+            out += b"".join(other)
+            records += [FrameRecord(now, "fc", "crsf", raw, None, self.switch.authority) for raw in other]
+        self._offer(records)
+        return out
+
+    def check_rx_timeout(self, now: float) -> None:
+        """Call periodically: a silent receiver releases the cyber pilot (nothing is sent)."""
+        if self.last_rx_t is not None and now - self.last_rx_t > self.rx_timeout_s:
+            self._offer(list(self.switch.rx_timeout(now)))
+
+    def status(self, now: float, seq: int, command_stats_rejected: int, command: StickCommand | None) -> MidLevelStatus:
+        flags = StatusFlag(0)
+        frame = self.last_input
+        if self.last_rx_t is not None and now - self.last_rx_t <= self.rx_timeout_s:
+            flags |= StatusFlag.RX_ALIVE
+        if frame is not None and frame.failsafe:
+            flags |= StatusFlag.FAILSAFE
+        if frame is not None and frame.frame_lost:
+            flags |= StatusFlag.FRAME_LOST
+        if command is not None and now - command.t <= self.switch.config.stale_after_s:
+            flags |= StatusFlag.COMMAND_FRESH
+        cfg = self.switch.config
+        if frame is not None and frame.channels_us[cfg.engage_channel - 1] > cfg.engage_above_us:
+            flags |= StatusFlag.ENGAGE_HIGH
+        return MidLevelStatus(
+            session=0, seq=seq, t=now, authority=self.switch.authority, flags=flags,
+            last_command_seq=command.seq if command else 0,
+            channels_us=frame.channels_us if frame else (0.0,) * 16,
+            frames_in=self.stats.frames_in, frames_out=self.stats.frames_out,
+            commands_rejected=command_stats_rejected,
+        )  # fmt: skip
+
+    def _encode(self, received: Received, frame: RcFrame, passthrough: bool) -> bytes:
+        if passthrough and self.rx_protocol == self.fc_protocol:
+            return received.raw  # bit-exact, flags and SBUS2 footer included
+        if self.fc_protocol == "sbus":
+            footer = received.raw[24] if self.rx_protocol == "sbus" else sbus.FOOTER
+            return sbus.encode_frame(frame, footer)
+        if frame.failsafe:
+            # CRSF has no failsafe flag; a CRSF receiver in failsafe sends nothing ("no
+            # pulses"), so the flight controller's own failsafe acts.
+            self.stats.suppressed += 1
+            return b""
+        return crsf.encode_frame(frame)
+
+    def _offer(self, records: list[RelayRecord]) -> None:
+        if self.hook is None:
+            return
+        for record in records:
+            try:
+                self.hook(record)
+            except Exception as e:  # noqa: BLE001 - a recorder bug must never stop the relay
+                self.stats.hook_errors += 1
+                self.stats.last_hook_error = f"{type(e).__name__}: {e}"
+
+
+# --- the on-board edge ------------------------------------------------------------------
+
+
+@dataclass
+class PortStats:
+    opens: int = 0
+    errors: int = 0
+    last_error: str = ""
+
+
+@dataclass
+class SerialRelayStats:
+    rx: PortStats = field(default_factory=PortStats)
+    fc: PortStats = field(default_factory=PortStats)
+    fc_backlog_drops: int = 0  # frames not written because the FC port was backed up
+    latency_s: deque = field(default_factory=lambda: deque(maxlen=2000))  # read -> written
+
+
+class _ManagedPort:
+    """A serial port that reopens itself after errors (a receiver unplugged mid-flight)."""
+
+    def __init__(self, path: str, protocol: Protocol, role: str, stats: PortStats, reopen_interval_s: float):
+        self.path, self.protocol, self.role, self.stats = path, protocol, role, stats
+        self.reopen_interval_s = reopen_interval_s
+        self.port: serial.Serial | None = None
+        self._next_try = 0.0
+
+    def ensure_open(self, now: float) -> bool:
+        if self.port is not None:
+            return True
+        if now < self._next_try:
+            return False
+        self._next_try = now + self.reopen_interval_s
+        try:
+            self.port = open_port(self.path, self.protocol, self.role)
+            self.stats.opens += 1
+            return True
+        except PortError as e:
+            self._fail(str(e))
+            return False
+
+    def fail(self, error: Exception) -> None:
+        self._fail(f"{type(error).__name__}: {error}")
+        if self.port is not None:
+            try:
+                self.port.close()
+            except Exception:  # noqa: BLE001 - closing a dead port may fail too
+                pass
+            self.port = None
+
+    def _fail(self, message: str) -> None:
+        self.stats.errors += 1
+        self.stats.last_error = message
+
+
+class SerialRelay:
+    """The mid-level process: receiver port -> MidLevel -> flight-controller port.
+
+    Ports are opened once at start (errors there are raised to the caller with a clear
+    message) and reopened every `reopen_interval_s` if they fail later. Commands arrive on the
+    CommandListener; each output frame is answered with a status datagram to the high level.
+    """
+
+    def __init__(
+        self,
+        core: MidLevel,
+        rx_path: str,
+        fc_path: str,
+        listener: CommandListener | None,
+        reopen_interval_s: float = 0.5,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        self.core = core
+        self.listener = listener
+        self.clock = clock
+        self.stats = SerialRelayStats()
+        self.rx = _ManagedPort(rx_path, core.rx_protocol, "receiver", self.stats.rx, reopen_interval_s)
+        self.fc = _ManagedPort(fc_path, core.fc_protocol, "flight controller", self.stats.fc, reopen_interval_s)
+        self.command: StickCommand | None = None
+        self._status_seq = 0
+        self._selector = selectors.DefaultSelector()
+        self._rx_registered: serial.Serial | None = None
+        for port in (self.rx, self.fc):  # fail loudly at start: wrong path, busy port
+            port.port = open_port(port.path, port.protocol, port.role)
+            port.stats.opens += 1
+        if listener is not None:
+            self._selector.register(listener.fileno(), selectors.EVENT_READ, "cmd")
+
+    def poll(self, timeout_s: float = 0.02) -> None:
+        """One turn of the loop: wait for receiver bytes or commands, relay, check timeouts."""
+        now = self.clock()
+        if self.rx.ensure_open(now) and self._rx_registered is not self.rx.port:
+            if self._rx_registered is not None:
+                self.core.parser.reset()  # a reopened port starts mid-frame: sync again
+            self._selector.register(self.rx.port.fileno(), selectors.EVENT_READ, "rx")
+            self._rx_registered = self.rx.port
+        self.fc.ensure_open(now)
+        ready = {key.data for key, _ in self._selector.select(timeout_s)}
+        now = self.clock()
+        if "cmd" in ready and self.listener is not None:
+            cmd = self.listener.drain(now)
+            if cmd is not None:
+                self.command = cmd
+        if "rx" in ready:
+            self._relay(now)
+        self.core.check_rx_timeout(self.clock())
+
+    def _relay(self, t_read: float) -> None:
+        port = self.rx.port
+        try:
+            data = port.read(4096)
+        except (serial.SerialException, OSError) as e:
+            self._selector.unregister(port.fileno())
+            self.rx.fail(e)
+            return
+        if not data:
+            return
+        out = self.core.on_rx_bytes(data, t_read, self.command)
+        if not out:
+            return
+        self._write(out, t_read)
+        if self.listener is not None:
+            self._status_seq += 1
+            rejected = self.listener.gate.stats.rejected
+            self.listener.reply(self.core.status(self.clock(), self._status_seq, rejected, self.command))
+
+    def _write(self, out: bytes, t_read: float) -> None:
+        port = self.fc.port
+        if port is None:
+            return
+        try:
+            # A backed-up port would take a partial frame: skip the frame instead (latest wins).
+            if port.out_waiting > len(out):
+                self.stats.fc_backlog_drops += 1
+                return
+            port.write(out)
+            self.stats.latency_s.append(self.clock() - t_read)
+        except (serial.SerialException, OSError) as e:
+            self.fc.fail(e)
+
+    def run(self, stop: threading.Event, on_tick: Callable[[], None] | None = None) -> None:
+        while not stop.is_set():
+            self.poll()
+            if on_tick is not None:
+                on_tick()
+
+    def close(self) -> None:
+        for port in (self.rx, self.fc):
+            if port.port is not None:
+                port.port.close()
+                port.port = None
+        self._selector.close()
+        if self.listener is not None:
+            self.listener.close()

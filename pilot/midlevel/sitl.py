@@ -1,0 +1,293 @@
+"""Software-in-the-loop harness around the real mid-level process, over pty pairs.
+
+A simulated receiver writes SBUS frames into one pty, the mid-level (`cyberpilot midlevel`,
+its own process) relays them into another, and a simulated flight-controller port reads and
+checks what arrives; a simulated high level (its own process) sends stick commands over UDP.
+Used by `cyberpilot demo`, by the end-to-end tests and by the relay-latency benchmark.
+
+Every receiver frame carries its sequence number in channel 16 (an aux channel, which the
+mid-level must pass through bit-exact), so each output frame is matched to its input frame.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+
+from pilot.rc import channels, sbus
+from pilot.rc.frame import RcFrame
+
+SEQ_CHANNEL = 15  # 0-based index of the tag channel (channel 16)
+ENGAGE_CHANNEL = 7  # channel 8
+ARM_CHANNEL = 4  # channel 5
+_SEQ_RAW_BASE = 173
+_SEQ_MODULO = 1600
+
+
+class PtyPair:
+    """A pseudo-terminal: we hold the master fd; the slave path is a serial port for pyserial."""
+
+    def __init__(self) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo or line editing before the user sets its own mode
+        self.slave_path = os.ttyname(self._slave)
+        os.set_blocking(self.master, False)
+
+    def close(self) -> None:
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> "PtyPair":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class ScriptedHuman:
+    """The human's transmitter: gentle stick motion, armed, channel 8 switched on a schedule.
+
+    engage_windows: (start s, end s) intervals with channel 8 high.
+    """
+
+    engage_windows: tuple[tuple[float, float], ...] = ((3.0, 10.0), (12.0, 1e9))
+
+    def channels_us(self, t: float, seq: int) -> list[float]:
+        ch = [1500.0] * 16
+        ch[0] = 1500.0 + 60.0 * math.sin(2 * math.pi * 0.3 * t)  # roll
+        ch[1] = 1500.0 + 40.0 * math.sin(2 * math.pi * 0.2 * t)  # pitch
+        ch[2] = 1350.0  # throttle below centre: the paper's drone hovers there
+        ch[ARM_CHANNEL] = 2000.0  # armed
+        ch[5] = 1100.0  # a mode switch the cyber pilot does not own
+        high = any(a <= t < b for a, b in self.engage_windows)
+        ch[ENGAGE_CHANNEL] = 2000.0 if high else 1000.0
+        ch[SEQ_CHANNEL] = channels.sbus_raw_to_us(_SEQ_RAW_BASE + seq % _SEQ_MODULO)
+        return ch
+
+
+def seq_of(frame: RcFrame) -> int:
+    return channels.sbus_us_to_raw(frame.channels_us[SEQ_CHANNEL]) - _SEQ_RAW_BASE
+
+
+class ReceiverSim(threading.Thread):
+    """Writes one SBUS frame every `period_s` into the receiver pty's master."""
+
+    def __init__(self, fd: int, human: ScriptedHuman, period_s: float, t0: float, duration_s: float):
+        super().__init__(daemon=True, name="receiver-sim")
+        self.fd, self.human, self.period_s, self.t0, self.duration_s = fd, human, period_s, t0, duration_s
+        self.sent: dict[int, tuple[float, RcFrame]] = {}  # seq mod 1600 -> (time after write, frame)
+        self.count = 0
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        seq = 0
+        next_t = self.t0
+        while not self.stop.is_set():
+            now = time.monotonic()
+            if now - self.t0 > self.duration_s:
+                return
+            if now < next_t:
+                time.sleep(min(next_t - now, 0.002))
+                continue
+            data = sbus.encode_frame(RcFrame.from_iterable(self.human.channels_us(now - self.t0, seq)))
+            frame = sbus.decode_frame(data)  # the values as quantized on the wire
+            key = seq % _SEQ_MODULO
+            self.sent[key] = (time.monotonic(), frame)  # before the write: the reader may be fast
+            try:
+                os.write(self.fd, data)
+            except BlockingIOError:
+                pass  # nobody reads the slave yet: the frame is lost, as on a real wire
+            self.sent[key] = (time.monotonic(), frame)
+            self.count += 1
+            seq += 1
+            next_t += self.period_s
+
+
+@dataclass
+class FcObservation:
+    t: float  # s, when the first read containing the frame returned
+    frame: RcFrame
+    latency_s: float | None  # from the input frame's write to this read
+    input_frame: RcFrame | None
+
+
+class FcPortSim(threading.Thread):
+    """Reads the flight controller's pty master, parses SBUS, matches frames to inputs."""
+
+    def __init__(self, fd: int, receiver: ReceiverSim):
+        super().__init__(daemon=True, name="fc-sim")
+        self.fd, self.receiver = fd, receiver
+        self.parser = sbus.SbusParser(gap_s=None)
+        self.observed: list[FcObservation] = []
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            r, _, _ = select.select([self.fd], [], [], 0.05)
+            if not r:
+                continue
+            t = time.monotonic()
+            try:
+                data = os.read(self.fd, 4096)
+            except (BlockingIOError, OSError):
+                continue
+            for rec in self.parser.feed(data):
+                sent = self.receiver.sent.get(seq_of(rec.frame))
+                self.observed.append(
+                    FcObservation(t, rec.frame, t - sent[0] if sent else None, sent[1] if sent else None)
+                )
+
+
+def start_midlevel(rx_path: str, fc_path: str, command_port: int, extra: list[str] | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx_path, "--fc", fc_path,
+           "--command-port", str(command_port), *(extra or [])]  # fmt: skip
+    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+
+
+def start_highlevel(command_port: int, rate_hz: float = 100.0) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "pilot.midlevel.sitl", "highlevel", str(command_port), str(rate_hz)]
+    return subprocess.Popen(cmd)
+
+
+def cyber_sticks(t: float) -> list[float]:
+    """What the simulated high level commands: a distinct pattern, easy to tell from the human."""
+    ch = [1500.0] * 16
+    ch[0] = 1700.0 + 50.0 * math.sin(2 * math.pi * 1.0 * t)
+    ch[1] = 1300.0
+    ch[2] = 1420.0
+    ch[3] = 1550.0
+    return ch
+
+
+def highlevel_main(command_port: int, rate_hz: float) -> None:
+    """A stand-in high level: sends cyber_sticks at rate_hz until killed."""
+    from pilot.command_link import CommandSender
+
+    sender = CommandSender(command_port)
+    period = 1.0 / rate_hz
+    next_t = time.monotonic()
+    while True:
+        now = time.monotonic()
+        sender.send(cyber_sticks(now), now)
+        sender.poll_status()
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+
+
+@dataclass
+class DemoReport:
+    frames_sent: int
+    frames_out: int
+    malformed: int  # frames on the FC wire the parser rejected (must be 0)
+    passthrough_violations: int  # non-stick channels that differ from the human's (must be 0)
+    cyber_frames: int
+    human_frames: int
+    latency_s: list[float] = field(default_factory=list)
+
+
+def classify(obs: FcObservation) -> str:
+    """'human' if the FC got the human's sticks, 'cyber' if it got the high level's."""
+    if obs.input_frame is None:
+        return "unknown"
+    return "human" if obs.frame.channels_us[:4] == obs.input_frame.channels_us[:4] else "cyber"
+
+
+def passthrough_ok(obs: FcObservation) -> bool:
+    return obs.input_frame is not None and obs.frame.channels_us[4:] == obs.input_frame.channels_us[4:] and (
+        obs.frame.failsafe == obs.input_frame.failsafe
+    )
+
+
+def _percentile(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    v = sorted(values)
+    return v[min(len(v) - 1, int(q * len(v)))]
+
+
+def run_demo(duration_s: float = 20.0, period_s: float = 7e-3, kill_highlevel_at_s: float | None = None) -> int:
+    """The main job until the full pipeline exists. Prints live stats; returns an exit code."""
+    kill_at = kill_highlevel_at_s if kill_highlevel_at_s is not None else duration_s * 0.75
+    human = ScriptedHuman(engage_windows=((duration_s * 0.15, duration_s * 0.5), (duration_s * 0.6, 1e9)))
+    port = free_udp_port()
+    with PtyPair() as rx, PtyPair() as fc:
+        mid = start_midlevel(rx.slave_path, fc.slave_path, port)
+        high = start_highlevel(port)
+        time.sleep(0.5)  # both processes up
+        if mid.poll() is not None:
+            print(f"demo: the mid-level exited at start: {mid.stderr.read()}", file=sys.stderr)
+            high.kill()
+            return 1
+        t0 = time.monotonic()
+        receiver = ReceiverSim(rx.master, human, period_s, t0, duration_s)
+        reader = FcPortSim(fc.master, receiver)
+        reader.start()
+        receiver.start()
+        print(f"demo: receiver -> {rx.slave_path} -> mid-level (pid {mid.pid}) -> {fc.slave_path} -> flight controller; "
+              f"high level (pid {high.pid}) on udp {port}", flush=True)
+        print(f"demo: channel 8 high during {human.engage_windows[0][0]:.0f}-{human.engage_windows[0][1]:.0f} s and "
+              f"from {human.engage_windows[1][0]:.0f} s; the high level is killed at {kill_at:.0f} s", flush=True)
+        seen = 0
+        killed = False
+        while receiver.is_alive():
+            time.sleep(1.0)
+            t = time.monotonic() - t0
+            if not killed and t >= kill_at:
+                high.kill()
+                killed = True
+                print(f"demo: t={t:5.1f} s  killed the high level (pid {high.pid})", flush=True)
+            new = reader.observed[seen:]
+            seen += len(new)
+            if new:
+                kinds = [classify(o) for o in new]
+                who = f"human {kinds.count('human'):3d} / cyber {kinds.count('cyber'):3d}"
+                lat = [o.latency_s for o in new if o.latency_s is not None]
+                ok = all(passthrough_ok(o) for o in new)
+                print(f"demo: t={t:5.1f} s  {len(new):4d} frames/s to FC  flying: {who}  "
+                      f"latency p50 {_percentile(lat, 0.5) * 1e3:.2f} ms p99 {_percentile(lat, 0.99) * 1e3:.2f} ms  "
+                      f"aux channels bit-exact: {'yes' if ok else 'NO'}", flush=True)
+        time.sleep(0.1)
+        reader.stop.set()
+        reader.join()
+        high.kill()
+        mid.terminate()
+        mid.wait(5)
+    obs = reader.observed
+    report = DemoReport(
+        frames_sent=receiver.count, frames_out=len(obs), malformed=reader.parser.stats.dropped,
+        passthrough_violations=sum(not passthrough_ok(o) for o in obs),
+        cyber_frames=sum(classify(o) == "cyber" for o in obs), human_frames=sum(classify(o) == "human" for o in obs),
+        latency_s=[o.latency_s for o in obs if o.latency_s is not None],
+    )
+    print(f"demo: {report.frames_sent} frames from the receiver, {report.frames_out} reached the flight controller "
+          f"({report.human_frames} with the human's sticks, {report.cyber_frames} with the cyber pilot's); "
+          f"malformed {report.malformed}; pass-through violations {report.passthrough_violations}; "
+          f"latency p50 {_percentile(report.latency_s, 0.5) * 1e3:.2f} ms, p99 {_percentile(report.latency_s, 0.99) * 1e3:.2f} ms")
+    good = report.malformed == 0 and report.passthrough_violations == 0 and report.cyber_frames > 0 and report.frames_out > 0.95 * report.frames_sent
+    print("demo: OK" if good else "demo: FAILED", flush=True)
+    return 0 if good else 1
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 4 and sys.argv[1] == "highlevel":
+        highlevel_main(int(sys.argv[2]), float(sys.argv[3]))
+    else:
+        sys.exit(f"usage: python -m pilot.midlevel.sitl highlevel PORT RATE_HZ")

@@ -1,0 +1,164 @@
+"""Who flies: the mid-level's decision core (pure: frames, commands and times in, frame out).
+
+Rules (paper section 2.2, with the safety margins of trusted flight stacks):
+- Channel 8 (configurable) high for `debounce_s` and a fresh cyber-pilot command: the cyber
+  pilot flies. "High" means above `engage_above_us`; once engaged it stays high until the
+  channel drops below `release_below_us` (hysteresis).
+- Channel 8 low: the human flies from the very next output frame. A single low frame counts
+  (a glitch cannot be told from a takeover, so the safe reading wins); engaging again needs a
+  new debounce.
+- No fresh command (older than `stale_after_s`): the human's sticks pass through and the event
+  is recorded; the cyber pilot comes back by itself once commands are fresh again.
+- Receiver failsafe flag, or no receiver frames: never override. The failsafe frame passes
+  through unchanged so the flight controller's own failsafe acts; re-engaging needs a new
+  debounce after the receiver recovers.
+- Channels outside the replace mask always pass through bit-exact.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Literal
+
+from pilot.command_link import ALL_MASK, STICK_MASK, Authority, StickCommand
+from pilot.rc.frame import NUM_CHANNELS, RcFrame
+
+
+class EventKind(enum.Enum):
+    ENGAGE = "engage"  # the cyber pilot takes the sticks
+    TAKEOVER = "takeover"  # the human took back control with the engage channel
+    STALE_COMMAND = "stale_command"  # commands stopped: the human's sticks pass through
+    FAILSAFE = "failsafe"  # the receiver reports failsafe
+    FAILSAFE_CLEARED = "failsafe_cleared"
+    RX_LOST = "rx_lost"  # no receiver frames for the timeout
+    RX_RESTORED = "rx_restored"
+
+
+@dataclass(frozen=True)
+class SwitchEvent:
+    t: float  # s, caller's clock
+    kind: EventKind
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class SwitchConfig:
+    # 1-based channel number of the human's engage switch (the paper's channel 8).
+    engage_channel: int = 8
+    # us; the engage channel must read above this to count as high (aux "high", ArduPilot).
+    engage_above_us: float = 1800.0
+    # us; while engaged, the channel counts as low only below this (hysteresis band).
+    release_below_us: float = 1700.0
+    # s; the engage channel must stay high this long before the cyber pilot engages
+    # (ArduPilot wants mode switches stable for 200 ms).
+    debounce_s: float = 0.2
+    # s; a command older than this is stale (Betaflight's MSP override uses 300 ms; we are
+    # stricter because commands come from the same board at 100 Hz).
+    stale_after_s: float = 0.1
+    # "sticks": channels 1-4 (roll, pitch, throttle, yaw in any channel map) come from the
+    # cyber pilot; "all": all 16 channels do.
+    replace: Literal["sticks", "all"] = "sticks"
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.engage_channel <= NUM_CHANNELS:
+            raise ValueError(f"engage_channel must be 1..{NUM_CHANNELS}, got {self.engage_channel}")
+        if self.replace == "sticks" and self.engage_channel <= 4:
+            raise ValueError(f"engage_channel {self.engage_channel} is a stick channel (1-4); use an aux channel")
+        if not self.release_below_us < self.engage_above_us:
+            raise ValueError(
+                f"release_below_us ({self.release_below_us}) must be below engage_above_us ({self.engage_above_us})"
+            )
+        if self.debounce_s < 0 or self.stale_after_s <= 0:
+            raise ValueError(f"debounce_s must be >= 0 and stale_after_s > 0, got {self.debounce_s}, {self.stale_after_s}")
+        if self.replace not in ("sticks", "all"):
+            raise ValueError(f"replace must be 'sticks' or 'all', got {self.replace!r}")
+
+    @property
+    def replace_mask(self) -> int:
+        return STICK_MASK if self.replace == "sticks" else ALL_MASK
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The frame to send and why. passthrough: the output equals the input frame exactly."""
+
+    frame: RcFrame
+    authority: Authority
+    passthrough: bool
+    events: tuple[SwitchEvent, ...] = ()
+
+
+@dataclass
+class MidLevelSwitch:
+    config: SwitchConfig = field(default_factory=SwitchConfig)
+    authority: Authority = Authority.HUMAN
+    _high_since: float | None = None  # s, when the engage channel last went high
+    _in_failsafe: bool = False
+    _rx_lost: bool = False
+    _stale_reported: bool = False
+
+    def decide(self, frame: RcFrame, now: float, command: StickCommand | None) -> Decision:
+        """Choose the output for one receiver frame. command: the newest accepted command."""
+        cfg = self.config
+        events: list[SwitchEvent] = []
+        if self._rx_lost:
+            self._rx_lost = False
+            events.append(SwitchEvent(now, EventKind.RX_RESTORED))
+
+        if frame.failsafe:
+            if not self._in_failsafe:
+                self._in_failsafe = True
+                events.append(SwitchEvent(now, EventKind.FAILSAFE))
+            self._release()
+            return Decision(frame, Authority.HUMAN, True, tuple(events))
+        if self._in_failsafe:
+            self._in_failsafe = False
+            events.append(SwitchEvent(now, EventKind.FAILSAFE_CLEARED))
+
+        engage_us = frame.channels_us[cfg.engage_channel - 1]
+        engaged = self.authority is Authority.CYBER
+        is_high = engage_us >= cfg.release_below_us if engaged else engage_us > cfg.engage_above_us
+        if not is_high:
+            if engaged:
+                events.append(SwitchEvent(now, EventKind.TAKEOVER, f"channel {cfg.engage_channel} at {engage_us:.0f} us"))
+            self._release()
+            return Decision(frame, Authority.HUMAN, True, tuple(events))
+        if self._high_since is None:
+            self._high_since = now
+
+        fresh = command is not None and now - command.t <= cfg.stale_after_s and (
+            command.mask & cfg.replace_mask == cfg.replace_mask
+        )
+        if not fresh:
+            if not self._stale_reported:
+                self._stale_reported = True
+                age = "none" if command is None else f"{(now - command.t) * 1e3:.0f} ms old"
+                events.append(SwitchEvent(now, EventKind.STALE_COMMAND, f"command {age}"))
+            self.authority = Authority.HUMAN
+            return Decision(frame, Authority.HUMAN, True, tuple(events))
+        self._stale_reported = False
+
+        if self.authority is Authority.HUMAN:
+            if now - self._high_since < cfg.debounce_s:
+                return Decision(frame, Authority.HUMAN, True, tuple(events))
+            self.authority = Authority.CYBER
+            events.append(SwitchEvent(now, EventKind.ENGAGE, f"command seq {command.seq}"))
+
+        mask = cfg.replace_mask
+        out = frame.with_channels({i: command.channels_us[i] for i in range(NUM_CHANNELS) if mask >> i & 1})
+        return Decision(out, Authority.CYBER, False, tuple(events))
+
+    def rx_timeout(self, now: float) -> tuple[SwitchEvent, ...]:
+        """The receiver went silent: never override, and debounce again once it is back."""
+        if self._rx_lost:
+            return ()
+        self._rx_lost = True
+        self._release()
+        return (SwitchEvent(now, EventKind.RX_LOST),)
+
+    def _release(self) -> None:
+        """The human flies; engaging again needs a new debounce."""
+        self.authority = Authority.HUMAN
+        self._high_since = None
+        self._stale_reported = False
