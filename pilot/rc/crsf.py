@@ -133,8 +133,8 @@ def _frame_from_raw(raw: list[int]) -> RcFrame:
 @dataclass
 class CrsfStats:
     """frames: RC frames reported; other_frames: valid frames of other accepted types;
-    crc_errors: well-formed frames with a bad CRC; dropped_types: valid frames of types we do
-    not accept; skipped_bytes: bytes discarded while searching for a frame start."""
+    crc_errors: well-formed frames with a bad CRC; dropped_types: CRC-valid frames of types we
+    do not accept (not trusted: their bytes are searched again, one skipped at a time); skipped_bytes: bytes discarded while searching for a frame start."""
 
     frames: int = 0
     other_frames: int = 0
@@ -192,17 +192,22 @@ class CrsfParser:
                 self.stats.crc_errors += 1
                 self._skip(1)
                 continue
+            if expected is None:
+                # A type we do not accept: its CRC8 alone is no proof it is a frame, so do not
+                # trust its length either (random bytes that pass the CRC would otherwise
+                # swallow up to 64 bytes, real RC frames included). Count it, resync byte by byte.
+                self.stats.dropped_types += 1
+                self._skip(1)
+                continue
             raw = bytes(buf[: length + 2])
             frame_t = self._clock.time_of(self._base)
             self._consume(length + 2)
             if frame_type == TYPE_RC_CHANNELS_PACKED:
                 self.stats.frames += 1
                 out.append(Received(decode_frame(raw), raw, frame_t))
-            elif expected is not None:
+            else:
                 self.stats.other_frames += 1
                 self._other.append(raw)
-            else:
-                self.stats.dropped_types += 1
         return out
 
     def _skip(self, n: int) -> None:

@@ -98,7 +98,30 @@ def test_crsf_other_types():
     assert parser.take_other() == []
     assert parser.stats.other_frames == 1
     assert parser.stats.dropped_types == 1
-    assert parser.stats.skipped_bytes == len(wrong_len_link)
+    # Neither the unknown type nor the wrong-length link frame is trusted: all their bytes are
+    # searched through and skipped.
+    assert parser.stats.skipped_bytes == len(ping) + len(wrong_len_link)
+
+
+def test_crsf_unknown_type_with_valid_crc_does_not_swallow_rc_frames():
+    # Regression (found by the fuzz test): garbage that starts like a frame of an unknown type,
+    # with a length that spans the next RC frame and the start of the one after, and whose CRC8
+    # happens to match, used to be consumed whole, losing both real RC frames.
+    a = crsf.encode_raw(GOOD_RAW)
+    b = crsf.encode_raw(GOOD_RAW[::-1])
+    head_len = 21  # garbage bytes before the first RC frame
+    length = 48  # the fake frame ends 3 bytes into b
+    for fill in range(256):
+        head = bytes([0xC8, length, 0x74, fill]) + bytes(range(40, 40 + head_len - 4))
+        stream = head + a + b
+        if crsf.crc8(stream[2 : length + 1]) == stream[length + 1]:
+            break
+    else:
+        raise AssertionError("no fill byte makes the fake CRC match")
+    parser = crsf.CrsfParser()
+    got = parser.feed(stream)
+    assert [r.raw for r in got] == [a, b]
+    assert parser.stats.dropped_types == 1
 
 
 def test_sbus_bad_footer_in_sync_dropped():

@@ -1,0 +1,112 @@
+"""Fuzz: >= 10^6 random bytes with valid frames spliced in, fed in realistic chunks.
+
+Checks: no exception; no false frame (every reported frame is a spliced one, at its offset);
+resync within one frame. The SBUS rule (SbusParser docstring): out of sync, a candidate is
+trusted only after a time gap or when a second valid frame follows it back to back, and then
+both are reported; so after a garbage run at most the first spliced frame may be lost.
+"""
+
+import time
+
+import numpy as np
+
+from pilot.rc import crsf, sbus
+from tests.rc.streams import crsf_stream, sbus_stream
+
+N_BYTES = 1_000_000
+SEED = 20240611
+
+
+def _chunks(rng, n, lo=64, hi=512):
+    pos = 0
+    while pos < n:
+        step = int(rng.integers(lo, hi))
+        yield pos, min(n, pos + step)
+        pos += step
+
+
+def _check(stream, reported_offsets, name):
+    """reported_offsets: stream offsets of the reported frames (None if unknown)."""
+    by_raw = {f: off for off, f in stream.frames.items()}
+    assert len(by_raw) == len(stream.frames)  # random frames: all distinct
+    offsets = []
+    for raw, off in reported_offsets:
+        assert raw in by_raw, f"{name}: false frame {raw.hex()}"
+        if off is not None:
+            assert off == by_raw[raw], f"{name}: frame reported at {off}, spliced at {by_raw[raw]}"
+        offsets.append(by_raw[raw])
+    assert offsets == sorted(offsets) and len(set(offsets)) == len(offsets), f"{name}: order/duplicates"
+    found = set(offsets)
+    missed = [off for off in stream.frames if off not in found]
+    not_first = [off for off in missed if off not in stream.first_of_burst]
+    assert not not_first, f"{name}: lost frames that were not the first after garbage: {not_first[:5]}"
+    return len(found), len(missed)
+
+
+def test_fuzz_sbus_without_times():
+    rng = np.random.default_rng(SEED)
+    s = sbus_stream(rng, N_BYTES)
+    data = bytes(s.data)
+    assert len(data) >= N_BYTES
+    parser = sbus.SbusParser()
+    got = []
+    t0 = time.perf_counter()
+    for a, b in _chunks(rng, len(data)):
+        got += parser.feed(data[a:b])
+    elapsed = time.perf_counter() - t0
+    found, missed = _check(s, [(r.raw, None) for r in got], "sbus")
+    assert parser.stats.frames == found
+    # Frames back to back behind the first confirm it, so only single-frame bursts (or a rare
+    # garbage coincidence) lose their frame.
+    single = {off for off in s.first_of_burst if off + 25 not in s.frames and not _slots_then_frame(s, off)}
+    assert missed <= len(single) + 0.01 * len(s.burst_starts)
+    assert elapsed < 20.0
+
+
+def _slots_then_frame(s, off):
+    """Is the frame at off followed (after telemetry slots) by another spliced frame?"""
+    pos = off + 25
+    for _ in range(sbus.TELEMETRY_SLOTS_PER_FRAME + 1):
+        if pos in s.frames:
+            return True
+        pos += 3
+    return False
+
+
+def test_fuzz_sbus_with_times():
+    rng = np.random.default_rng(SEED + 1)
+    s = sbus_stream(rng, N_BYTES, gap_prob=0.3)
+    data = bytes(s.data)
+    t = np.arange(len(data)) * sbus.BYTE_TIME_S
+    gaps = np.array(sorted(s.gap_before))
+    # 5 ms of idle line before each gap frame.
+    t += 5e-3 * np.searchsorted(gaps, np.arange(len(data)), side="right")
+    # Chunks never span an idle gap (a UART read returns when the line goes idle).
+    bounds = sorted({0, len(data), *gaps.tolist(), *(b for _, b in _chunks(rng, len(data)))})
+    parser = sbus.SbusParser()
+    got = []
+    for a, b in zip(bounds, bounds[1:]):
+        got += parser.feed(data[a:b], float(t[a]))
+    # Recover each reported frame's offset from its time: times are unique and increasing.
+    offsets = np.searchsorted(t, [r.t - 1e-9 for r in got])
+    assert np.allclose(t[offsets], [r.t for r in got], atol=1e-9)
+    _check(s, [(r.raw, int(o)) for r, o in zip(got, offsets)], "sbus+t")
+    found = {r.raw for r in got}
+    # A frame after an idle gap is trusted at once.
+    assert all(s.frames[off] in found for off in s.gap_before)
+
+
+def test_fuzz_crsf():
+    rng = np.random.default_rng(SEED + 2)
+    s = crsf_stream(rng, N_BYTES)
+    data = bytes(s.data)
+    parser = crsf.CrsfParser()
+    got = []
+    for a, b in _chunks(rng, len(data)):
+        got += parser.feed(data[a:b])
+        parser.take_other()
+    found, missed = _check(s, [(r.raw, None) for r in got], "crsf")
+    assert parser.stats.frames == found
+    # CRSF resyncs byte by byte on address + length + type + CRC: the first frame after garbage
+    # is lost only when garbage happens to form a long valid-CRC frame that swallows it.
+    assert missed <= 0.01 * len(s.burst_starts)
