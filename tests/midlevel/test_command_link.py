@@ -1,0 +1,133 @@
+"""The high-level -> mid-level command link: message format, acceptance rules, UDP."""
+
+import dataclasses
+import math
+import struct
+import time
+import zlib
+
+import pytest
+
+from pilot.command_link import (
+    COMMAND_SIZE,
+    STICK_MASK,
+    Authority,
+    CommandGate,
+    CommandListener,
+    CommandSender,
+    LinkMessageError,
+    MidLevelStatus,
+    StatusFlag,
+    StickCommand,
+    decode_command,
+    decode_status,
+    encode_command,
+    encode_status,
+)
+
+CH = tuple([1600.0, 1400.0, 1450.0, 1550.0] + [1500.0] * 12)
+
+
+def cmd(seq=1, t=1.0, session=5, mask=STICK_MASK, ch=CH):
+    return StickCommand(session, seq, t, mask, ch)
+
+
+def test_command_round_trip_and_size():
+    data = encode_command(cmd(seq=42, t=12.345678901))
+    assert len(data) == COMMAND_SIZE == 90
+    back = decode_command(data)
+    assert (back.session, back.seq, back.mask, back.channels_us) == (5, 42, STICK_MASK, CH)
+    assert back.t == pytest.approx(12.345678901, abs=1e-9)
+
+
+def test_status_round_trip():
+    st = MidLevelStatus(9, 3, 2.5, Authority.CYBER, StatusFlag.RX_ALIVE | StatusFlag.ENGAGE_HIGH, 77, CH, 10, 9, 1)
+    back = decode_status(encode_status(st))
+    assert back == st
+
+
+def _reseal(data: bytes) -> bytes:
+    body = data[:-4]
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda d: d[:-1], "must be 90 bytes"),
+        (lambda d: _reseal(b"XX" + d[2:-4] + d[-4:]), "bad magic"),
+        (lambda d: _reseal(d[:2] + bytes([9]) + d[3:]), "unsupported link version 9"),
+        (lambda d: _reseal(d[:3] + bytes([2]) + d[4:]), "kind"),
+        (lambda d: d[:-5] + bytes([d[-5] ^ 1]) + d[-4:], "crc32"),
+    ],
+)
+def test_malformed_commands_are_rejected_with_reason(mutate, match):
+    with pytest.raises(LinkMessageError, match=match):
+        decode_command(mutate(encode_command(cmd())))
+
+
+def test_non_finite_values_are_rejected():
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(LinkMessageError, match="channel 2 value"):
+            decode_command(encode_command(cmd(ch=(1500.0, bad) + CH[2:])))
+    # A NaN outside the mask is not used and does not matter.
+    decode_command(encode_command(cmd(mask=0x1, ch=(1500.0, math.nan) + CH[2:])))
+
+
+def test_gate_rejects_old_duplicate_replayed_and_counts():
+    gate = CommandGate(max_age_s=0.1)
+    assert gate.offer(encode_command(cmd(seq=1, t=1.00)), now=1.00) is not None
+    assert gate.offer(encode_command(cmd(seq=1, t=1.00)), now=1.01) is None  # duplicate
+    assert gate.offer(encode_command(cmd(seq=0, t=1.01)), now=1.01) is None  # older sequence
+    assert gate.offer(encode_command(cmd(seq=2, t=1.01)), now=1.02) is not None
+    assert gate.offer(encode_command(cmd(seq=3, t=0.80)), now=1.03) is None  # too old on arrival
+    assert gate.offer(encode_command(cmd(seq=4, t=1.50)), now=1.03) is None  # from the future
+    # A restarted high level (new session) is accepted if its timestamp is newer...
+    assert gate.offer(encode_command(cmd(seq=1, t=1.04, session=99)), now=1.04) is not None
+    # ...but a replay of the old session's traffic is not.
+    assert gate.offer(encode_command(cmd(seq=50, t=1.02, session=5)), now=1.045) is None
+    assert gate.offer(b"garbage", now=1.05) is None
+    s = gate.stats
+    assert (s.accepted, s.old_or_duplicate, s.too_old, s.from_future, s.malformed) == (3, 3, 1, 1, 1)
+    assert s.rejected == 6
+
+
+def test_gate_clamps_out_of_range_values():
+    gate = CommandGate()
+    got = gate.offer(encode_command(cmd(ch=(3000.0, 100.0, 1500.0, 1500.0) + CH[4:])), now=1.0)
+    assert got.channels_us[:4] == (2012.0, 988.0, 1500.0, 1500.0)
+    assert gate.stats.clamped == 1
+
+
+def test_udp_sender_to_listener_and_status_back():
+    listener = CommandListener(CommandGate(max_age_s=1.0), port=0)
+    try:
+        with CommandSender(port=listener.port) as sender:
+            now = time.monotonic()
+            for _ in range(3):
+                sender.send(CH, now)
+            deadline = time.monotonic() + 2.0
+            got = None
+            while got is None and time.monotonic() < deadline:
+                got = listener.drain(time.monotonic())
+            assert got is not None and got.seq == 3 and got.session == sender.session
+            assert got.channels_us[:4] == CH[:4]
+            st = MidLevelStatus(0, 1, now, Authority.HUMAN, StatusFlag.RX_ALIVE, 3, CH, 1, 1, 0)
+            listener.reply(st)
+            deadline = time.monotonic() + 2.0
+            while sender.poll_status() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            got_st = sender.latest_status
+            assert got_st is not None and got_st.t == pytest.approx(st.t, abs=1e-9)
+            assert dataclasses.replace(got_st, t=st.t) == st
+    finally:
+        listener.close()
+
+
+def test_listener_port_in_use_is_a_clear_error():
+    a = CommandListener(CommandGate(), port=0)
+    try:
+        with pytest.raises(OSError, match="another mid-level"):
+            CommandListener(CommandGate(), port=a.port)
+    finally:
+        a.close()
