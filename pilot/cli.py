@@ -76,7 +76,9 @@ def _stats_line(relay, dt: float, frames_before: int) -> str:
     return (f"midlevel: {(core.stats.frames_out - frames_before) / dt:5.1f} frames/s out | "
             f"{core.switch.authority.name:5s} | in {core.stats.frames_in} out {core.stats.frames_out} | "
             f"relay {p50:.0f}/{p99:.0f} us p50/p99 | cmds ok {relay.listener.gate.stats.accepted} "
-            f"rejected {relay.listener.gate.stats.rejected} | parser {ps}")
+            f"rejected {relay.listener.gate.stats.rejected} | rx port errors {st.rx.errors} fc {st.fc.errors}"
+            + (f" ({st.rx.last_error})" if st.rx.errors else "")
+            + f" | parser frames {ps.frames} dropped {ps.dropped} resyncs {ps.resyncs}")
 
 
 def _add_sbus(sub: argparse._SubParsersAction) -> None:

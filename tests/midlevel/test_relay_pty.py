@@ -1,0 +1,141 @@
+"""The real mid-level process relaying over pty pairs: takeover, a killed high level, bad
+ports, and a receiver unplugged mid-flight."""
+
+import os
+import re
+import subprocess
+import sys
+import time
+
+import pytest
+import serial
+
+from pilot.midlevel import sitl
+from pilot.rc import sbus
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _wait_started(mid: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """The mid-level prints one line on stderr once its ports and socket are open."""
+    line = mid.stderr.readline()
+    if "midlevel:" not in line:
+        mid.kill()
+        raise AssertionError(f"mid-level did not start: {line}{mid.stderr.read()}")
+    os.set_blocking(mid.stderr.fileno(), False)
+
+
+@pytest.fixture
+def ptys():
+    with sitl.PtyPair() as rx, sitl.PtyPair() as fc:
+        yield rx, fc
+
+
+def test_takeover_and_killed_high_level_end_to_end(ptys):
+    rx, fc = ptys
+    port = sitl.free_udp_port()
+    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path, port)
+    high = sitl.start_highlevel(port)
+    try:
+        _wait_started(mid)
+        time.sleep(0.5)  # the high level is sending
+        human = sitl.ScriptedHuman(engage_windows=((0.5, 2.0), (2.5, 1e9)))
+        t0 = time.monotonic()
+        receiver = sitl.ReceiverSim(rx.master, human, 0.007, t0, duration_s=4.5)
+        reader = sitl.FcPortSim(fc.master, receiver)
+        reader.start()
+        receiver.start()
+        time.sleep(3.5)
+        high.kill()  # the high level dies mid-flight, the human keeps ch8 high
+        t_kill = time.monotonic() - t0
+        receiver.join()
+        time.sleep(0.1)
+        reader.stop.set()
+        reader.join()
+        assert mid.poll() is None, "the relay must survive the high level"
+    finally:
+        high.kill()
+        mid.terminate()
+        mid.wait(5)
+
+    obs = reader.observed
+    assert reader.parser.stats.dropped == 0 and reader.parser.stats.skipped_bytes == 0  # nothing malformed
+    assert len(obs) >= 0.97 * receiver.count
+    assert all(sitl.passthrough_ok(o) for o in obs), "aux channels must pass bit-exact"
+
+    def t_of(o):
+        return o.t - t0
+
+    def engage_high(o):
+        return o.input_frame.channels_us[sitl.ENGAGE_CHANNEL] > 1800
+
+    kinds = [(t_of(o), sitl.classify(o), engage_high(o)) for o in obs]
+    # Before the first window: the human.
+    assert all(k == "human" for t, k, _ in kinds if t < 0.5)
+    # Engaged within debounce (0.2 s) + a few frames of the window's start.
+    first_cyber = next(t for t, k, _ in kinds if k == "cyber")
+    assert 0.5 + 0.2 <= first_cyber + 0.01 and first_cyber < 0.5 + 0.2 + 0.05
+    # Takeover: every frame whose input had ch8 low carries the human's sticks.
+    assert all(k == "human" for t, k, high in kinds if not high)
+    # After the kill: commands go stale within 100 ms and the human's sticks pass through.
+    late = [k for t, k, _ in kinds if t > t_kill + 0.15]
+    assert late and all(k == "human" for k in late)
+    # And the cyber pilot did fly in the second window until the kill.
+    assert any(k == "cyber" for t, k, _ in kinds if 2.8 < t < t_kill)
+
+
+def test_missing_port_is_a_clear_error(ptys):
+    rx, _ = ptys
+    out = subprocess.run(
+        [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx.slave_path, "--fc", "/dev/does-not-exist",
+         "--command-port", str(sitl.free_udp_port())],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert out.returncode == 1
+    assert "flight controller port /dev/does-not-exist does not exist" in out.stderr
+
+
+def test_busy_port_is_a_clear_error(ptys):
+    rx, fc = ptys
+    holder = serial.Serial(rx.slave_path, exclusive=True)
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx.slave_path, "--fc", fc.slave_path,
+             "--command-port", str(sitl.free_udp_port())],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+    finally:
+        holder.close()
+    assert out.returncode == 1
+    assert f"cannot open receiver port {rx.slave_path}" in out.stderr and "another process" in out.stderr
+
+
+def test_receiver_unplugged_mid_flight_stops_output_and_relay_survives():
+    rx, fc = sitl.PtyPair(), sitl.PtyPair()
+    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path, sitl.free_udp_port(), ["--stats"])
+    try:
+        _wait_started(mid)
+        human = sitl.ScriptedHuman(engage_windows=())
+        receiver = sitl.ReceiverSim(rx.master, human, 0.007, time.monotonic(), duration_s=10.0)
+        reader = sitl.FcPortSim(fc.master, receiver)
+        reader.start()
+        receiver.start()
+        time.sleep(1.0)
+        receiver.stop.set()
+        receiver.join()
+        rx.close()  # unplug: the receiver's tty hangs up under the mid-level
+        t_unplug = time.monotonic()
+        n_before = len(reader.observed)
+        time.sleep(1.5)
+        assert mid.poll() is None, "the relay must survive an unplugged receiver"
+        reader.stop.set()
+        reader.join()
+        assert n_before > 100
+        assert all(o.t <= t_unplug + 0.05 for o in reader.observed), "no frames may be invented"
+        stats = mid.stderr.read() or ""
+        assert "frames/s out" in stats  # --stats prints live lines
+        assert "rx port errors 0" in stats and re.search(r"rx port errors [1-9]", stats)  # the hang-up was seen
+    finally:
+        mid.terminate()
+        mid.wait(5)
+        fc.close()
