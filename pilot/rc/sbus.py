@@ -140,6 +140,13 @@ def _frame_from_raw(raw: list[int], flags: int) -> RcFrame:
 _BIT0 = np.arange(NUM_CHANNELS) * _CHANNEL_BITS
 _BYTE0 = 1 + _BIT0 // 8
 _SHIFT = (_BIT0 % 8).astype(np.uint32)
+# The 16 channels are two groups of 8 with the same layout, 11 bytes apart: channel j of a group
+# starts at byte _BYTE0[j] (and _BYTE0[j] + 11) with shift _SHIFT[j]. A little-endian 32-bit
+# word read there holds the whole 11-bit field.
+_GROUP = 8
+_GROUP_STRIDE = _GROUP * _CHANNEL_BITS // 8  # 11 bytes
+_IS_FOOTER = np.zeros(256, dtype=bool)
+_IS_FOOTER[sorted(VALID_FOOTERS)] = True
 
 
 @dataclass(frozen=True)
@@ -174,14 +181,20 @@ def decode_many(frames: np.ndarray | bytes) -> DecodedFrames:
         arr = arr.reshape(-1, FRAME_LEN)
     if arr.ndim != 2 or arr.shape[1] != FRAME_LEN or arr.dtype != np.uint8:
         raise SbusFrameError(f"expected an (N, {FRAME_LEN}) uint8 array, got {arr.shape} {arr.dtype}")
-    b = arr.astype(np.uint32)
-    # Three consecutive bytes hold any 11-bit field that starts at bit offset 0..7.
-    word = b[:, _BYTE0] | (b[:, _BYTE0 + 1] << 8) | (b[:, _BYTE0 + 2] << 16)
-    raw = ((word >> _SHIFT) & _CHANNEL_MASK).astype(np.uint16)
+    arr = np.ascontiguousarray(arr)
+    n = arr.shape[0]
+    raw = np.zeros((n, 2, _GROUP), dtype=np.uint16)
+    if n:
+        # Zero-copy strided views (no gather): for channel j of both groups, the 32-bit word at
+        # its first byte in every frame; the last one read ends at byte 24 of the last frame.
+        for j in range(_GROUP):
+            word = np.ndarray(
+                (n, 2), dtype="<u4", buffer=arr, offset=int(_BYTE0[j]), strides=(FRAME_LEN, _GROUP_STRIDE)
+            )
+            raw[:, :, j] = (word >> _SHIFT[j]) & _CHANNEL_MASK
     flags = arr[:, 23]
-    footer_ok = np.isin(arr[:, 24], np.array(sorted(VALID_FOOTERS), dtype=np.uint8))
-    valid = (arr[:, 0] == HEADER) & footer_ok & ((flags & FLAGS_RESERVED) == 0)
-    return DecodedFrames(raw=raw, flags=flags.copy(), valid=valid)
+    valid = (arr[:, 0] == HEADER) & _IS_FOOTER[arr[:, 24]] & ((flags & FLAGS_RESERVED) == 0)
+    return DecodedFrames(raw=raw.reshape(n, NUM_CHANNELS), flags=flags.copy(), valid=valid)
 
 
 # --- stream parser ----------------------------------------------------------------------

@@ -58,3 +58,15 @@ def test_decode_many_shape_errors():
         sbus.decode_many(np.zeros((3, 25), dtype=np.int32))
     empty = sbus.decode_many(b"")
     assert empty.raw.shape == (0, 16) and empty.valid.shape == (0,)
+
+
+def test_decode_many_non_contiguous_and_single():
+    rng = np.random.default_rng(5)
+    raws = rng.integers(0, 2048, size=(30, 16))
+    frames = np.frombuffer(b"".join(sbus.encode_raw(r.tolist()) for r in raws), dtype=np.uint8).reshape(30, 25)
+    strided = frames[::3]  # a view with a row stride of 75 bytes
+    assert not strided.flags.c_contiguous
+    assert np.array_equal(sbus.decode_many(strided).raw, raws[::3].astype(np.uint16))
+    # One frame: the last channel's 32-bit read ends exactly at the buffer's end.
+    last = sbus.decode_many(frames[-1:].copy())
+    assert last.raw[0].tolist() == raws[-1].tolist() and last.valid.tolist() == [True]
