@@ -53,7 +53,7 @@ def main() -> None:
     for r in rows:
         r.goal_met = r.value < 100.0
 
-    # Parser throughput: back-to-back frames with a little noise, fed in 64-byte reads
+    # Parser throughput: 5000 back-to-back frames (no noise), fed in 64-byte reads
     # (a UART driver's typical FIFO/DMA chunk).
     chunk = 64
     sbus_stream = bytearray()
