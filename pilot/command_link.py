@@ -5,7 +5,7 @@ MidLevelStatus (who has authority, the human's channels) to the command's source
 Both sides run on one companion computer, so timestamps are on one monotonic clock (or on
 simulated time in lockstep) and a command's age is meaningful to the receiver.
 
-Wire format, little-endian, version 1 (86 bytes for a command):
+Wire format, little-endian, version 1 (90 bytes for a command):
 
     magic "CP" | version u8 | kind u8 | session u32 | seq u32 | t_ns i64 | <kind body> | crc32 u32
 
