@@ -1,0 +1,110 @@
+"""Battery: a 4S LiPo as a Thevenin model (open-circuit voltage vs charge, series resistance,
+one RC polarization branch). Its terminal voltage sags with load and with discharge; the
+motors' thrust at a given command scales with (V / V_ref)^2 (see drone.xml), so a pilot must
+raise throttle over a flight to hold altitude (the paper's Figure 10).
+
+The battery is a Task: it reads the motor commands from the physics, integrates the charge
+drawn, and sets the voltage the physics uses for thrust.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from dataclasses import dataclass
+
+# Resting voltage of one LiPo cell vs state of charge (0..1), V: typical discharge curve at
+# low rate (manufacturer curves of 1-2 Ah cells; 3.7 V nominal around 30-60 %).
+LIPO_CELL_OCV = (
+    (0.00, 3.30), (0.05, 3.60), (0.10, 3.68), (0.20, 3.73), (0.30, 3.77), (0.40, 3.80),
+    (0.50, 3.84), (0.60, 3.88), (0.70, 3.94), (0.80, 4.02), (0.90, 4.10), (1.00, 4.20),
+)  # fmt: skip
+
+
+@dataclass
+class BatteryConfig:
+    # number of cells in series (4S in the paper)
+    cells: int = 4
+    # capacity, Ah (1800 mAh 4S packs are usual on 7-inch frames of this mass)
+    capacity_ah: float = 1.8
+    # state of charge at start, 0..1
+    initial_soc: float = 1.0
+    # series (ohmic) resistance of the pack plus wiring, ohm (about 6 mOhm per cell of a
+    # 1.8 Ah 75C pack, plus 10 mOhm of leads and connector)
+    series_resistance_ohm: float = 0.034
+    # polarization branch: resistance, ohm, and time constant, s (Thevenin 1-RC LiPo fits)
+    polarization_resistance_ohm: float = 0.02
+    polarization_time_constant_s: float = 20.0
+    # how often the battery state is updated, Hz
+    rate_hz: float = 100.0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.cells <= 12:
+            raise ValueError(f"BatteryConfig.cells must be 1..12, got {self.cells}")
+        if self.capacity_ah <= 0:
+            raise ValueError(f"BatteryConfig.capacity_ah must be positive, got {self.capacity_ah}")
+        if not 0.0 <= self.initial_soc <= 1.0:
+            raise ValueError(f"BatteryConfig.initial_soc must be in 0..1, got {self.initial_soc}")
+        for name in ("series_resistance_ohm", "polarization_resistance_ohm"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"BatteryConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.polarization_time_constant_s <= 0:
+            raise ValueError(f"BatteryConfig.polarization_time_constant_s must be positive, got {self.polarization_time_constant_s}")
+        if self.rate_hz <= 0:
+            raise ValueError(f"BatteryConfig.rate_hz must be positive, got {self.rate_hz}")
+
+
+def cell_ocv(soc: float) -> float:
+    """Open-circuit voltage of one cell (V) at a state of charge (0..1), interpolated."""
+    soc = min(1.0, max(0.0, soc))
+    i = bisect_right(LIPO_CELL_OCV, (soc, math.inf)) - 1
+    if i >= len(LIPO_CELL_OCV) - 1:
+        return LIPO_CELL_OCV[-1][1]
+    (s0, v0), (s1, v1) = LIPO_CELL_OCV[i], LIPO_CELL_OCV[i + 1]
+    return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
+
+
+class Battery:
+    """Thevenin battery. voltage: V at the terminals; current: A drawn; soc: 0..1.
+
+    load: an object with `current_a()` (the physics), read at each step.
+    """
+
+    name = "battery"
+
+    def __init__(self, config: BatteryConfig | None = None, load=None):
+        self.config = config or BatteryConfig()
+        self.rate_hz = self.config.rate_hz
+        self.load = load
+        self.reset()
+
+    def reset(self, soc: float | None = None) -> None:
+        self.soc = self.config.initial_soc if soc is None else soc
+        self.polarization_v = 0.0
+        self.current = 0.0
+        self.voltage = self.open_circuit_voltage()
+        self._last_t: float | None = None
+        if self.load is not None:
+            self.load.set_voltage(self.voltage)
+
+    def open_circuit_voltage(self) -> float:
+        return self.config.cells * cell_ocv(self.soc)
+
+    def step(self, now: float) -> None:
+        dt = 0.0 if self._last_t is None else now - self._last_t
+        self._last_t = now
+        current = self.load.current_a() if self.load is not None else 0.0
+        self.advance(current, dt)
+        if self.load is not None:
+            self.load.set_voltage(self.voltage)
+
+    def advance(self, current_a: float, dt: float) -> float:
+        """Draw current_a (A) for dt (s); return the terminal voltage (V)."""
+        c = self.config
+        self.current = current_a
+        if dt > 0:
+            self.soc = max(0.0, self.soc - current_a * dt / (c.capacity_ah * 3600.0))
+            a = math.exp(-dt / c.polarization_time_constant_s)
+            self.polarization_v = self.polarization_v * a + current_a * c.polarization_resistance_ohm * (1.0 - a)
+        self.voltage = max(0.0, self.open_circuit_voltage() - current_a * c.series_resistance_ohm - self.polarization_v)
+        return self.voltage

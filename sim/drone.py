@@ -1,0 +1,249 @@
+"""The quadrotor: loads the MJCF (sim/assets/quad330), reads its documented parameters, and
+steps MuJoCo as a Task.
+
+All physical figures live in sim/assets/quad330/drone.xml; `AirframeParams` only reads them.
+The physics task turns the flight controller's motor commands (0..1, ESC signal) into
+commanded thrust with the battery's voltage (T = T_max (V/V_ref)^2 ((1-k) u + k u^2)); the
+MJCF's filter actuators add the motor lag and reaction torque.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+ASSETS_DIR = Path(__file__).resolve().parent / "assets"
+DRONE_NAME = "quad330"
+SCENE_XML = ASSETS_DIR / DRONE_NAME / "scene.xml"
+DRONE_XML = ASSETS_DIR / DRONE_NAME / "drone.xml"
+BODY = "drone"
+MOTORS = ("motor1", "motor2", "motor3", "motor4")
+HOVER_KEY = "hover"
+
+
+def load_model(path: str | Path = SCENE_XML) -> mujoco.MjModel:
+    """Compile an MJCF file (the indoor scene by default)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"MJCF file {path} does not exist (scenes live in {ASSETS_DIR})")
+    return mujoco.MjModel.from_xml_path(str(path))
+
+
+def _numeric(model: mujoco.MjModel, name: str) -> float:
+    try:
+        return float(model.numeric(name).data[0])
+    except KeyError as e:
+        raise KeyError(f"MJCF has no <numeric name={name!r}>; see {DRONE_XML}") from e
+
+
+@dataclass(frozen=True)
+class AirframeParams:
+    """The airframe's figures as read from the MJCF (units in the names; sources in drone.xml)."""
+
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]
+    thrust_max_n: float  # per motor, full command, at voltage_ref_v
+    voltage_ref_v: float
+    thrust_curve_k: float  # quadratic fraction of the thrust curve
+    idle_command: float  # 0..1
+    motor_time_constant_s: float
+    torque_coefficient_m: float  # N m per N
+    propeller_radius_m: float
+    thrust_per_omega_sq: float  # N s^2
+    current_max_total_a: float
+    avionics_current_a: float
+    motor_positions_m: tuple[tuple[float, float, float], ...]  # body FLU
+    gravity_m_s2: float
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel) -> "AirframeParams":
+        bid = model.body(BODY).id
+        # the whole drone subtree (one body here, but stay correct if props become bodies)
+        mass = float(model.body_subtreemass[bid])
+        sites = tuple(tuple(float(v) for v in model.site(f"thrust{i}").pos) for i in range(1, 5))
+        tau = _numeric(model, "motor_time_constant")
+        ctau = _numeric(model, "motor_torque_coefficient")
+        tmax = _numeric(model, "motor_thrust_max")
+        for i, name in enumerate(MOTORS):
+            act = model.actuator(name)
+            if abs(act.dynprm[0] - tau) > 1e-9:
+                raise ValueError(f"actuator {name}: dynprm {act.dynprm[0]} != motor_time_constant {tau} in {DRONE_XML}")
+            if abs(abs(act.gear[5]) - ctau) > 1e-9:
+                raise ValueError(f"actuator {name}: gear torque {act.gear[5]} != motor_torque_coefficient {ctau}")
+            if abs(act.ctrlrange[1] - tmax) > 1e-9:
+                raise ValueError(f"actuator {name}: ctrlrange {act.ctrlrange} does not end at motor_thrust_max {tmax}")
+        return cls(
+            mass_kg=mass,
+            inertia_kg_m2=tuple(float(v) for v in model.body_inertia[bid]),
+            thrust_max_n=tmax,
+            voltage_ref_v=_numeric(model, "motor_voltage_ref"),
+            thrust_curve_k=_numeric(model, "motor_thrust_curve_k"),
+            idle_command=_numeric(model, "motor_idle_command"),
+            motor_time_constant_s=tau,
+            torque_coefficient_m=ctau,
+            propeller_radius_m=_numeric(model, "propeller_radius"),
+            thrust_per_omega_sq=_numeric(model, "motor_thrust_per_omega_sq"),
+            current_max_total_a=_numeric(model, "motor_current_max_total"),
+            avionics_current_a=_numeric(model, "avionics_current"),
+            motor_positions_m=sites,
+            gravity_m_s2=float(-model.opt.gravity[2]),
+        )
+
+    @property
+    def weight_n(self) -> float:
+        return self.mass_kg * self.gravity_m_s2
+
+    @property
+    def thrust_to_weight(self) -> float:
+        """At full command and the reference (full-charge) voltage."""
+        return 4.0 * self.thrust_max_n / self.weight_n
+
+    def thrust_fraction(self, u: float) -> float:
+        """Thrust curve: fraction of T_max at command u (0..1), reference voltage."""
+        k = self.thrust_curve_k
+        return (1.0 - k) * u + k * u * u
+
+    def command_for_thrust_fraction(self, f: float) -> float:
+        """Inverse of thrust_fraction."""
+        k = self.thrust_curve_k
+        if k == 0:
+            return f
+        return (-(1.0 - k) + math.sqrt((1.0 - k) ** 2 + 4.0 * k * f)) / (2.0 * k)
+
+    def hover_command(self, voltage_v: float | None = None) -> float:
+        """Motor command (= throttle in stabilize mode, level) that hovers at a voltage."""
+        v = self.voltage_ref_v if voltage_v is None else voltage_v
+        f = self.weight_n / (4.0 * self.thrust_max_n) * (self.voltage_ref_v / v) ** 2
+        return self.command_for_thrust_fraction(f)
+
+
+class DronePhysics:
+    """Steps MuJoCo; a Task at 1 / timestep.
+
+    motor_commands: list of 4 floats 0..1 (ESC signal), PX4 quad-X order; written by the
+        flight controller, held between its steps.
+    step(now): integrates from the state's time up to `now` (one mj_step per call at the
+        nominal rate), so every task at `now` sees the state at `now`.
+    """
+
+    name = "physics"
+
+    def __init__(self, model: mujoco.MjModel | None = None, scene: str | Path = SCENE_XML):
+        self.model = model if model is not None else load_model(scene)
+        self.data = mujoco.MjData(self.model)
+        self.params = AirframeParams.from_model(self.model)
+        self.rate_hz = 1.0 / self.model.opt.timestep
+        self.dt = self.model.opt.timestep
+        self._half_dt = 0.5 * self.dt
+        self._t = 0.0
+        self.body_id = self.model.body(BODY).id
+        self.motor_commands = [0.0, 0.0, 0.0, 0.0]
+        self.voltage = self.params.voltage_ref_v
+        self._k = self.params.thrust_curve_k
+        self._set_scale()
+        self._ctrl = self.data.ctrl
+        self.steps = 0
+
+    def _set_scale(self) -> None:
+        r = self.voltage / self.params.voltage_ref_v
+        s = self.params.thrust_max_n * r * r
+        self._lin = s * (1.0 - self._k)
+        self._quad = s * self._k
+
+    def set_voltage(self, voltage_v: float) -> None:
+        """Battery terminal voltage (V), which scales thrust at a given command."""
+        self.voltage = voltage_v
+        self._set_scale()
+
+    def reset(self, keyframe: str | None = HOVER_KEY, qpos=None, qvel=None) -> None:
+        """Reset to a keyframe (hover by default), then override qpos/qvel if given."""
+        m, d = self.model, self.data
+        if keyframe is None:
+            mujoco.mj_resetData(m, d)
+        else:
+            mujoco.mj_resetDataKeyframe(m, d, m.key(keyframe).id)
+        if qpos is not None:
+            d.qpos[:] = qpos
+        if qvel is not None:
+            d.qvel[:] = qvel
+        d.time = 0.0
+        self._t = 0.0
+        mujoco.mj_forward(m, d)
+        self.motor_commands[:] = [0.0, 0.0, 0.0, 0.0]
+        self.steps = 0
+
+    def set_motor_thrust_state(self, thrust_n: float) -> None:
+        """Set every motor's lagged thrust state (N), e.g. to start in hover without a transient."""
+        self.data.act[:] = thrust_n
+        self.data.ctrl[:] = thrust_n
+
+    def step(self, now: float) -> None:
+        d = self.data
+        if now <= self._t + self._half_dt:
+            return  # first call at t = 0, or a repeated time: nothing to integrate
+        ctrl = self._ctrl
+        lin, quad = self._lin, self._quad
+        u0, u1, u2, u3 = self.motor_commands
+        ctrl[0] = lin * u0 + quad * u0 * u0
+        ctrl[1] = lin * u1 + quad * u1 * u1
+        ctrl[2] = lin * u2 + quad * u2 * u2
+        ctrl[3] = lin * u3 + quad * u3 * u3
+        mujoco.mj_step(self.model, d)
+        self.steps += 1
+        self._t += self.dt
+        if now > self._t + self._half_dt:  # called at a lower rate than 1/timestep: catch up
+            while now > self._t + self._half_dt:
+                mujoco.mj_step(self.model, d)
+                self.steps += 1
+                self._t += self.dt
+
+    # --- readings (truth) -------------------------------------------------------------
+
+    def thrusts_n(self) -> list[float]:
+        """Thrust each motor produces now (the lagged actuator state), N."""
+        return self.data.act.tolist()
+
+    def rotor_speeds_rad_s(self) -> list[float]:
+        """Rotor speeds from thrust (T = k_f omega^2), rad/s; 0 for a stopped motor."""
+        kf = self.params.thrust_per_omega_sq
+        return [math.sqrt(max(0.0, t) / kf) for t in self.data.act.tolist()]
+
+    def current_a(self) -> float:
+        """Battery current (A): motors ~ thrust^1.5 (momentum theory), plus the avionics."""
+        p = self.params
+        tmax = p.thrust_max_n
+        total = 0.0
+        for t in self.data.ctrl.tolist():
+            f = t / tmax
+            if f > 0:
+                total += f * math.sqrt(f)
+        return p.avionics_current_a + p.current_max_total_a * 0.25 * total
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.data.qpos[0:3].copy()
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return self.data.qpos[3:7].copy()
+
+    @property
+    def velocity_world(self) -> np.ndarray:
+        return self.data.qvel[0:3].copy()
+
+    @property
+    def body_rates(self) -> np.ndarray:
+        """Angular velocity in the body (FLU) frame, rad/s (MuJoCo's free-joint convention)."""
+        return self.data.qvel[3:6].copy()
+
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warnings raised so far (name -> count), only those that occurred."""
+        out = {}
+        for i, w in enumerate(self.data.warning):
+            if w.number:
+                out[mujoco.mjtWarning(i).name] = int(w.number)
+        return out

@@ -1,0 +1,77 @@
+"""A compiled lockstep runner: the same call sequence as `pilot.tasks.LockstepScheduler`,
+precomputed over the tasks' hyperperiod so the per-call overhead is one tuple and one call.
+
+Each task's k-th step happens at tick k * period (period = round(1 / (rate_hz * resolution)))
+and tasks due at the same tick run in the order given, exactly as LockstepScheduler does;
+`now` is computed the same way (tick * resolution_s), so a run through either is bit for bit
+the same. Falls back to building events lazily in chunks when the hyperperiod is huge.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+
+class CompiledLockstep:
+    def __init__(self, tasks: list, resolution_s: float = 1e-6, max_events: int = 200_000):
+        self.resolution_s = resolution_s
+        self.tasks = list(tasks)
+        self.periods = []
+        for t in self.tasks:
+            if t.rate_hz <= 0:
+                raise ValueError(f"task {t.name!r}: rate_hz must be positive, got {t.rate_hz}")
+            p = round(1.0 / (t.rate_hz * resolution_s))
+            if p < 1:
+                raise ValueError(f"task {t.name!r}: {t.rate_hz} Hz is faster than the {resolution_s} s resolution")
+            self.periods.append(p)
+        hyper = math.lcm(*self.periods) if self.periods else 1
+        n_events = sum(hyper // p for p in self.periods)
+        self.hyperperiod_ticks = hyper if n_events <= max_events else None
+        self._events: list[tuple[int, object]] = []
+        if self.hyperperiod_ticks is not None:
+            ev = [(k * p, i) for i, p in enumerate(self.periods) for k in range(hyper // p)]
+            ev.sort()
+            self._events = [(tick, self.tasks[i].step) for tick, i in ev]
+        self.tick = 0
+        self._pos = 0  # index of the next event within the current cycle
+        self._cycle_base = 0
+        self._heap = [(0, i) for i in range(len(self.tasks))]  # fallback: (next tick, task index)
+        heapq.heapify(self._heap)
+
+    @property
+    def now(self) -> float:
+        return self.tick * self.resolution_s
+
+    def run_until(self, t_end: float) -> None:
+        """Step every task due up to and including t_end (s)."""
+        end_tick = round(t_end / self.resolution_s)
+        if self.hyperperiod_ticks is None:
+            self._run_heap(end_tick)
+            return
+        res = self.resolution_s
+        events = self._events
+        n = len(events)
+        hyper = self.hyperperiod_ticks
+        pos, base = self._pos, self._cycle_base
+        while True:
+            tick, fn = events[pos]
+            abs_tick = base + tick
+            if abs_tick > end_tick:
+                break
+            fn(abs_tick * res)
+            pos += 1
+            if pos == n:
+                pos = 0
+                base += hyper
+        self._pos, self._cycle_base = pos, base
+        self.tick = end_tick
+
+    def _run_heap(self, end_tick: int) -> None:
+        heap = self._heap
+        res = self.resolution_s
+        while heap and heap[0][0] <= end_tick:
+            tick, i = heapq.heappop(heap)
+            self.tasks[i].step(tick * res)
+            heapq.heappush(heap, (tick + self.periods[i], i))
+        self.tick = end_tick
