@@ -5,9 +5,10 @@ lockstep against the simulator through byte channels. `SerialRelay` is the on-bo
 around it: two serial ports, the UDP command listener, port recovery, live stats.
 
 Like bolderflight/sbus's two-line relay (`tx.data(rx.data()); tx.Write()`), a frame goes out
-as soon as it is decoded; when a read brings several frames, the newest wins. Recording
-happens after the write, through one hook, so a slow or failing recorder never delays or
-stops the relay.
+as soon as it is decoded. Every frame is forwarded, in order: a read brings two frames only
+when the relay was held up, and the flight controller should still see every frame the
+receiver sent. Recording is offered after the frames are built, through one hook, so a slow
+or failing recorder never stops or delays the relay (output is written before it is recorded).
 """
 
 from __future__ import annotations
@@ -61,7 +62,6 @@ def make_parser(protocol: Protocol) -> sbus.SbusParser | crsf.CrsfParser:
 class MidLevelStats:
     frames_in: int = 0
     frames_out: int = 0
-    coalesced: int = 0  # frames superseded by a newer one from the same read
     suppressed: int = 0  # failsafe frames not re-encoded because the output protocol has no flag
     hook_errors: int = 0
     last_hook_error: str = ""
@@ -90,29 +90,37 @@ class MidLevel:
         self.last_rx_t: float | None = None  # s, when the last valid frame arrived
         self.last_input: RcFrame | None = None
 
-    def on_rx_bytes(self, data: bytes, now: float, command: StickCommand | None) -> bytes:
-        """Bytes from the receiver at `now` -> bytes for the flight controller (maybe empty)."""
+    def on_rx_bytes(
+        self, data: bytes, now: float, command: StickCommand | None, write: Callable[[bytes], None] | None = None
+    ) -> bytes:
+        """Bytes from the receiver at `now` -> bytes for the flight controller (maybe empty).
+
+        write: if given, called with the output bytes before the recorder hook sees anything,
+        so recording never delays the flight controller.
+        """
         received = self.parser.feed(data)
-        out = b""
+        out = bytearray()
         records: list[RelayRecord] = []
-        if received:
-            self.stats.frames_in += len(received)
-            self.stats.coalesced += len(received) - 1
-            newest = received[-1]
-            self.last_rx_t = now
-            self.last_input = newest.frame
-            decision = self.switch.decide(newest.frame, now, command)
-            out = self._encode(newest, decision.frame, decision.passthrough)
-            authority = decision.authority
-            records += [FrameRecord(now, "rx", self.rx_protocol, r.raw, r.frame, authority) for r in received]
+        for r in received:
+            self.stats.frames_in += 1
+            decision = self.switch.decide(r.frame, now, command)
+            encoded = self._encode(r, decision.frame, decision.passthrough)
+            records.append(FrameRecord(now, "rx", self.rx_protocol, r.raw, r.frame, decision.authority))
             records += decision.events
-            if out:
+            if encoded:
+                out += encoded
                 self.stats.frames_out += 1
-                records.append(FrameRecord(now, "fc", self.fc_protocol, out, decision.frame, authority))
+                records.append(FrameRecord(now, "fc", self.fc_protocol, encoded, decision.frame, decision.authority))
+        if received:
+            self.last_rx_t = now
+            self.last_input = received[-1].frame
         if self.rx_protocol == "crsf" and self.fc_protocol == "crsf":
             other = self.parser.take_other()  # link statistics: the FC uses them for RSSI/LQ
             out += b"".join(other)
             records += [FrameRecord(now, "fc", "crsf", raw, None, self.switch.authority) for raw in other]
+        out = bytes(out)
+        if write is not None and out:
+            write(out)
         self._offer(records)
         return out
 
@@ -284,10 +292,9 @@ class SerialRelay:
             return
         if not data:
             return
-        out = self.core.on_rx_bytes(data, t_read, self.command)
+        out = self.core.on_rx_bytes(data, t_read, self.command, write=lambda b: self._write(b, t_read))
         if not out:
             return
-        self._write(out, t_read)
         if self.listener is not None:
             self._status_seq += 1
             rejected = self.listener.gate.stats.rejected

@@ -41,7 +41,7 @@ def test_first_frame_waits_for_sync_then_frames_go_out_one_by_one():
     core = MidLevel()
     a = sbus.encode_frame(human(ch8=1000.0))
     assert core.on_rx_bytes(a, 0.0, None) == b""  # a lone candidate is not trusted yet
-    assert core.on_rx_bytes(a, 0.007, None) == a  # confirmed: the newest goes out
+    assert core.on_rx_bytes(a, 0.007, None) == a + a  # confirmed: both go out
     assert core.on_rx_bytes(a, 0.014, None) == a  # in sync: every frame at once
 
 
@@ -89,11 +89,19 @@ def test_sbus_failsafe_into_crsf_stops_the_output():
     assert core.stats.suppressed == 1
 
 
-def test_newest_frame_wins_when_a_read_brings_several():
+def test_every_frame_of_a_read_goes_out_in_order():
     core = synced(MidLevel())
     a, b = sbus.encode_frame(human(ch8=1000.0)), sbus.encode_frame(human(ch8=1100.0))
-    assert core.on_rx_bytes(a + b, 0.0, None) in (b,)  # only the newest goes out
-    assert core.stats.coalesced == 1 and core.stats.frames_in == 2
+    assert core.on_rx_bytes(a + b, 0.0, None) == a + b
+    assert core.stats.frames_in == 2 and core.stats.frames_out == 2
+
+
+def test_output_is_written_before_the_recorder_sees_it():
+    order = []
+    core = synced(MidLevel(hook=lambda r: order.append("hook")))
+    order.clear()
+    core.on_rx_bytes(sbus.encode_frame(human(ch8=1000.0)), 0.0, None, write=lambda b: order.append("write"))
+    assert order[0] == "write" and order.count("hook") == 2
 
 
 def test_random_bytes_never_produce_a_malformed_output_frame():
@@ -129,7 +137,7 @@ def test_hook_sees_frames_and_events_and_its_errors_never_stop_the_relay():
     kinds = [r.kind for r in seen if isinstance(r, SwitchEvent)]
     assert kinds == [EventKind.ENGAGE, EventKind.TAKEOVER]
     wires = [r.wire for r in seen if isinstance(r, FrameRecord)]
-    assert wires == ["rx", "rx", "fc"] + ["rx", "fc"] * 2  # sync, engage, takeover
+    assert wires == ["rx", "fc"] * 4  # two sync frames, engage, takeover
     assert core.stats.hook_errors == 2 and "disk full" in core.stats.last_hook_error  # counted since sync
 
 

@@ -1,0 +1,132 @@
+"""Relay latency over pty pairs: the real mid-level process between a simulated receiver and
+a simulated flight-controller port, at a 7 ms frame period, with a competing CPU load.
+
+Latency is from the write of an input frame's last byte into the receiver pty to the read
+that brings the output frame's first byte from the flight-controller pty (ptys have no wire
+time; on a real UART the 3.0 ms of one SBUS frame on the wire comes on top, once, for any
+store-and-forward relay). Baseline, same run and load: a byte-copy relay (read -> write, no
+decoding, no decisions), the least any relay process can cost here.
+
+    python -m bench.bench_relay [--duration 60] [--period 0.007]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import subprocess
+import sys
+import time
+
+from bench.common import Row, write_result
+from pilot.midlevel import sitl
+
+
+def _burn(stop_at: float) -> None:
+    """Competing load: one busy process pinned to the last core."""
+    try:
+        os.sched_setaffinity(0, {os.cpu_count() - 1})
+    except (AttributeError, OSError):
+        pass
+    x = 0
+    while time.monotonic() < stop_at:
+        x += 1
+
+
+def _copy_relay(rx_path: str, fc_path: str) -> None:
+    """The baseline: forward bytes as they come, through the same pyserial ports."""
+    import selectors
+
+    from pilot.serial_port import open_port
+
+    rx, fc = open_port(rx_path, "sbus", "receiver"), open_port(fc_path, "sbus", "flight controller")
+    sel = selectors.DefaultSelector()
+    sel.register(rx.fileno(), selectors.EVENT_READ)
+    print("copy relay: ready", file=sys.stderr, flush=True)
+    while True:
+        if sel.select(0.1):
+            data = rx.read(4096)
+            if data:
+                fc.write(data)
+
+
+def measure(kind: str, duration_s: float, period_s: float) -> dict:
+    with sitl.PtyPair() as rx, sitl.PtyPair() as fc:
+        if kind == "midlevel":
+            port = sitl.free_udp_port()
+            relay = sitl.start_midlevel(rx.slave_path, fc.slave_path, port)
+            high = sitl.start_highlevel(port)
+        else:
+            relay = subprocess.Popen([sys.executable, "-m", "bench.bench_relay", "--copy", rx.slave_path, fc.slave_path],
+                                     stderr=subprocess.PIPE, text=True)
+            high = None
+        relay.stderr.readline()  # started
+        time.sleep(0.5)
+        load = multiprocessing.Process(target=_burn, args=(time.monotonic() + duration_s + 2.0,), daemon=True)
+        load.start()
+        # Channel 8 high from 1 s: the measured path includes the engaged cyber pilot.
+        human = sitl.ScriptedHuman(engage_windows=((1.0, 1e9),))
+        t0 = time.monotonic()
+        receiver = sitl.ReceiverSim(rx.master, human, period_s, t0, duration_s)
+        reader = sitl.FcPortSim(fc.master, receiver)
+        reader.start()
+        receiver.start()
+        last_report = t0
+        while receiver.is_alive():
+            receiver.join(timeout=1.0)
+            if time.monotonic() - last_report >= 10.0:
+                last_report = time.monotonic()
+                print(f"  {kind}: {last_report - t0:4.0f} s / {duration_s:.0f} s, {len(reader.observed)} frames",
+                      file=sys.stderr, flush=True)
+        time.sleep(0.1)
+        reader.stop.set()
+        reader.join()
+        load.terminate()
+        for p in (relay, high):
+            if p is not None:
+                p.kill()
+                p.wait()
+    lat = sorted(o.latency_s for o in reader.observed if o.latency_s is not None)
+    cyber = sum(sitl.classify(o) == "cyber" for o in reader.observed)
+
+    def pct(q: float) -> float:
+        return lat[min(len(lat) - 1, int(q * len(lat)))] * 1e6
+
+    return {
+        "sent": receiver.count, "received": len(reader.observed), "lost": receiver.count - len(reader.observed),
+        "malformed": reader.parser.stats.dropped, "cyber_frames": cyber,
+        "p50_us": pct(0.5), "p99_us": pct(0.99), "max_us": lat[-1] * 1e6,
+    }  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=60.0, help="s per measured relay")
+    ap.add_argument("--period", type=float, default=0.007, help="s between receiver frames")
+    ap.add_argument("--copy", nargs=2, metavar=("RX", "FC"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.copy:
+        _copy_relay(*args.copy)
+        return
+    print(f"relay latency: {args.duration:.0f} s per relay at {args.period * 1e3:.0f} ms, one core loaded",
+          file=sys.stderr, flush=True)
+    base = measure("copy", args.duration, args.period)
+    ours = measure("midlevel", args.duration, args.period)
+    rows = [
+        Row("relay latency p50", ours["p50_us"], "us", base["p50_us"], "byte-copy relay", higher_is_better=False),
+        Row("relay latency p99", ours["p99_us"], "us", base["p99_us"], "byte-copy relay", higher_is_better=False,
+            goal="<= 1000 us", goal_met=ours["p99_us"] <= 1000.0),
+        Row("relay latency max", ours["max_us"], "us", base["max_us"], "byte-copy relay", higher_is_better=False),
+        Row("frames lost", ours["lost"], "frames", base["lost"], "byte-copy relay", higher_is_better=False,
+            goal="0", goal_met=ours["lost"] == 0, notes=f"of {ours['sent']} sent"),
+        Row("malformed frames at FC", ours["malformed"], "frames", goal="0", goal_met=ours["malformed"] == 0),
+        Row("frames flown by the cyber pilot", ours["cyber_frames"], "frames", notes="channel 8 high from 1 s"),
+    ]
+    write_result("relay", rows, {"duration_s": args.duration, "period_s": args.period, "load": "1 busy process",
+                                 "copy_relay": base, "midlevel": ours,
+                                 "wire_floor_us": 3000.0, "wire_floor_note": "25 bytes at 100 kbaud 8E2, not on ptys"})
+
+
+if __name__ == "__main__":
+    main()
