@@ -35,8 +35,8 @@ class DisturbanceConfig:
     rate_hz: float = 100.0
     # propeller turbulence, one standard deviation at hover thrust: force N (x/y body,
     # z body), torque N m (roll/pitch, yaw)
-    turbulence_force_xy_n: float = 0.10
-    turbulence_force_z_n: float = 0.25
+    turbulence_force_xy_n: float = 0.14
+    turbulence_force_z_n: float = 0.8
     turbulence_torque_rp_n_m: float = 0.004
     turbulence_torque_yaw_n_m: float = 0.001
     # Hz: low-pass corner of the turbulence (band limit)

@@ -53,7 +53,7 @@ class Simulator:
     """seed: one integer; every random part gets its own stream spawned from it."""
 
     def __init__(self, config: SimConfig | None = None, seed: int | None = 0, source=None, fc_input=None,
-                 model=None):
+                 model=None, with_receiver: bool = True):
         self.config = c = config or SimConfig()
         self.physics = DronePhysics(model if model is not None else load_model(c.scene))
         fcc = c.flight_controller
@@ -68,7 +68,7 @@ class Simulator:
         self.barometer = Barometer(self.physics, c.barometer) if c.barometer else None
         self.gnss = Gnss(self.physics, c.gnss) if c.gnss else None
         self.camera = FpvCamera(self.physics, c.camera) if c.camera else None
-        self.tasks = [t for t in (self.receiver, self.fc, self.physics, self.battery, self.disturbances,
+        self.tasks = [t for t in (self.receiver if with_receiver else None, self.fc, self.physics, self.battery, self.disturbances,
                                   self.t265, self.imu, self.barometer, self.gnss, self.camera) if t is not None]
         self.reset(seed)
 
@@ -128,3 +128,9 @@ class Simulator:
     def close(self) -> None:
         if self.camera is not None:
             self.camera.close()
+
+
+def hover_collective(sim: Simulator):
+    """A function voltage -> collective (0..1) that hovers the sim's drone level."""
+    params = sim.physics.params
+    return params.hover_command

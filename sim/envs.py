@@ -1,0 +1,194 @@
+"""Gymnasium environments: the four sticks in, through SBUS and the flight-controller model.
+
+Ids (registered on `import sim`): CyberPilot/Hover-v0 (hold (0, 0, 1) m, yaw 0, 20 s) and
+CyberPilot/Circle-v0 (the paper's task: a circle of radius 0.5 m in the vertical plane
+orthogonal to the heading (world y-z), centre (0, 0, 1.2) m, at 0.1 m/s, one lap ~31.4 s).
+
+Action: float32[4] in [-1, 1]: (roll, pitch, throttle, yaw) sticks, normalized as
+pilot.rc.channels (-1 = 988 us, +1 = 2012 us); the receiver model encodes them into SBUS
+frames every 7 ms, the FC model decodes them (Stabilize mode: angles, yaw rate, collective).
+
+Observation: float32[17], world frame (z up, x east = initial heading, y north), from the
+ground truth (obs_source="truth") or from the simulated T265 (obs_source="t265", noise and
+latency, converted back with sim/frames.py):
+    0-2   position, m                 3-5   velocity, m/s
+    6-8   roll, pitch, yaw, rad (ZYX; pitch + = nose down)
+    9-11  body rates p, q, r, rad/s (FLU)
+    12-14 setpoint - position, m      15    yaw setpoint - yaw, rad (wrapped)
+    16    battery voltage / (3.7 V * cells) (1.0 = nominal)
+Reward: sum of the terms in info["reward_terms"]: alive +1, -|position error| (m),
+-0.1 |yaw error| (rad), -0.01 |body rates| (rad/s), -0.05 |action change|.
+Termination: crash (below 0.08 m, or tilt over 80 deg), leaving the room, or the FC
+disarmed. Truncation: register(max_episode_steps=...).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sim.camera import CameraRenderer
+from sim.frames import euler_from_quat
+from sim.simulator import SimConfig, Simulator
+
+OBS_SIZE = 17
+ROOM_HALF_M = 2.9  # m, inside the walls
+
+
+class CyberPilotEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, task: str = "hover", render_mode: str | None = None, render_camera: str = "chase",
+                 control_hz: float = 50.0, sim_config: SimConfig | None = None, obs_source: str = "truth",
+                 render_size: tuple[int, int] = (320, 240)):
+        if task not in ("hover", "circle"):
+            raise ValueError(f"task must be 'hover' or 'circle', got {task!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if obs_source not in ("truth", "t265"):
+            raise ValueError(f"obs_source must be 'truth' or 't265', got {obs_source!r}")
+        if control_hz <= 0:
+            raise ValueError(f"control_hz must be positive, got {control_hz}")
+        self.task, self.render_mode, self.obs_source = task, render_mode, obs_source
+        self.control_dt = 1.0 / control_hz
+        cfg = sim_config or SimConfig(imu=None, barometer=None, t265=None)
+        if obs_source == "t265" and cfg.t265 is None:
+            from sim.sensors import T265Config
+
+            cfg.t265 = T265Config()
+        self.sim = Simulator(cfg, seed=None)
+        self._renderer = CameraRenderer(self.sim.physics.model, render_size[0], render_size[1], render_camera) \
+            if render_mode == "rgb_array" else None
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float32)
+        self._cells = cfg.battery.cells
+        self._steps = 0
+        self._prev_action = np.zeros(4)
+
+    # --- setpoints -------------------------------------------------------------------
+
+    def setpoint(self, t: float) -> tuple[tuple[float, float, float], float]:
+        """Position (m) and yaw (rad) setpoint at time t (s)."""
+        if self.task == "hover":
+            return (0.0, 0.0, 1.0), 0.0
+        r, v = 0.5, 0.1
+        w = v / r
+        return (0.0, r * math.cos(w * t), 1.2 + r * math.sin(w * t)), 0.0
+
+    # --- gym API -----------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        sim_seed = int(self.np_random.integers(2**63 - 1))
+        sp, _ = self.setpoint(0.0)
+        qpos = np.array([sp[0], sp[1], sp[2], 1.0, 0.0, 0.0, 0.0])
+        qpos[:3] += self.np_random.uniform(-0.05, 0.05, 3)
+        self.sim.reset(seed=sim_seed, qpos=qpos)
+        p = self.sim.physics.params
+        thr = 2.0 * p.hover_command(self.sim.battery.voltage) - 1.0
+        self.sim.arm(throttle=thr)
+        self._steps = 0
+        self.t = 0.0
+        self._prev_action = np.array([0.0, 0.0, thr, 0.0])
+        return self._obs(), self._info({})
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        roll, pitch, thr, yaw = a.tolist()
+        self.sim.source.set_sticks(roll, pitch, thr, yaw)
+        self._steps += 1
+        self.t = self._steps * self.control_dt
+        self.sim.run_until(self.t)
+        obs = self._obs()
+        d = self.sim.physics.data
+        pos = d.qpos[0:3]
+        e_pos = float(np.linalg.norm(obs[12:15]))
+        terms = {
+            "alive": 1.0,
+            "position": -e_pos,
+            "yaw": -0.1 * abs(float(obs[15])),
+            "rates": -0.01 * float(np.linalg.norm(obs[9:12])),
+            "action_change": -0.05 * float(np.linalg.norm(a - self._prev_action)),
+        }
+        self._prev_action = a
+        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (d.qpos[4] ** 2 + d.qpos[5] ** 2))))
+        crashed = pos[2] < 0.08 or tilt > math.radians(80)
+        left_room = abs(pos[0]) > ROOM_HALF_M or abs(pos[1]) > ROOM_HALF_M or pos[2] > 2.9
+        terminated = bool(crashed or left_room or not self.sim.fc.armed)
+        reward = float(sum(terms.values()))
+        info = self._info(terms)
+        info.update(crashed=bool(crashed), left_room=bool(left_room))
+        return obs, reward, terminated, False, info
+
+    def _obs(self) -> np.ndarray:
+        sim = self.sim
+        d = sim.physics.data
+        if self.obs_source == "t265" and sim.t265.latest is not None:
+            s = sim.t265.latest
+            ref = sim.t265.reference
+            pos = ref.position_to_world(s.position)
+            vel = ref.vector_to_world(s.velocity)
+        else:
+            pos, vel = d.qpos[0:3], d.qvel[0:3]
+        roll, pitch, yaw = euler_from_quat(*d.qpos[3:7].tolist())
+        sp, yaw_sp = self.setpoint(self.t if hasattr(self, "t") else 0.0)
+        eyaw = math.atan2(math.sin(yaw_sp - yaw), math.cos(yaw_sp - yaw))
+        o = np.empty(OBS_SIZE, dtype=np.float32)
+        o[0:3] = pos
+        o[3:6] = vel
+        o[6:9] = (roll, pitch, yaw)
+        o[9:12] = d.qvel[3:6]
+        o[12] = sp[0] - pos[0]
+        o[13] = sp[1] - pos[1]
+        o[14] = sp[2] - pos[2]
+        o[15] = eyaw
+        o[16] = sim.battery.voltage / (3.7 * self._cells)
+        return o
+
+    def _info(self, terms: dict) -> dict:
+        sim = self.sim
+        return {
+            "reward_terms": terms,
+            "t": getattr(self, "t", 0.0),
+            "armed": sim.fc.armed,
+            "failsafe": sim.fc.failsafe,
+            "battery_v": sim.battery.voltage,
+            "motor_commands": tuple(sim.physics.motor_commands),
+        }
+
+    def render(self):
+        if self._renderer is None:
+            return None
+        return self._renderer.render(self.sim.physics.data)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+        self.sim.close()
+
+
+class HoverEnv(CyberPilotEnv):
+    def __init__(self, **kwargs):
+        super().__init__(task="hover", **kwargs)
+
+
+class CircleEnv(CyberPilotEnv):
+    def __init__(self, **kwargs):
+        super().__init__(task="circle", **kwargs)
+
+
+HOVER_ID = "CyberPilot/Hover-v0"
+CIRCLE_ID = "CyberPilot/Circle-v0"
+HOVER_STEPS = 1000  # 20 s at 50 Hz
+CIRCLE_STEPS = 1600  # 32 s at 50 Hz: one lap
+
+
+def register_envs() -> None:
+    """Register the ids (idempotent)."""
+    if HOVER_ID not in gym.registry:
+        gym.register(id=HOVER_ID, entry_point="sim.envs:HoverEnv", max_episode_steps=HOVER_STEPS)
+    if CIRCLE_ID not in gym.registry:
+        gym.register(id=CIRCLE_ID, entry_point="sim.envs:CircleEnv", max_episode_steps=CIRCLE_STEPS)
