@@ -139,3 +139,39 @@ def test_receiver_unplugged_mid_flight_stops_output_and_relay_survives():
         mid.terminate()
         mid.wait(5)
         fc.close()
+
+
+def test_crsf_receiver_bridged_to_sbus_flight_controller_over_ptys(ptys):
+    """The paper's "regenerate the signal in any protocol": CRSF in at 420 kbaud, SBUS out."""
+    from pilot.rc import crsf
+    from pilot.rc.frame import RcFrame
+
+    rx, fc = ptys
+    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path, sitl.free_udp_port(), ["--rx-protocol", "crsf"])
+    try:
+        _wait_started(mid)
+        sent = []
+        parser = sbus.SbusParser(gap_s=None)
+        got = []
+        for k in range(100):
+            frame = RcFrame.from_iterable([1000.0 + 5 * k + i for i in range(16)])
+            os.write(rx.master, crsf.encode_frame(frame))
+            sent.append(crsf.decode_frame(crsf.encode_frame(frame)))
+            time.sleep(0.004)
+            try:
+                got += parser.feed(os.read(fc.master, 4096))
+            except BlockingIOError:
+                pass
+        deadline = time.monotonic() + 1.0
+        while len(got) < len(sent) and time.monotonic() < deadline:
+            time.sleep(0.01)
+            try:
+                got += parser.feed(os.read(fc.master, 4096))
+            except BlockingIOError:
+                pass
+    finally:
+        mid.terminate()
+        mid.wait(5)
+    assert len(got) >= len(sent) - 1  # the SBUS side's first frame waits for its sync partner
+    for out, want in zip(got[::-1], sent[::-1]):
+        assert max(abs(a - b) for a, b in zip(out.frame.channels_us, want.channels_us)) <= 0.63
