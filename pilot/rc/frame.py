@@ -30,7 +30,8 @@ class RcFrame:
     def __post_init__(self) -> None:
         if len(self.channels_us) != NUM_CHANNELS:
             raise ValueError(f"RcFrame needs {NUM_CHANNELS} channels, got {len(self.channels_us)}")
-        if not all(math.isfinite(v) for v in self.channels_us):
+        # One sum is NaN or infinite exactly when some value is (the values are far from overflow).
+        if not math.isfinite(sum(self.channels_us)):
             raise ValueError(f"RcFrame channels must be finite, got {self.channels_us}")
 
     def channel(self, number: int) -> float:

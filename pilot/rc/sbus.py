@@ -40,6 +40,7 @@ FLAGS_RESERVED = 0xF0  # always zero on the wire; a set bit marks a false frame
 
 _CHANNEL_BITS = 11
 _CHANNEL_MASK = 0x7FF
+_FIELD_SHIFTS = tuple(_CHANNEL_BITS * i for i in range(NUM_CHANNELS))
 _PAYLOAD = slice(1, 23)  # the 22 channel bytes
 
 # SBUS2 telemetry: after a frame with an SBUS2 footer, sensors answer in up to 8 slots of
@@ -85,8 +86,13 @@ def encode_raw(raw: list[int] | tuple[int, ...], flags: int = 0, footer: int = F
 def decode_raw(data: bytes) -> tuple[list[int], int]:
     """Decode 25 bytes into (16 raw channel values, flags byte). Raises SbusFrameError."""
     check_frame(data)
+    return _unpack(data)
+
+
+def _unpack(data: bytes) -> tuple[list[int], int]:
+    """Channels and flags of a frame already known to be valid."""
     packed = int.from_bytes(data[_PAYLOAD], "little")
-    return [(packed >> (_CHANNEL_BITS * i)) & _CHANNEL_MASK for i in range(NUM_CHANNELS)], data[23]
+    return [(packed >> shift) & _CHANNEL_MASK for shift in _FIELD_SHIFTS], data[23]
 
 
 def check_frame(data: bytes) -> None:
@@ -126,7 +132,7 @@ def decode_frame(data: bytes) -> RcFrame:
 
 def _frame_from_raw(raw: list[int], flags: int) -> RcFrame:
     return RcFrame(
-        tuple(channels.sbus_raw_to_us(v) for v in raw),
+        tuple([channels.sbus_raw_to_us(v) for v in raw]),
         ch17=bool(flags & FLAG_CH17),
         ch18=bool(flags & FLAG_CH18),
         frame_lost=bool(flags & FLAG_FRAME_LOST),
@@ -258,8 +264,10 @@ class SbusParser:
         if t is not None:
             if self.gap_s is not None and self._last_end_t is not None and t - self._last_end_t >= self.gap_s:
                 self._on_gap()
-            self._clock.record(self._base + len(self._buf), t)
             self._last_end_t = t + (len(data) - 1) * BYTE_TIME_S
+        if self._locked and not self._buf and len(data) == FRAME_LEN and is_valid_frame(data):
+            return [self._take_whole_frame(bytes(data), t)]  # the common case: one read, one frame
+        self._clock.record(self._base + len(self._buf), t)
         self._buf += data
         out: list[Received] = []
         while (self._step_locked if self._locked else self._step_searching)(out):
@@ -336,13 +344,23 @@ class SbusParser:
             return None
         return is_valid_frame(memoryview(buf)[pos : pos + FRAME_LEN])
 
+    def _take_whole_frame(self, raw: bytes, t: float | None) -> Received:
+        """_take_frame for a frame that arrived alone with nothing buffered."""
+        self._base += FRAME_LEN
+        self._after_gap = False
+        self._clock.clear()
+        self._slots_left = TELEMETRY_SLOTS_PER_FRAME if raw[24] in SBUS2_FOOTERS else 0
+        self.stats.frames += 1
+        values, flags = _unpack(raw)  # validated by is_valid_frame
+        return Received(_frame_from_raw(values, flags), raw, t)
+
     def _take_frame(self) -> Received:
         raw = bytes(self._buf[:FRAME_LEN])
         t = self._clock.time_of(self._base)
         self._consume(FRAME_LEN)
         self._slots_left = TELEMETRY_SLOTS_PER_FRAME if raw[24] in SBUS2_FOOTERS else 0
         self.stats.frames += 1
-        values, flags = decode_raw(raw)
+        values, flags = _unpack(raw)  # validated by is_valid_frame
         return Received(_frame_from_raw(values, flags), raw, t)
 
     def _lose_lock(self) -> None:
