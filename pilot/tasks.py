@@ -27,6 +27,9 @@ class LockstepScheduler:
     Each task's k-th step happens at t = k / rate_hz. Tasks due at the same instant run in
     the order they were added (physics first, then sensors, then consumers, by convention).
     Periods are kept as integer ticks of `resolution_s` so long runs do not drift.
+    A task added later starts at the current tick. Exceptions propagate (a lockstep run is a
+    test or a data run: failing loudly beats carrying on with a dead task); the real-thread
+    scheduler (`pilot.scheduler.ThreadedScheduler`) runs the same tasks and catches them.
     """
 
     def __init__(self, tasks: list[Task] | None = None, resolution_s: float = 1e-6):
@@ -34,6 +37,7 @@ class LockstepScheduler:
         self._tasks: list[Task] = []
         self._period_ticks: list[int] = []
         self._next_tick: list[int] = []
+        self._first_tick: list[int] = []  # tick of each task's first step (it starts when added)
         self.tick = 0
         for task in tasks or []:
             self.add(task)
@@ -51,6 +55,25 @@ class LockstepScheduler:
         self._tasks.append(task)
         self._period_ticks.append(period)
         self._next_tick.append(self.tick)
+        self._first_tick.append(self.tick)
+
+    @property
+    def tasks(self) -> tuple[Task, ...]:
+        """The tasks in the order they run at equal times."""
+        return tuple(self._tasks)
+
+    def steps(self) -> dict[str, int]:
+        """How many times each task has stepped so far, by name."""
+        return {
+            task.name: (self._next_tick[i] - self._first_tick[i]) // self._period_ticks[i]
+            for i, task in enumerate(self._tasks)
+        }
+
+    def run_for(self, duration_s: float) -> None:
+        """Step every task due in (now, now + duration_s] (s), as run_until does."""
+        if duration_s < 0:
+            raise ValueError(f"duration_s must be >= 0, got {duration_s}")
+        self.run_until(self.now + duration_s)
 
     def run_until(self, t_end: float) -> None:
         """Step every task due up to and including t_end (s)."""

@@ -1,0 +1,106 @@
+"""Control: from the planner's setpoint s_hl and the pose to the sticks s_ll.
+
+`Controller` is the one interface a pilot implements (the cascade PID here, an ONNX policy
+later): `reset(pose)`, `engage(human_sticks, pose)`, `compute(pose, setpoint, dt) -> Sticks`.
+Pose and setpoint are in the T265 frame (pilot.frames); Sticks are normalized [-1, 1] with
+the flight controller's signs (pilot.shared.Sticks).
+
+`ControlTask` (100 Hz, as in the paper) reads the shared "pose", "setpoint", "engaged" and
+"human_sticks", writes "sticks", and sends them to the mid-level as 16 RC channels in us
+(through a `pilot.command_link.CommandSender` or anything with the same `send`).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence, runtime_checkable
+
+from pilot.command_link import STICK_MASK
+from pilot.control.cascade import CascadeConfig, CascadePid
+from pilot.control.pid import Pid, PidConfig
+from pilot.rc.channels import AETR, ChannelMap
+from pilot.shared import Pose, Setpoint, SharedState, Sticks
+
+__all__ = ["CascadeConfig", "CascadePid", "ControlTask", "Controller", "Pid", "PidConfig", "StickSink"]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    def reset(self, pose: Pose | None = None) -> None:
+        """Forget all state (integrators, filters)."""
+        ...
+
+    def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
+        """The cyber pilot takes over now from a human holding human_sticks at pose."""
+        ...
+
+    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+        """Sticks for this period (dt: s since the last call)."""
+        ...
+
+
+class StickSink(Protocol):
+    """Where the sticks go: `pilot.command_link.CommandSender`, or an in-memory link in sim."""
+
+    def send(self, channels_us: Sequence[float], t: float, mask: int = STICK_MASK) -> None: ...
+
+
+class ControlTask:
+    """Runs a Controller at rate_hz on the shared variables.
+
+    - not engaged: the controller is idle; the human's sticks (if known) are mirrored to the
+      link, so the mid-level always has a fresh command equal to what the human holds;
+    - on engage (rising "engaged"): controller.engage(human_sticks, pose);
+    - engaged: compute(pose, setpoint, dt). With no setpoint yet it holds the pose. With a pose
+      older than max_pose_age_s (or none) it commands level attitude, zero yaw rate and the
+      last throttle (counted in stale_pose_steps) rather than fly on a stale pose.
+    assume_engaged=True flies from the first pose (lockstep runs without a mid-level).
+    """
+
+    def __init__(self, state: SharedState, controller: Controller, rate_hz: float = 100.0, name: str = "control",
+                 sink: StickSink | None = None, channel_map: ChannelMap = AETR, max_pose_age_s: float = 0.1,
+                 assume_engaged: bool = False, idle_sticks: Sticks | None = None):
+        if not max_pose_age_s > 0:
+            raise ValueError(f"max_pose_age_s must be > 0 s, got {max_pose_age_s!r}")
+        self.state, self.controller, self.rate_hz, self.name = state, controller, rate_hz, name
+        self.sink, self.channel_map = sink, channel_map
+        self.max_pose_age_s = max_pose_age_s
+        self.assume_engaged = assume_engaged
+        # engage seed when the human's sticks are unknown (lockstep without a mid-level)
+        self.idle_sticks = idle_sticks or Sticks(throttle=CascadeConfig().hover_throttle)
+        self.engaged = False
+        self.stale_pose_steps = 0
+        self.last_sticks: Sticks | None = None
+        self._last_t: float | None = None
+
+    def step(self, now: float) -> None:
+        snap = self.state.snapshot("pose", "setpoint", "engaged", "human_sticks")
+        human = snap["human_sticks"].value if snap["human_sticks"] is not None else None
+        engaged = self.assume_engaged or (snap["engaged"] is not None and snap["engaged"].value)
+        if not engaged:
+            self.engaged, self._last_t = False, None
+            if human is not None:
+                self._emit(human, now)
+            return
+        pose_s = snap["pose"]
+        fresh = pose_s is not None and pose_s.age(now) <= self.max_pose_age_s
+        if not self.engaged:
+            if not fresh:
+                return  # never take over without a pose
+            self.controller.engage(human or self.idle_sticks, pose_s.value)
+            self.engaged = True
+        if not fresh:
+            self.stale_pose_steps += 1
+            last = self.last_sticks or self.idle_sticks
+            self._emit(Sticks(roll=0.0, pitch=0.0, throttle=last.throttle, yaw=0.0), now)
+            return
+        pose = pose_s.value
+        setpoint = snap["setpoint"].value if snap["setpoint"] is not None else Setpoint.hold(pose)
+        dt = 1.0 / self.rate_hz if self._last_t is None else min(max(now - self._last_t, 1e-6), 5.0 / self.rate_hz)
+        self._last_t = now
+        self._emit(self.controller.compute(pose, setpoint, dt), now)
+
+    def _emit(self, sticks: Sticks, now: float) -> None:
+        self.last_sticks = sticks
+        self.state.write("sticks", sticks, now)
+        if self.sink is not None:
+            self.sink.send(sticks.to_channels_us(self.channel_map), t=now, mask=STICK_MASK)

@@ -1,0 +1,166 @@
+"""The paper's double-nested PID: position -> velocity -> (roll, pitch, thrust); yaw -> yaw rate.
+
+Frames and signs (pilot.frames, pilot.shared.Sticks):
+- position and velocity loops run in the T265 frame (x right, y up, z back of the initial
+  heading), so their integrators hold world-fixed disturbances (wind, a tilted level);
+- the horizontal velocity loop outputs an acceleration (m/s^2, T265), turned into the
+  heading frame at the measured yaw: roll right accelerates toward the heading's right, stick
+  forward (pitch +, nose down) accelerates forward (toward the heading's -z). A tilt of
+  atan(a / g) is asked for; stick = tilt / stick_max_angle (the FC's full-stick angle);
+- the vertical velocity loop outputs the throttle stick around `hover_throttle`. Its
+  integrator holds the rest of the hover thrust, so it absorbs battery sag (the paper: the
+  thrust command rises as the battery drains) and is seeded from the human's throttle on
+  engage;
+- yaw: rate = yaw_kp * wrap(psi_d - psi) + feed-forward (rad/s, + = nose left); yaw stick
+  + = yaw right, so stick = -rate / stick_max_yaw_rate.
+
+Engage is bumpless: `engage(human_sticks, pose)` seeds the integrators so that the first
+output, with the setpoint holding the engage pose, equals the human's sticks; the yaw stick
+fades from the human's to the loop's over `engage_yaw_fade_s`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pilot.control.pid import Pid, PidConfig
+from pilot.frames import heading_to_t265, t265_to_heading, wrap_angle
+from pilot.shared import Pose, Setpoint, Sticks
+
+
+def _vel_xy() -> PidConfig:
+    # m/s^2 per m/s of velocity error; limits set from max_tilt_deg by the controller
+    return PidConfig(kp=1.8, ki=0.4, kd=0.0)
+
+
+def _vel_vertical() -> PidConfig:
+    # throttle stick per m/s of velocity error; integral holds hover thrust - hover_throttle
+    return PidConfig(kp=0.25, ki=0.35, kd=0.0, output_min=-1.0, output_max=1.0, integral_min=-1.0, integral_max=1.0)
+
+
+@dataclass(frozen=True)
+class CascadeConfig:
+    # 1/s: horizontal position error -> velocity setpoint
+    position_kp_horizontal: float = 1.0
+    # 1/s: altitude error -> vertical velocity setpoint
+    position_kp_vertical: float = 1.2
+    # m/s: limits of the velocity setpoints
+    max_speed_horizontal_m_s: float = 1.0
+    max_speed_vertical_m_s: float = 0.8
+    # horizontal velocity PID (x and z alike): m/s^2 per m/s
+    velocity_horizontal: PidConfig = field(default_factory=_vel_xy)
+    # vertical velocity PID: throttle stick per m/s
+    velocity_vertical: PidConfig = field(default_factory=_vel_vertical)
+    # normalized stick at which the drone hovers on a full battery (thrust/weight > 2: below
+    # centre); only a starting guess, the vertical integrator learns the rest
+    hover_throttle: float = -0.2
+    # deg: largest tilt the controller asks for
+    max_tilt_deg: float = 20.0
+    # deg: attitude the FC gives at full roll / pitch stick (must match the FC's setting)
+    stick_max_angle_deg: float = 35.0
+    # 1/s: yaw error -> yaw rate
+    yaw_kp: float = 2.0
+    # deg/s: limit of the commanded yaw rate
+    max_yaw_rate_deg_s: float = 60.0
+    # deg/s: yaw rate the FC gives at full yaw stick (must match the FC's setting)
+    stick_max_yaw_rate_deg_s: float = 180.0
+    # s: time constant of the fade from the human's yaw stick at engage
+    engage_yaw_fade_s: float = 0.3
+    # m/s^2
+    gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        for name in ("position_kp_horizontal", "position_kp_vertical", "max_speed_horizontal_m_s",
+                     "max_speed_vertical_m_s", "stick_max_angle_deg", "yaw_kp", "max_yaw_rate_deg_s",
+                     "stick_max_yaw_rate_deg_s", "gravity_m_s2"):  # fmt: skip
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"CascadeConfig.{name} must be a finite number > 0, got {v!r}")
+        if not -1.0 <= self.hover_throttle <= 1.0:
+            raise ValueError(f"CascadeConfig.hover_throttle must be a stick value in [-1, 1], got {self.hover_throttle!r}")
+        if not 0 < self.max_tilt_deg <= min(self.stick_max_angle_deg, 60.0):
+            raise ValueError(f"CascadeConfig.max_tilt_deg must be in (0, min(stick_max_angle_deg, 60)] deg, "
+                             f"got {self.max_tilt_deg!r}")
+        if not self.engage_yaw_fade_s >= 0:
+            raise ValueError(f"CascadeConfig.engage_yaw_fade_s must be >= 0 s, got {self.engage_yaw_fade_s!r}")
+
+
+class CascadePid:
+    """The paper's PID pilot, behind the Controller interface (reset / engage / compute)."""
+
+    def __init__(self, config: CascadeConfig | None = None):
+        self.config = c = config or CascadeConfig()
+        a_max = c.gravity_m_s2 * math.tan(math.radians(c.max_tilt_deg))  # m/s^2
+        vh = c.velocity_horizontal
+        limited = PidConfig(**{**vh.__dict__, "output_min": max(vh.output_min, -a_max),
+                               "output_max": min(vh.output_max, a_max)})  # fmt: skip
+        self.vel_x = Pid(limited)  # T265 x (right), m/s^2
+        self.vel_z = Pid(limited)  # T265 z (back), m/s^2
+        self.vel_y = Pid(c.velocity_vertical)  # throttle stick around hover_throttle
+        self._max_angle = math.radians(c.stick_max_angle_deg)
+        self._max_tilt = math.radians(c.max_tilt_deg)
+        self._stick_yaw_rate = math.radians(c.stick_max_yaw_rate_deg_s)
+        self._yaw_fade = 0.0  # yaw stick still carried over from the human
+        self.reset()
+
+    # -- Controller interface --
+
+    def reset(self, pose: Pose | None = None) -> None:
+        """Back to hover-guess state: integrators at zero (thrust at hover_throttle)."""
+        for pid in (self.vel_x, self.vel_y, self.vel_z):
+            pid.reset()
+        self._yaw_fade = 0.0
+
+    def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
+        """Take over from the human: seed the integrators so the first output (setpoint = hold
+        at `pose`) equals human_sticks."""
+        c = self.config
+        self.reset()
+        v = np.zeros(3) if pose is None else np.array(pose.velocity)
+        yaw = 0.0 if pose is None else pose.yaw
+        vh, vv = c.velocity_horizontal, c.velocity_vertical
+        # throttle: hover_throttle + P(0 - vy) + I = human throttle
+        self.vel_y.seed(human_sticks.throttle - c.hover_throttle - vv.kp * (0.0 - v[1]))
+        # roll / pitch: the acceleration the human's tilt asks for, in T265, minus the P terms
+        g = c.gravity_m_s2
+        a_right = g * math.tan(human_sticks.roll * self._max_angle)
+        a_forward = g * math.tan(human_sticks.pitch * self._max_angle)
+        a_t265 = heading_to_t265((a_right, 0.0, -a_forward), yaw)
+        self.vel_x.seed(a_t265[0] - vh.kp * (0.0 - v[0]))
+        self.vel_z.seed(a_t265[2] - vh.kp * (0.0 - v[2]))
+        self._yaw_fade = human_sticks.yaw
+
+    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+        """Sticks for this period. pose, setpoint: T265 frame. dt: s since the last call."""
+        c = self.config
+        p, v = np.array(pose.position), np.array(pose.velocity)
+        sp, ff = np.array(setpoint.position), np.array(setpoint.velocity)
+        # outer loop: position -> velocity setpoint (m/s), limited
+        v_sp = np.empty(3)
+        v_sp[[0, 2]] = c.position_kp_horizontal * (sp[[0, 2]] - p[[0, 2]]) + ff[[0, 2]]
+        speed = float(np.hypot(v_sp[0], v_sp[2]))
+        if speed > c.max_speed_horizontal_m_s:
+            v_sp[[0, 2]] *= c.max_speed_horizontal_m_s / speed
+        v_sp[1] = min(c.max_speed_vertical_m_s, max(-c.max_speed_vertical_m_s,
+                                                     c.position_kp_vertical * (sp[1] - p[1]) + ff[1]))  # fmt: skip
+        # inner loop: velocity -> acceleration (horizontal, m/s^2) and throttle stick
+        ax = self.vel_x.update(v_sp[0], v[0], dt)
+        az = self.vel_z.update(v_sp[2], v[2], dt)
+        throttle = c.hover_throttle + self.vel_y.update(v_sp[1], v[1], dt)
+        a_right, _, a_back = t265_to_heading((ax, 0.0, az), pose.yaw)
+        g = c.gravity_m_s2
+        roll = min(self._max_tilt, max(-self._max_tilt, math.atan2(a_right, g)))
+        pitch = min(self._max_tilt, max(-self._max_tilt, math.atan2(-a_back, g)))  # nose down = forward
+        # yaw: heading error -> yaw rate (rad/s, + = nose left) -> stick (+ = yaw right)
+        rate_max = math.radians(c.max_yaw_rate_deg_s)
+        rate = c.yaw_kp * wrap_angle(setpoint.yaw - pose.yaw) + setpoint.yaw_rate
+        rate = min(rate_max, max(-rate_max, rate))
+        yaw_stick = -rate / self._stick_yaw_rate + self._yaw_fade
+        if c.engage_yaw_fade_s > 0:
+            self._yaw_fade *= math.exp(-dt / c.engage_yaw_fade_s)
+        else:
+            self._yaw_fade = 0.0
+        return Sticks(roll=roll / self._max_angle, pitch=pitch / self._max_angle, throttle=throttle, yaw=yaw_stick)

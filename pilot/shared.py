@@ -1,0 +1,282 @@
+"""Variables shared between the high-level threads, under a reader/writer lock (paper Fig. 6).
+
+- `RWLock`: many readers or one writer; writers have preference (a waiting writer blocks new
+  readers), so the 200 Hz pose writer is never starved by the 20-200 Hz readers.
+- `SharedState`: named, typed variables (pose, setpoint, sticks, ...), each stored with the
+  time it was written (s, scheduler clock) and a write count. A read returns a `Stamped`
+  value; `snapshot()` reads several variables under one lock, so they belong together.
+- The high level's records: `Pose` and `Setpoint` (T265 frame, see pilot.frames) and `Sticks`
+  (normalized stick values, the paper's s_ll).
+
+Values are immutable (frozen dataclasses, tuples, numbers; numpy arrays are copied and made
+read-only on write), so a reader holding a snapshot never sees it change under it.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, Generic, Iterator, Mapping, TypeVar
+
+import numpy as np
+
+from pilot.rc.channels import AETR, ChannelMap, normalized_to_us, us_to_normalized
+from pilot.rc.frame import NUM_CHANNELS
+
+T = TypeVar("T")
+
+Vec3 = tuple[float, float, float]
+
+
+class RWLock:
+    """Reader/writer lock with writer preference. Not reentrant: a thread holding the read
+    lock must not take it again while a writer may be waiting (it would wait for itself)."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition(threading.Lock())
+        self._readers = 0  # readers inside
+        self._writer = False  # a writer inside
+        self._writers_waiting = 0
+
+    def acquire_read(self) -> None:
+        with self._cond:
+            while self._writer or self._writers_waiting:
+                self._cond.wait()
+            self._readers += 1
+
+    def release_read(self) -> None:
+        with self._cond:
+            self._readers -= 1
+            if self._readers == 0:
+                self._cond.notify_all()
+
+    def acquire_write(self) -> None:
+        with self._cond:
+            self._writers_waiting += 1
+            try:
+                while self._writer or self._readers:
+                    self._cond.wait()
+            finally:
+                self._writers_waiting -= 1
+            self._writer = True
+
+    def release_write(self) -> None:
+        with self._cond:
+            self._writer = False
+            self._cond.notify_all()
+
+    @contextmanager
+    def read(self) -> Iterator[None]:
+        self.acquire_read()
+        try:
+            yield
+        finally:
+            self.release_read()
+
+    @contextmanager
+    def write(self) -> Iterator[None]:
+        self.acquire_write()
+        try:
+            yield
+        finally:
+            self.release_write()
+
+
+@dataclass(frozen=True)
+class Stamped(Generic[T]):
+    """A value with when it was written (t: s, scheduler clock) and its write count (1, 2, ...)."""
+
+    value: T
+    t: float
+    seq: int
+
+    def age(self, now: float) -> float:
+        """s since the write."""
+        return now - self.t
+
+
+def _frozen(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        value = value.copy()
+        value.setflags(write=False)
+    return value
+
+
+class SharedState:
+    """Named variables of declared types, guarded by one RWLock.
+
+        state = SharedState({"pose": Pose, "setpoint": Setpoint})
+        state.write("pose", pose, t=now)
+        s = state.read("pose")          # Stamped[Pose] or None if never written
+        snap = state.snapshot("pose", "setpoint")   # consistent: one read lock
+    """
+
+    def __init__(self, schema: Mapping[str, type | tuple[type, ...]]):
+        if not schema:
+            raise ValueError("schema is empty; declare the variables, e.g. {'pose': Pose}")
+        self.schema = dict(schema)
+        self.lock = RWLock()
+        self._values: dict[str, Stamped] = {}
+        self._seq: dict[str, int] = {name: 0 for name in self.schema}
+
+    def _check(self, name: str, value: Any) -> None:
+        if name not in self.schema:
+            raise KeyError(f"unknown shared variable {name!r}; declared: {sorted(self.schema)}")
+        if not isinstance(value, self.schema[name]):
+            raise TypeError(f"shared variable {name!r} takes {self.schema[name]}, got {type(value).__name__}")
+
+    def write(self, name: str, value: Any, t: float) -> None:
+        """Store value (t: s, scheduler clock)."""
+        self.write_many({name: value}, t)
+
+    def write_many(self, values: Mapping[str, Any], t: float) -> None:
+        """Store several values at once: a reader sees all of them or none."""
+        for name, value in values.items():
+            self._check(name, value)
+        frozen = {name: _frozen(v) for name, v in values.items()}
+        with self.lock.write():
+            for name, value in frozen.items():
+                self._seq[name] += 1
+                self._values[name] = Stamped(value, t, self._seq[name])
+
+    def read(self, name: str) -> Stamped | None:
+        if name not in self.schema:
+            raise KeyError(f"unknown shared variable {name!r}; declared: {sorted(self.schema)}")
+        with self.lock.read():
+            return self._values.get(name)
+
+    def value(self, name: str, default: Any = None) -> Any:
+        """The value alone (default if never written)."""
+        s = self.read(name)
+        return default if s is None else s.value
+
+    def snapshot(self, *names: str) -> dict[str, Stamped | None]:
+        """Several variables read under one lock (all declared ones if no name is given)."""
+        names = names or tuple(self.schema)
+        for name in names:
+            if name not in self.schema:
+                raise KeyError(f"unknown shared variable {name!r}; declared: {sorted(self.schema)}")
+        with self.lock.read():
+            return {name: self._values.get(name) for name in names}
+
+
+# --- the high level's records ------------------------------------------------------------
+
+
+def _vec3(v, what: str) -> Vec3:
+    t = tuple(float(x) for x in v)
+    if len(t) != 3 or not all(math.isfinite(x) for x in t):
+        raise ValueError(f"{what} must be 3 finite numbers, got {v!r}")
+    return t  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Where the drone is, in the T265 frame (pilot.frames: x right, y up, z back of the
+    initial heading; origin where the sensor started).
+
+    position: m. velocity: m/s. yaw: rad about +y (up), positive = nose left (CCW seen from
+    above), 0 = initial heading. yaw_rate: rad/s, same sign.
+    """
+
+    position: Vec3
+    velocity: Vec3 = (0.0, 0.0, 0.0)
+    yaw: float = 0.0
+    yaw_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _vec3(self.position, "Pose.position"))
+        object.__setattr__(self, "velocity", _vec3(self.velocity, "Pose.velocity"))
+        if not (math.isfinite(self.yaw) and math.isfinite(self.yaw_rate)):
+            raise ValueError(f"Pose yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """The planner's output s_hl = [x_d, y_d, z_d, psi_d], T265 frame (same axes as Pose),
+    with optional feed-forward.
+
+    position: m. yaw: rad. velocity: m/s feed-forward. yaw_rate: rad/s feed-forward.
+    """
+
+    position: Vec3
+    yaw: float = 0.0
+    velocity: Vec3 = (0.0, 0.0, 0.0)
+    yaw_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _vec3(self.position, "Setpoint.position"))
+        object.__setattr__(self, "velocity", _vec3(self.velocity, "Setpoint.velocity"))
+        if not (math.isfinite(self.yaw) and math.isfinite(self.yaw_rate)):
+            raise ValueError(f"Setpoint yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
+
+    @property
+    def s_hl(self) -> np.ndarray:
+        """[x_d, y_d, z_d, psi_d] (m, m, m, rad), the paper's high-level setpoint vector."""
+        return np.array([*self.position, self.yaw])
+
+    @classmethod
+    def hold(cls, pose: Pose) -> "Setpoint":
+        """Stay where the pose is, facing the way it faces."""
+        return cls(pose.position, pose.yaw)
+
+
+@dataclass(frozen=True)
+class Sticks:
+    """Stick values, normalized: -1 = 988 us, 0 = 1500 us, +1 = 2012 us (pilot.rc.channels).
+
+    Signs as a stabilize-mode flight controller reads them (body frame): roll + = roll right
+    (accelerates toward +x of the heading frame); pitch + = stick forward = nose down
+    (accelerates forward, toward -z of the heading frame); throttle + = more collective;
+    yaw + = yaw right (nose right: negative yaw rate in pilot.frames' convention).
+    """
+
+    roll: float = 0.0
+    pitch: float = 0.0
+    throttle: float = -1.0
+    yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("roll", "pitch", "throttle", "yaw"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise ValueError(f"Sticks.{name} must be finite, got {v}")
+            object.__setattr__(self, name, min(1.0, max(-1.0, float(v))))
+
+    @property
+    def s_ll(self) -> np.ndarray:
+        """[roll, thrust, pitch, yaw rate] sticks, the paper's low-level command vector."""
+        return np.array([self.roll, self.throttle, self.pitch, self.yaw])
+
+    def to_channels_us(self, channel_map: ChannelMap = AETR, base_us=None) -> tuple[float, ...]:
+        """16 channel values (us): the sticks on their channels, the rest from base_us
+        (default 1500 us; pass the human's channels to keep their switches)."""
+        ch = [1500.0] * NUM_CHANNELS if base_us is None else [float(v) for v in base_us]
+        if len(ch) != NUM_CHANNELS:
+            raise ValueError(f"base_us needs {NUM_CHANNELS} values, got {len(ch)}")
+        for value, idx in zip((self.roll, self.pitch, self.throttle, self.yaw), channel_map.stick_indices):
+            ch[idx] = normalized_to_us(value)
+        return tuple(ch)
+
+    @classmethod
+    def from_channels_us(cls, channels_us, channel_map: ChannelMap = AETR) -> "Sticks":
+        """The sticks read from 16 channel values (us)."""
+        r, p, t, y = (us_to_normalized(float(channels_us[i])) for i in channel_map.stick_indices)
+        return cls(roll=r, pitch=p, throttle=t, yaw=y)
+
+
+# The variables the high-level tasks share, by name (the wiring may add its own).
+HIGH_LEVEL_SCHEMA: dict[str, type | tuple[type, ...]] = {
+    "pose": Pose,  # from the pose task (T265), 200 Hz
+    "setpoint": Setpoint,  # from the planner, 20 Hz
+    "sticks": Sticks,  # from the control task, 100 Hz: what goes to the mid-level
+    "human_sticks": Sticks,  # the human's sticks, from the mid-level's status
+    "engaged": bool,  # channel 8 high: the cyber pilot flies
+}
+
+
+def high_level_state() -> SharedState:
+    """A SharedState with the high level's standard variables (HIGH_LEVEL_SCHEMA)."""
+    return SharedState(HIGH_LEVEL_SCHEMA)
