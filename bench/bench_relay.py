@@ -1,7 +1,8 @@
 """Relay latency over pty pairs: the real mid-level process between a simulated receiver and
 a simulated flight-controller port, at a 7 ms frame period, with a competing CPU load.
 
-Latency is from the write of an input frame's last byte into the receiver pty to the read
+The mid-level is measured twice: at normal priority, and with `--realtime` (SCHED_FIFO), as
+the on-board service runs it. Latency is from the write of an input frame's last byte into the receiver pty to the read
 that brings the output frame's first byte from the flight-controller pty (ptys have no wire
 time; on a real UART the 3.0 ms of one SBUS frame on the wire comes on top, once, for any
 store-and-forward relay). Baseline, same run and load: a byte-copy relay (read -> write, no
@@ -53,9 +54,10 @@ def _copy_relay(rx_path: str, fc_path: str) -> None:
 
 def measure(kind: str, duration_s: float, period_s: float) -> dict:
     with sitl.PtyPair() as rx, sitl.PtyPair() as fc:
-        if kind == "midlevel":
+        if kind.startswith("midlevel"):
             port = sitl.free_udp_port()
-            relay = sitl.start_midlevel(rx.slave_path, fc.slave_path, port)
+            extra = ["--realtime"] if kind == "midlevel-realtime" else []
+            relay = sitl.start_midlevel(rx.slave_path, fc.slave_path, port, extra)
             high = sitl.start_highlevel(port)
         else:
             relay = subprocess.Popen([sys.executable, "-m", "bench.bench_relay", "--copy", rx.slave_path, fc.slave_path],
@@ -68,8 +70,10 @@ def measure(kind: str, duration_s: float, period_s: float) -> dict:
         # Channel 8 high from 1 s: the measured path includes the engaged cyber pilot.
         human = sitl.ScriptedHuman(engage_windows=((1.0, 1e9),))
         t0 = time.monotonic()
-        receiver = sitl.ReceiverSim(rx.master, human, period_s, t0, duration_s)
-        reader = sitl.FcPortSim(fc.master, receiver)
+        # The harness threads run under SCHED_FIFO (priority 60, above the relay's 50) where
+        # allowed, so the figures are the relay's delays and not the measuring threads'.
+        receiver = sitl.ReceiverSim(rx.master, human, period_s, t0, duration_s, realtime_priority=60)
+        reader = sitl.FcPortSim(fc.master, receiver, realtime_priority=60)
         reader.start()
         receiver.start()
         last_report = t0
@@ -113,6 +117,7 @@ def main() -> None:
           file=sys.stderr, flush=True)
     base = measure("copy", args.duration, args.period)
     ours = measure("midlevel", args.duration, args.period)
+    rt = measure("midlevel-realtime", args.duration, args.period)
     rows = [
         Row("relay latency p50", ours["p50_us"], "us", base["p50_us"], "byte-copy relay", higher_is_better=False),
         Row("relay latency p99", ours["p99_us"], "us", base["p99_us"], "byte-copy relay", higher_is_better=False,
@@ -122,9 +127,19 @@ def main() -> None:
             goal="0", goal_met=ours["lost"] == 0, notes=f"of {ours['sent']} sent"),
         Row("malformed frames at FC", ours["malformed"], "frames", goal="0", goal_met=ours["malformed"] == 0),
         Row("frames flown by the cyber pilot", ours["cyber_frames"], "frames", notes="channel 8 high from 1 s"),
+        # On board the mid-level service runs under SCHED_FIFO (deploy/ unit files): same figures with it.
+        Row("relay latency p50, --realtime", rt["p50_us"], "us", base["p50_us"], "byte-copy relay",
+            higher_is_better=False),
+        Row("relay latency p99, --realtime", rt["p99_us"], "us", base["p99_us"], "byte-copy relay",
+            higher_is_better=False, goal="<= 1000 us", goal_met=rt["p99_us"] <= 1000.0),
+        Row("relay latency max, --realtime", rt["max_us"], "us", base["max_us"], "byte-copy relay",
+            higher_is_better=False),
+        Row("frames lost, --realtime", rt["lost"], "frames", base["lost"], "byte-copy relay",
+            higher_is_better=False, goal="0", goal_met=rt["lost"] == 0, notes=f"of {rt['sent']} sent"),
+        Row("malformed frames at FC, --realtime", rt["malformed"], "frames", goal="0", goal_met=rt["malformed"] == 0),
     ]
     write_result("relay", rows, {"duration_s": args.duration, "period_s": args.period, "load": "1 busy process",
-                                 "copy_relay": base, "midlevel": ours,
+                                 "copy_relay": base, "midlevel": ours, "midlevel_realtime": rt,
                                  "wire_floor_us": 3000.0, "wire_floor_note": "25 bytes at 100 kbaud 8E2, not on ptys"})
 
 

@@ -25,6 +25,8 @@ def _add_midlevel(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stale-after", type=float, default=0.1, help="s after which a command is stale")
     p.add_argument("--command-port", type=int, default=None, help="UDP port for high-level commands (loopback)")
     p.add_argument("--stats", action="store_true", help="print live stats once a second (stderr)")
+    p.add_argument("--realtime", type=int, nargs="?", const=50, default=None, metavar="PRIORITY",
+                   help="run under SCHED_FIFO at this priority (default 50; needs root or CAP_SYS_NICE)")
     p.set_defaults(func=_cmd_midlevel)
 
 
@@ -40,6 +42,12 @@ def _cmd_midlevel(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"cyberpilot midlevel: {e}", file=sys.stderr)
         return 2
+    if args.realtime is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime))
+        except (PermissionError, OSError) as e:
+            print(f"cyberpilot midlevel: cannot use SCHED_FIFO priority {args.realtime} ({e}); "
+                  "running at normal priority", file=sys.stderr)
     core = MidLevel(MidLevelSwitch(config), args.rx_protocol, args.fc_protocol)
     try:
         listener = CommandListener(CommandGate(max_age_s=config.stale_after_s),

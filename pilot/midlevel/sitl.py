@@ -32,6 +32,16 @@ _SEQ_RAW_BASE = 173
 _SEQ_MODULO = 1600
 
 
+def try_realtime(priority: int | None) -> None:
+    """Put the calling thread under SCHED_FIFO (Linux applies it to this thread only)."""
+    if priority is None:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, PermissionError, OSError):
+        pass  # measurements then include this harness's own scheduling delays
+
+
 class PtyPair:
     """A pseudo-terminal: we hold the master fd; the slave path is a serial port for pyserial."""
 
@@ -90,14 +100,17 @@ def seq_of(frame: RcFrame) -> int:
 class ReceiverSim(threading.Thread):
     """Writes one SBUS frame every `period_s` into the receiver pty's master."""
 
-    def __init__(self, fd: int, human: ScriptedHuman, period_s: float, t0: float, duration_s: float):
+    def __init__(self, fd: int, human: ScriptedHuman, period_s: float, t0: float, duration_s: float,
+                 realtime_priority: int | None = None):
         super().__init__(daemon=True, name="receiver-sim")
         self.fd, self.human, self.period_s, self.t0, self.duration_s = fd, human, period_s, t0, duration_s
+        self.realtime_priority = realtime_priority
         self.sent: dict[int, tuple[float, RcFrame]] = {}  # seq mod 1600 -> (time after write, frame)
         self.count = 0
         self.stop = threading.Event()
 
     def run(self) -> None:
+        try_realtime(self.realtime_priority)
         seq = 0
         next_t = self.t0
         while not self.stop.is_set():
@@ -132,14 +145,16 @@ class FcObservation:
 class FcPortSim(threading.Thread):
     """Reads the flight controller's pty master, parses SBUS, matches frames to inputs."""
 
-    def __init__(self, fd: int, receiver: ReceiverSim):
+    def __init__(self, fd: int, receiver: ReceiverSim, realtime_priority: int | None = None):
         super().__init__(daemon=True, name="fc-sim")
         self.fd, self.receiver = fd, receiver
+        self.realtime_priority = realtime_priority
         self.parser = sbus.SbusParser(gap_s=None)
         self.observed: list[FcObservation] = []
         self.stop = threading.Event()
 
     def run(self) -> None:
+        try_realtime(self.realtime_priority)
         while not self.stop.is_set():
             r, _, _ = select.select([self.fd], [], [], 0.05)
             if not r:
