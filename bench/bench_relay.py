@@ -2,8 +2,9 @@
 a simulated flight-controller port, at a 7 ms frame period, with a competing CPU load.
 
 The mid-level is measured twice: at normal priority, and with `--realtime` (SCHED_FIFO), as
-the on-board service runs it. Latency is from the write of an input frame's last byte into the receiver pty to the read
-that brings the output frame's first byte from the flight-controller pty (ptys have no wire
+it should run on board. Latency is from the write of an input frame's last byte into the
+receiver pty to the read that brings the output frame's first byte from the flight-controller
+pty (ptys have no wire
 time; on a real UART the 3.0 ms of one SBUS frame on the wire comes on top, once, for any
 store-and-forward relay). Baseline, same run and load: a byte-copy relay (read -> write, no
 decoding, no decisions), the least any relay process can cost here.
@@ -127,7 +128,8 @@ def main() -> None:
             goal="0", goal_met=ours["lost"] == 0, notes=f"of {ours['sent']} sent"),
         Row("malformed frames at FC", ours["malformed"], "frames", goal="0", goal_met=ours["malformed"] == 0),
         Row("frames flown by the cyber pilot", ours["cyber_frames"], "frames", notes="channel 8 high from 1 s"),
-        # On board the mid-level service runs under SCHED_FIFO (deploy/ unit files): same figures with it.
+        # On board the mid-level should run under SCHED_FIFO (the service files of the deploy issue
+        # will set it): the same figures with it.
         Row("relay latency p50, --realtime", rt["p50_us"], "us", base["p50_us"], "byte-copy relay",
             higher_is_better=False),
         Row("relay latency p99, --realtime", rt["p99_us"], "us", base["p99_us"], "byte-copy relay",
