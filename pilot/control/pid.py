@@ -32,7 +32,7 @@ class PidConfig:
     integral_max: float | None = None
     # Hz: low-pass on the differenced measurement (None: no filter)
     derivative_cutoff_hz: float | None = 20.0
-    # "clamp" or "back_calculation"
+    # "clamp", "back_calculation", or "none" (integrates through saturation: for comparison)
     anti_windup: str = "clamp"
     # 1/s: back-calculation gain (used with anti_windup="back_calculation")
     back_calculation_gain: float = 5.0
@@ -49,8 +49,9 @@ class PidConfig:
             raise ValueError(f"PidConfig integral limits ({lo}, {hi}) are reversed")
         if self.derivative_cutoff_hz is not None and not self.derivative_cutoff_hz > 0:
             raise ValueError(f"PidConfig.derivative_cutoff_hz must be > 0 Hz or None, got {self.derivative_cutoff_hz!r}")
-        if self.anti_windup not in ("clamp", "back_calculation"):
-            raise ValueError(f"PidConfig.anti_windup must be 'clamp' or 'back_calculation', got {self.anti_windup!r}")
+        if self.anti_windup not in ("clamp", "back_calculation", "none"):
+            raise ValueError(f"PidConfig.anti_windup must be 'clamp', 'back_calculation' or 'none', "
+                             f"got {self.anti_windup!r}")
 
     @property
     def integral_limits(self) -> tuple[float, float]:
@@ -115,7 +116,8 @@ class Pid:
         else:
             u_raw = p_term + self.integral + d_term + feedforward
             u = min(c.output_max, max(c.output_min, u_raw))
-            self.integral += dt * (c.ki * error + c.back_calculation_gain * (u - u_raw))
+            tracking = c.back_calculation_gain * (u - u_raw) if c.anti_windup == "back_calculation" else 0.0
+            self.integral += dt * (c.ki * error + tracking)
             self.integral = min(hi_i, max(lo_i, self.integral))
         self.saturated = u != u_raw
         self.last_output = u
