@@ -84,6 +84,8 @@ class Battery:
         self.current = 0.0
         self.voltage = self.open_circuit_voltage()
         self._last_t: float | None = None
+        self._exp_key: tuple | None = None
+        self._exp_val = 1.0
         if self.load is not None:
             self.load.set_voltage(self.voltage)
 
@@ -104,7 +106,13 @@ class Battery:
         self.current = current_a
         if dt > 0:
             self.soc = max(0.0, self.soc - current_a * dt / (c.capacity_ah * 3600.0))
-            a = math.exp(-dt / c.polarization_time_constant_s)
+            tau = c.polarization_time_constant_s
+            key = (dt, tau)
+            if key == self._exp_key:  # steps at a fixed rate: the same dt again, the same exp
+                a = self._exp_val
+            else:
+                a = math.exp(-dt / tau)
+                self._exp_key, self._exp_val = key, a
             self.polarization_v = self.polarization_v * a + current_a * c.polarization_resistance_ohm * (1.0 - a)
         self.voltage = max(0.0, self.open_circuit_voltage() - current_a * c.series_resistance_ohm - self.polarization_v)
         return self.voltage

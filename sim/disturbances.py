@@ -106,7 +106,10 @@ class Disturbances:
         self._b = math.sqrt(1.0 - self._a * self._a)
         self._sig = (c.turbulence_force_xy_n, c.turbulence_force_xy_n, c.turbulence_force_z_n,
                      c.turbulence_torque_rp_n_m, c.turbulence_torque_rp_n_m, c.turbulence_torque_yaw_n_m)
+        self._bsig = tuple(self._b * v for v in self._sig)
         self._xfrc = physics.data.xfrc_applied[physics.body_id]
+        self._act = physics.data.act
+        self._qpos = physics.data.qpos
         self._xmat = physics.data.xmat[physics.body_id]
         self.reset()
 
@@ -134,35 +137,46 @@ class Disturbances:
 
     def step(self, now: float) -> None:
         c = self.config
-        phys = self.physics
         fx = fy = fz = tx = ty = tz = 0.0
-        thrust = sum(phys.data.act.tolist())
-        if c.has_turbulence:
-            a, b = self._a, self._b
+        thrust = sum(self._act.tolist())
+        turb = c.has_turbulence
+        if turb:
+            a = self._a
             st = self._state
-            wn = self._white()
-            sig = self._sig
-            for i in range(6):
-                st[i] = a * st[i] + b * sig[i] * wn[i]
+            if self._ni >= len(self._noise):
+                self._noise = self.rng.standard_normal((512, 6)).tolist()
+                self._ni = 0
+            w0, w1, w2, w3, w4, w5 = self._noise[self._ni]
+            self._ni += 1
+            b0, b1, b2, b3, b4, b5 = self._bsig  # b * sigma_i, as the loop computed it
+            s0 = st[0] = a * st[0] + b0 * w0
+            s1 = st[1] = a * st[1] + b1 * w1
+            s2 = st[2] = a * st[2] + b2 * w2
+            s3 = st[3] = a * st[3] + b3 * w3
+            s4 = st[4] = a * st[4] + b4 * w4
+            s5 = st[5] = a * st[5] + b5 * w5
             scale = thrust / self._hover_thrust
-            fx, fy, fz, tx, ty, tz = (v * scale for v in st)
+            fx, fy, fz, tx, ty, tz = s0 * scale, s1 * scale, s2 * scale, s3 * scale, s4 * scale, s5 * scale
+        m = None
         if c.ground_effect and thrust > 0:
             m = self._xmat.tolist()  # body axes in world: columns
-            h = phys.data.qpos[2] + m[8] * self._rotor_z - c.floor_z_m
+            h = self._qpos[2] + m[8] * self._rotor_z - c.floor_z_m
             k = ground_effect_factor(h, self._radius)
             if k > 1.0:
                 fz += (k - 1.0) * thrust
         if fx or fy or fz or tx or ty or tz:
-            m = self._xmat.tolist()
+            if m is None:
+                m = self._xmat.tolist()
+            m0, m1, m2, m3, m4, m5, m6, m7, m8 = m
             # body -> world: R @ v, R row-major in xmat
             xf = self._xfrc
-            xf[0] = m[0] * fx + m[1] * fy + m[2] * fz
-            xf[1] = m[3] * fx + m[4] * fy + m[5] * fz
-            xf[2] = m[6] * fx + m[7] * fy + m[8] * fz
-            xf[3] = m[0] * tx + m[1] * ty + m[2] * tz
-            xf[4] = m[3] * tx + m[4] * ty + m[5] * tz
-            xf[5] = m[6] * tx + m[7] * ty + m[8] * tz
-        elif c.has_turbulence or c.ground_effect:
+            xf[0] = m0 * fx + m1 * fy + m2 * fz
+            xf[1] = m3 * fx + m4 * fy + m5 * fz
+            xf[2] = m6 * fx + m7 * fy + m8 * fz
+            xf[3] = m0 * tx + m1 * ty + m2 * tz
+            xf[4] = m3 * tx + m4 * ty + m5 * tz
+            xf[5] = m6 * tx + m7 * ty + m8 * tz
+        elif turb or c.ground_effect:
             self._xfrc[:] = 0.0
         if c.gust_rate_hz > 0:
             self._step_gust(now)

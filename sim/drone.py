@@ -23,6 +23,8 @@ DRONE_XML = ASSETS_DIR / DRONE_NAME / "drone.xml"
 BODY = "drone"
 MOTORS = ("motor1", "motor2", "motor3", "motor4")
 HOVER_KEY = "hover"
+_mj_step = mujoco.mj_step
+_sqrt = math.sqrt
 
 
 def load_model(path: str | Path = SCENE_XML) -> mujoco.MjModel:
@@ -182,8 +184,9 @@ class DronePhysics:
         self.data.ctrl[:] = thrust_n
 
     def step(self, now: float) -> None:
-        d = self.data
-        if now <= self._t + self._half_dt:
+        t = self._t
+        half = self._half_dt
+        if now <= t + half:
             return  # first call at t = 0, or a repeated time: nothing to integrate
         ctrl = self._ctrl
         lin, quad = self._lin, self._quad
@@ -192,14 +195,21 @@ class DronePhysics:
         ctrl[1] = lin * u1 + quad * u1 * u1
         ctrl[2] = lin * u2 + quad * u2 * u2
         ctrl[3] = lin * u3 + quad * u3 * u3
-        mujoco.mj_step(self.model, d)
-        self.steps += 1
-        self._t += self.dt
-        if now > self._t + self._half_dt:  # called at a lower rate than 1/timestep: catch up
-            while now > self._t + self._half_dt:
-                mujoco.mj_step(self.model, d)
-                self.steps += 1
-                self._t += self.dt
+        dt = self.dt
+        t += dt
+        if now <= t + half:  # the usual case: called at 1/timestep, one step
+            _mj_step(self.model, self.data)
+            self.steps += 1
+            self._t = t
+            return
+        # called at a lower rate than 1/timestep: catch up with one batched mj_step
+        n = 1
+        while now > t + half:
+            t += dt
+            n += 1
+        _mj_step(self.model, self.data, n)
+        self.steps += n
+        self._t = t
 
     # --- readings (truth) -------------------------------------------------------------
 
@@ -217,10 +227,10 @@ class DronePhysics:
         p = self.params
         tmax = p.thrust_max_n
         total = 0.0
-        for t in self.data.ctrl.tolist():
+        for t in self._ctrl.tolist():
             f = t / tmax
             if f > 0:
-                total += f * math.sqrt(f)
+                total += f * _sqrt(f)
         return p.avionics_current_a + p.current_max_total_a * 0.25 * total
 
     @property

@@ -36,6 +36,8 @@ from sim.simulator import SimConfig, Simulator
 
 OBS_SIZE = 17
 ROOM_HALF_M = 2.9  # m, inside the walls
+_TILT_MAX = math.radians(80)
+_np_sqrt = np.sqrt
 
 
 class CyberPilotEnv(gym.Env):
@@ -96,28 +98,36 @@ class CyberPilotEnv(gym.Env):
         return self._obs(), self._info({})
 
     def step(self, action):
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        roll, pitch, thr, yaw = a.tolist()
-        self.sim.source.set_sticks(roll, pitch, thr, yaw)
+        a = np.asarray(action, dtype=np.float64)
+        # np.clip(a, -1, 1) on the 4 floats (NaN passes through, as np.clip)
+        roll, pitch, thr, yaw = [(-1.0 if v < -1.0 else (1.0 if v > 1.0 else v)) for v in a.tolist()]
+        a = np.array((roll, pitch, thr, yaw))
+        sim = self.sim
+        sim.source.set_sticks(roll, pitch, thr, yaw)
         self._steps += 1
         self.t = self._steps * self.control_dt
-        self.sim.run_until(self.t)
+        sim.run_until(self.t)
         obs = self._obs()
-        d = self.sim.physics.data
-        pos = d.qpos[0:3]
-        e_pos = float(np.linalg.norm(obs[12:15]))
+        qp = sim.physics.data.qpos.tolist()
+        v = obs[12:15]
+        e_pos = float(_np_sqrt(v.dot(v)))  # np.linalg.norm(v), without its checks
+        v = obs[9:12]
+        e_rates = float(_np_sqrt(v.dot(v)))
+        v = a - self._prev_action
+        e_act = float(_np_sqrt(v.dot(v)))
         terms = {
             "alive": 1.0,
             "position": -e_pos,
             "yaw": -0.1 * abs(float(obs[15])),
-            "rates": -0.01 * float(np.linalg.norm(obs[9:12])),
-            "action_change": -0.05 * float(np.linalg.norm(a - self._prev_action)),
+            "rates": -0.01 * e_rates,
+            "action_change": -0.05 * e_act,
         }
         self._prev_action = a
-        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (d.qpos[4] ** 2 + d.qpos[5] ** 2))))
-        crashed = pos[2] < 0.08 or tilt > math.radians(80)
-        left_room = abs(pos[0]) > ROOM_HALF_M or abs(pos[1]) > ROOM_HALF_M or pos[2] > 2.9
-        terminated = bool(crashed or left_room or not self.sim.fc.armed)
+        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qp[4] ** 2 + qp[5] ** 2))))
+        z = qp[2]
+        crashed = z < 0.08 or tilt > _TILT_MAX
+        left_room = abs(qp[0]) > ROOM_HALF_M or abs(qp[1]) > ROOM_HALF_M or z > 2.9
+        terminated = bool(crashed or left_room or not sim.fc.armed)
         reward = float(sum(terms.values()))
         info = self._info(terms)
         info.update(crashed=bool(crashed), left_room=bool(left_room))
@@ -126,27 +136,23 @@ class CyberPilotEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         sim = self.sim
         d = sim.physics.data
+        qp = d.qpos.tolist()
+        qv = d.qvel.tolist()
         if self.obs_source == "t265" and sim.t265.latest is not None:
             s = sim.t265.latest
             ref = sim.t265.reference
-            pos = ref.position_to_world(s.position)
-            vel = ref.vector_to_world(s.velocity)
+            px, py, pz = ref.position_to_world(s.position).tolist()
+            vx, vy, vz = ref.vector_to_world(s.velocity).tolist()
         else:
-            pos, vel = d.qpos[0:3], d.qvel[0:3]
-        roll, pitch, yaw = euler_from_quat(*d.qpos[3:7].tolist())
+            px, py, pz = qp[0:3]
+            vx, vy, vz = qv[0:3]
+        roll, pitch, yaw = euler_from_quat(qp[3], qp[4], qp[5], qp[6])
         sp, yaw_sp = self.setpoint(self.t if hasattr(self, "t") else 0.0)
         eyaw = math.atan2(math.sin(yaw_sp - yaw), math.cos(yaw_sp - yaw))
-        o = np.empty(OBS_SIZE, dtype=np.float32)
-        o[0:3] = pos
-        o[3:6] = vel
-        o[6:9] = (roll, pitch, yaw)
-        o[9:12] = d.qvel[3:6]
-        o[12] = sp[0] - pos[0]
-        o[13] = sp[1] - pos[1]
-        o[14] = sp[2] - pos[2]
-        o[15] = eyaw
-        o[16] = sim.battery.voltage / (3.7 * self._cells)
-        return o
+        # float64 values cast once to float32 (as the slice assignments into a float32 array did)
+        return np.array((px, py, pz, vx, vy, vz, roll, pitch, yaw, qv[3], qv[4], qv[5],
+                         sp[0] - px, sp[1] - py, sp[2] - pz, eyaw, sim.battery.voltage / (3.7 * self._cells)),
+                        dtype=np.float32)
 
     def _info(self, terms: dict) -> dict:
         sim = self.sim

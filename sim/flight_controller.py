@@ -21,12 +21,15 @@ the real FC's IMU fusion is not modelled).
 from __future__ import annotations
 
 import math
+from math import asin, atan2
 from dataclasses import dataclass, field
 from typing import Literal
 
 from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap
 from pilot.rc.frame import RcFrame
 from pilot.rc.sbus import SbusParser
+
+from sim.link import TimedByteChannel
 
 FailsafeAction = Literal["level_descend", "cut"]
 
@@ -109,6 +112,7 @@ class FlightController:
         self.config = c = config or FlightControllerConfig()
         self.rate_hz = c.rate_hz
         self.physics = physics
+        self._timed = None
         self.input = input
         self._qpos = physics.data.qpos
         self._qvel = physics.data.qvel
@@ -143,6 +147,16 @@ class FlightController:
         self._out[:] = [0.0, 0.0, 0.0, 0.0]
 
     # --- input ------------------------------------------------------------------------
+
+    @property
+    def input(self):
+        return self._input
+
+    @input.setter
+    def input(self, src) -> None:
+        self._input = src
+        # fast path for the sim's own link: peek at its queue instead of calling read_until
+        self._timed = src._timed if isinstance(src, TimedByteChannel) else None
 
     def feed_sbus(self, data: bytes, t: float | None) -> int:
         """Feed raw SBUS bytes that arrived at t (s); returns the number of frames decoded."""
@@ -200,13 +214,21 @@ class FlightController:
 
     def step(self, now: float) -> None:
         c = self.config
-        if self.input is not None:
+        q = self._timed
+        if q is not None:
+            if q and q[0][0] <= now:  # same as feeding every chunk read_until(now) returns
+                feed = self.feed_sbus
+                while q and q[0][0] <= now:
+                    _, t, data = q.popleft()
+                    feed(data, now if t is None else t)
+        elif self._input is not None:
             self._read_input(now)
-        dt = 1.0 / self.rate_hz if self._last_t is None else now - self._last_t
+        last = self._last_t
+        dt = 1.0 / self.rate_hz if last is None else now - last
         self._last_t = now
         # RC failsafe
-        lost = self.last_valid_t is None or now - self.last_valid_t > c.failsafe_timeout_s
-        if (lost or self._flag_failsafe) and self.armed:
+        lvt = self.last_valid_t
+        if self.armed and (lvt is None or now - lvt > c.failsafe_timeout_s or self._flag_failsafe):
             if not self.failsafe:
                 self.failsafe = True
                 self.failsafe_since = now
@@ -221,25 +243,35 @@ class FlightController:
         else:
             roll_sp, pitch_sp, yaw_rate_sp, thr = self.roll_sp, self.pitch_sp, self.yaw_rate_sp, self.throttle
 
-        w, x, y, z = self._qpos[3:7].tolist()
-        p, q, r = self._qvel[3:6].tolist()
-        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        _, _, _, w, x, y, z = self._qpos.tolist()
+        _, _, _, p, q, r = self._qvel.tolist()
+        roll = atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         s = 2.0 * (w * y - z * x)
-        pitch = math.asin(1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
+        pitch = asin(1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
 
         mr = self._max_rate
-        p_sp = c.attitude_kp * (roll_sp - roll)
-        q_sp = c.attitude_kp * (pitch_sp - pitch)
+        kp = c.attitude_kp
+        p_sp = kp * (roll_sp - roll)
+        q_sp = kp * (pitch_sp - pitch)
         p_sp = mr if p_sp > mr else (-mr if p_sp < -mr else p_sp)
         q_sp = mr if q_sp > mr else (-mr if q_sp < -mr else q_sp)
         ep, eq, er = p_sp - p, q_sp - q, yaw_rate_sp - r
 
         ii = self._i
-        lim = c.integrator_limit
         if thr > 0.05:  # no wind-up on the ground
-            ii[0] = min(lim, max(-lim, ii[0] + c.rate_ki_rp * ep * dt))
-            ii[1] = min(lim, max(-lim, ii[1] + c.rate_ki_rp * eq * dt))
-            ii[2] = min(lim, max(-lim, ii[2] + c.rate_ki_yaw * er * dt))
+            lim = c.integrator_limit
+            nlim = -lim
+            ki = c.rate_ki_rp
+            # min(lim, max(-lim, v)), spelled out (same result, NaN included)
+            v = ii[0] + ki * ep * dt
+            v = v if v > nlim else nlim
+            ii[0] = v if v < lim else lim
+            v = ii[1] + ki * eq * dt
+            v = v if v > nlim else nlim
+            ii[1] = v if v < lim else lim
+            v = ii[2] + c.rate_ki_yaw * er * dt
+            v = v if v > nlim else nlim
+            ii[2] = v if v < lim else lim
         prev = self._prev_rates
         if prev is None or dt <= 0:
             dp = dq = 0.0
@@ -247,8 +279,10 @@ class FlightController:
             dp = (p - prev[0]) / dt
             dq = (q - prev[1]) / dt
         self._prev_rates = (p, q)
-        ur = c.rate_kp_rp * ep + ii[0] - c.rate_kd_rp * dp
-        up = c.rate_kp_rp * eq + ii[1] - c.rate_kd_rp * dq
+        kp = c.rate_kp_rp
+        kd = c.rate_kd_rp
+        ur = kp * ep + ii[0] - kd * dp
+        up = kp * eq + ii[1] - kd * dq
         uy = c.rate_kp_yaw * er + ii[2]
 
         # quad-X mixer; desaturate: keep the attitude differences, shift the collective
@@ -256,7 +290,13 @@ class FlightController:
         m2 = thr + ur + up - uy
         m3 = thr + ur - up + uy
         m4 = thr - ur + up + uy
-        hi = max(m1, m2, m3, m4)
+        hi = m1  # max(m1, m2, m3, m4), spelled out
+        if m2 > hi:
+            hi = m2
+        if m3 > hi:
+            hi = m3
+        if m4 > hi:
+            hi = m4
         if hi > 1.0:
             d = hi - 1.0
             m1 -= d; m2 -= d; m3 -= d; m4 -= d  # fmt: skip

@@ -1,5 +1,6 @@
 """A compiled lockstep runner: the same call sequence as `pilot.tasks.LockstepScheduler`,
-precomputed over the tasks' hyperperiod so the per-call overhead is one tuple and one call.
+precomputed over the tasks' hyperperiod so the per-call overhead is one tuple and one call per tick
+(the steps due at one tick are fused into one generated function).
 
 Each task's k-th step happens at tick k * period (period = round(1 / (rate_hz * resolution)))
 and tasks due at the same tick run in the order given, exactly as LockstepScheduler does;
@@ -11,6 +12,17 @@ from __future__ import annotations
 
 import heapq
 import math
+
+
+def _fuse(steps: list):
+    """One function calling each step(now) in order (a single step is returned as is)."""
+    if len(steps) == 1:
+        return steps[0]
+    names = [f"s{i}" for i in range(len(steps))]
+    src = f"def fused(now, {', '.join(f'{n}={n}' for n in names)}):\n" + "".join(f"    {n}(now)\n" for n in names)
+    ns: dict = dict(zip(names, steps))
+    exec(src, ns)
+    return ns["fused"]
 
 
 class CompiledLockstep:
@@ -32,7 +44,16 @@ class CompiledLockstep:
         if self.hyperperiod_ticks is not None:
             ev = [(k * p, i) for i, p in enumerate(self.periods) for k in range(hyper // p)]
             ev.sort()
-            self._events = [(tick, self.tasks[i].step) for tick, i in ev]
+            # one event per tick: the steps due then, in task order, fused into one call
+            groups: dict[int, list[int]] = {}
+            for tick, i in ev:
+                groups.setdefault(tick, []).append(i)
+            fused: dict[tuple[int, ...], object] = {}
+            for tick, idx in groups.items():
+                key = tuple(idx)
+                if key not in fused:
+                    fused[key] = _fuse([self.tasks[i].step for i in key])
+                self._events.append((tick, fused[key]))
         self.tick = 0
         self._pos = 0  # index of the next event within the current cycle
         self._cycle_base = 0

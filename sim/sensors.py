@@ -15,7 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.frames import T265Reference, quat_mul
+from sim.frames import Q_T265_FROM_FLU, T265Reference, quat_conj, quat_mul
+
+_new = object.__new__
+_Q_FLU_CONJ = quat_conj(Q_T265_FROM_FLU)
 
 # --- T265 -------------------------------------------------------------------------------
 
@@ -98,6 +101,8 @@ class T265:
         self._buf: deque[T265Sample] = deque()
         self.latest: T265Sample | None = None
         self._r = self.reference.rotation.ravel().tolist()
+        self._origin = self.reference.origin
+        self._q_ref = self.reference._q_ref
         self._drift = [0.0, 0.0, 0.0]
         self._noise: list = []
         self._ni = 0
@@ -115,33 +120,63 @@ class T265:
     def step(self, now: float) -> None:
         c = self.config
         # pos(3) quat(4) linvel(3) angvel(3): contiguous in sensordata (drone.xml's order)
-        px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz = self._sd[self._base:self._base + 13].tolist()
-        n = self._noise_row()
-        r = self._r
-        ox, oy, oz = self.reference.origin
+        b = self._base
+        px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz = self._sd.tolist()[b:b + 13]
+        if self._ni >= len(self._noise):
+            self._noise = self.rng.standard_normal((256, 12)).tolist()
+            self._ni = 0
+        n = self._noise[self._ni]
+        self._ni += 1
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._r
+        ox, oy, oz = self._origin
         px -= ox; py -= oy; pz -= oz  # fmt: skip
+        d = self._drift
         if c.drift_m_per_sqrt_s:
             k = c.drift_m_per_sqrt_s * self._sqrt_dt
-            d = self._drift
             d[0] += n[9] * k; d[1] += n[10] * k; d[2] += n[11] * k  # fmt: skip
-        d = self._drift
         sp, sv = c.position_noise_m, c.velocity_noise_m_s
-        pos = (r[0] * px + r[1] * py + r[2] * pz + n[0] * sp + d[0],
-               r[3] * px + r[4] * py + r[5] * pz + n[1] * sp + d[1],
-               r[6] * px + r[7] * py + r[8] * pz + n[2] * sp + d[2])
-        vel = (r[0] * vx + r[1] * vy + r[2] * vz + n[6] * sv,
-               r[3] * vx + r[4] * vy + r[5] * vz + n[7] * sv,
-               r[6] * vx + r[7] * vy + r[8] * vz + n[8] * sv)
-        angvel = (r[0] * wx + r[1] * wy + r[2] * wz, r[3] * wx + r[4] * wy + r[5] * wz,
-                  r[6] * wx + r[7] * wy + r[8] * wz)
-        quat = self.reference.quaternion((qw, qx, qy, qz))
+        pos = (r0 * px + r1 * py + r2 * pz + n[0] * sp + d[0],
+               r3 * px + r4 * py + r5 * pz + n[1] * sp + d[1],
+               r6 * px + r7 * py + r8 * pz + n[2] * sp + d[2])
+        vel = (r0 * vx + r1 * vy + r2 * vz + n[6] * sv,
+               r3 * vx + r4 * vy + r5 * vz + n[7] * sv,
+               r6 * vx + r7 * vy + r8 * vz + n[8] * sv)
+        angvel = (r0 * wx + r1 * wy + r2 * wz, r3 * wx + r4 * wy + r5 * wz,
+                  r6 * wx + r7 * wy + r8 * wz)
+        # self.reference.quaternion((qw, qx, qy, qz)), inlined: q_ref * q * conj(Q_T265_FROM_FLU)
+        aw, ax, ay, az = self._q_ref
+        tw = aw * qw - ax * qx - ay * qy - az * qz
+        tx = aw * qx + ax * qw + ay * qz - az * qy
+        ty = aw * qy - ax * qz + ay * qw + az * qx
+        tz = aw * qz + ax * qy - ay * qx + az * qw
+        bw, bx, by, bz = _Q_FLU_CONJ
+        q0 = tw * bw - tx * bx - ty * by - tz * bz
+        q1 = tw * bx + tx * bw + ty * bz - tz * by
+        q2 = tw * by - tx * bz + ty * bw + tz * bx
+        q3 = tw * bz + tx * by - ty * bx + tz * bw
+        if not q0 >= 0:
+            q0, q1, q2, q3 = -q0, -q1, -q2, -q3
         if c.orientation_noise_rad:
             h = 0.5 * c.orientation_noise_rad
-            quat = quat_mul(quat, (1.0, n[3] * h, n[4] * h, n[5] * h))
-            norm = 1.0 / math.sqrt(quat[0] ** 2 + quat[1] ** 2 + quat[2] ** 2 + quat[3] ** 2)
-            quat = (quat[0] * norm, quat[1] * norm, quat[2] * norm, quat[3] * norm)
-        self._buf.append(T265Sample(now - self.physics.dt, pos, quat, vel, angvel))
-        out = self._buf.popleft() if len(self._buf) > self._delay else None
+            # quat_mul(q, (1, nx, ny, nz)), inlined
+            bw, bx, by, bz = 1.0, n[3] * h, n[4] * h, n[5] * h
+            q0, q1, q2, q3 = (q0 * bw - q1 * bx - q2 * by - q3 * bz,
+                              q0 * bx + q1 * bw + q2 * bz - q3 * by,
+                              q0 * by - q1 * bz + q2 * bw + q3 * bx,
+                              q0 * bz + q1 * by - q2 * bx + q3 * bw)
+            norm = 1.0 / math.sqrt(q0 ** 2 + q1 ** 2 + q2 ** 2 + q3 ** 2)
+            q0, q1, q2, q3 = q0 * norm, q1 * norm, q2 * norm, q3 * norm
+        sample = _new(T265Sample)  # T265Sample(now - dt, pos, quat, vel, angvel), without the frozen __init__
+        sd = sample.__dict__
+        sd["t"] = now - self.physics.dt
+        sd["position"] = pos
+        sd["quaternion"] = (q0, q1, q2, q3)
+        sd["velocity"] = vel
+        sd["angular_velocity"] = angvel
+        sd["confidence"] = 3
+        buf = self._buf
+        buf.append(sample)
+        out = buf.popleft() if len(buf) > self._delay else None
         if c.dropout_probability > 0:
             if self._dropout_left > 0:
                 self._dropout_left -= self._dt
@@ -222,12 +257,17 @@ class Imu:
             self._ni = 0
         n = self._noise[self._ni]
         self._ni += 1
-        gx, gy, gz = self._sd[self._g:self._g + 3].tolist()
-        ax, ay, az = self._sd[self._a:self._a + 3].tolist()
+        sd = self._sd.tolist()
+        g, a = self._g, self._a
+        gx, gy, gz = sd[g:g + 3]
+        ax, ay, az = sd[a:a + 3]
         bg, ba, sg, sa = self._bg, self._ba, c.gyro_noise_rad_s, c.accel_noise_m_s2
-        self.latest = ImuSample(now - self.physics.dt,
-                                (gx + bg[0] + n[0] * sg, gy + bg[1] + n[1] * sg, gz + bg[2] + n[2] * sg),
-                                (ax + ba[0] + n[3] * sa, ay + ba[1] + n[4] * sa, az + ba[2] + n[5] * sa))
+        sample = _new(ImuSample)  # ImuSample(t, gyro, accel), without the frozen __init__
+        d = sample.__dict__
+        d["t"] = now - self.physics.dt
+        d["gyro"] = (gx + bg[0] + n[0] * sg, gy + bg[1] + n[1] * sg, gz + bg[2] + n[2] * sg)
+        d["accel"] = (ax + ba[0] + n[3] * sa, ay + ba[1] + n[4] * sa, az + ba[2] + n[5] * sa)
+        self.latest = sample
 
 
 # --- barometer --------------------------------------------------------------------------
@@ -263,6 +303,7 @@ class Barometer:
         self.config = config or BarometerConfig()
         self.rate_hz = self.config.rate_hz
         self.physics = physics
+        self._qpos = physics.data.qpos
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.latest: BaroSample | None = None
 
@@ -273,9 +314,14 @@ class Barometer:
 
     def step(self, now: float) -> None:
         c = self.config
-        alt = float(self.physics.data.qpos[2]) + float(self.rng.standard_normal()) * c.altitude_noise_m
+        alt = float(self._qpos[2]) + float(self.rng.standard_normal()) * c.altitude_noise_m
         p = c.floor_pressure_pa * (1.0 - 2.25577e-5 * alt) ** 5.25588
-        self.latest = BaroSample(now, p, alt)
+        sample = _new(BaroSample)  # BaroSample(now, p, alt), without the frozen __init__
+        d = sample.__dict__
+        d["t"] = now
+        d["pressure_pa"] = p
+        d["altitude_m"] = alt
+        self.latest = sample
 
 
 # --- GNSS -------------------------------------------------------------------------------
