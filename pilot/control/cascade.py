@@ -22,7 +22,7 @@ fades from the human's to the loop's over `engage_yaw_fade_s`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,8 +37,10 @@ def _vel_xy() -> PidConfig:
 
 
 def _vel_vertical() -> PidConfig:
-    # throttle stick per m/s of velocity error; integral holds hover thrust - hover_throttle
-    return PidConfig(kp=0.25, ki=0.35, kd=0.0, output_min=-1.0, output_max=1.0, integral_min=-1.0, integral_max=1.0)
+    # throttle stick per m/s of velocity error; the integral holds hover thrust - hover_throttle
+    # (+-0.5 stick: battery sag and payload, not more, so it cannot wind far)
+    # (output limits are narrowed by the controller so hover_throttle + output stays in [-1, 1])
+    return PidConfig(kp=0.25, ki=0.35, kd=0.0, output_min=-2.0, output_max=2.0, integral_min=-0.5, integral_max=0.5)
 
 
 @dataclass(frozen=True)
@@ -95,11 +97,14 @@ class CascadePid:
         self.config = c = config or CascadeConfig()
         a_max = c.gravity_m_s2 * math.tan(math.radians(c.max_tilt_deg))  # m/s^2
         vh = c.velocity_horizontal
-        limited = PidConfig(**{**vh.__dict__, "output_min": max(vh.output_min, -a_max),
-                               "output_max": min(vh.output_max, a_max)})  # fmt: skip
+        limited = replace(vh, output_min=max(vh.output_min, -a_max), output_max=min(vh.output_max, a_max))
         self.vel_x = Pid(limited)  # T265 x (right), m/s^2
         self.vel_z = Pid(limited)  # T265 z (back), m/s^2
-        self.vel_y = Pid(c.velocity_vertical)  # throttle stick around hover_throttle
+        vv = c.velocity_vertical
+        # the loop's output is added to hover_throttle: limit it to full stick travel, so the
+        # anti-windup sees the real saturation of the throttle
+        self.vel_y = Pid(replace(vv, output_min=max(vv.output_min, -1.0 - c.hover_throttle),
+                                 output_max=min(vv.output_max, 1.0 - c.hover_throttle)))  # fmt: skip
         self._max_angle = math.radians(c.stick_max_angle_deg)
         self._max_tilt = math.radians(c.max_tilt_deg)
         self._stick_yaw_rate = math.radians(c.stick_max_yaw_rate_deg_s)

@@ -33,6 +33,7 @@ class PointMass:
     drag_per_s: float = 0.2
     ground_y: float | None = None  # m: no falling through it
     held: bool = False  # tethered: position frozen (thrust still computed)
+    external_accel: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s^2, T265 (gusts)
 
     def step(self, sticks: Sticks, dt: float, substeps: int = 5) -> None:
         h = dt / substeps
@@ -47,6 +48,7 @@ class PointMass:
             a_forward = thrust * math.sin(self.pitch)
             a_up = thrust * math.cos(self.roll) * math.cos(self.pitch) - G
             a = heading_to_t265((a_right, a_up, -a_forward), self.yaw) - self.drag_per_s * self.velocity
+            a = a + self.external_accel
             if self.held:
                 self.velocity[:] = 0.0
                 continue
