@@ -98,8 +98,8 @@ class T265:
         q = d.xquat[self.physics.body_id]
         yaw0 = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
         self.reference = T265Reference(d.site_xpos[site].copy(), yaw0)
-        self._buf: deque[T265Sample] = deque()
-        self.latest: T265Sample | None = None
+        self._buf: deque[tuple] = deque()  # the delayed steps' records (see step)
+        self.latest = None
         self._r = self.reference.rotation.ravel().tolist()
         self._origin = self.reference.origin
         self._q_ref = self.reference._q_ref
@@ -117,24 +117,58 @@ class T265:
         self._ni += 1
         return row
 
+    # `latest` is built on first read: a step only records its inputs (the sensor values, its
+    # noise row, the drift and the noise scales then), the same floats the sample is made of.
+
+    @property
+    def latest(self) -> T265Sample | None:
+        if self._latest is None and self._raw is not None:
+            self._latest = self._make(self._raw)
+        return self._latest
+
+    @latest.setter
+    def latest(self, sample: T265Sample | None) -> None:
+        self._latest = sample
+        self._raw = None
+
     def step(self, now: float) -> None:
         c = self.config
-        # pos(3) quat(4) linvel(3) angvel(3): contiguous in sensordata (drone.xml's order)
-        b = self._base
-        px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz = self._sd.tolist()[b:b + 13]
         if self._ni >= len(self._noise):
             self._noise = self.rng.standard_normal((256, 12)).tolist()
             self._ni = 0
         n = self._noise[self._ni]
         self._ni += 1
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._r
-        ox, oy, oz = self._origin
-        px -= ox; py -= oy; pz -= oz  # fmt: skip
         d = self._drift
         if c.drift_m_per_sqrt_s:
             k = c.drift_m_per_sqrt_s * self._sqrt_dt
             d[0] += n[9] * k; d[1] += n[10] * k; d[2] += n[11] * k  # fmt: skip
-        sp, sv = c.position_noise_m, c.velocity_noise_m_s
+        b = self._base
+        # pos(3) quat(4) linvel(3) angvel(3): contiguous in sensordata (drone.xml's order)
+        rec = (now - self.physics.dt, self._sd.tolist()[b:b + 13], n, (d[0], d[1], d[2]),
+               c.position_noise_m, c.velocity_noise_m_s, c.orientation_noise_rad)
+        buf = self._buf
+        buf.append(rec)
+        out = buf.popleft() if len(buf) > self._delay else None
+        if c.dropout_probability > 0:
+            if self._dropout_left > 0:
+                self._dropout_left -= self._dt
+                out = None
+                self._latest = self._raw = None
+            elif self.rng.random() < c.dropout_probability:
+                self._dropout_left = self.rng.exponential(c.dropout_mean_s)
+                out = None
+                self._latest = self._raw = None
+        if out is not None:
+            self._raw = out
+            self._latest = None
+            self.samples += 1
+
+    def _make(self, rec) -> T265Sample:
+        t, sd, n, d, sp, sv, on = rec
+        px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz = sd
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._r
+        ox, oy, oz = self._origin
+        px -= ox; py -= oy; pz -= oz  # fmt: skip
         pos = (r0 * px + r1 * py + r2 * pz + n[0] * sp + d[0],
                r3 * px + r4 * py + r5 * pz + n[1] * sp + d[1],
                r6 * px + r7 * py + r8 * pz + n[2] * sp + d[2])
@@ -156,8 +190,8 @@ class T265:
         q3 = tw * bz + tx * by - ty * bx + tz * bw
         if not q0 >= 0:
             q0, q1, q2, q3 = -q0, -q1, -q2, -q3
-        if c.orientation_noise_rad:
-            h = 0.5 * c.orientation_noise_rad
+        if on:
+            h = 0.5 * on
             # quat_mul(q, (1, nx, ny, nz)), inlined
             bw, bx, by, bz = 1.0, n[3] * h, n[4] * h, n[5] * h
             q0, q1, q2, q3 = (q0 * bw - q1 * bx - q2 * by - q3 * bz,
@@ -166,29 +200,15 @@ class T265:
                               q0 * bz + q1 * by - q2 * bx + q3 * bw)
             norm = 1.0 / math.sqrt(q0 ** 2 + q1 ** 2 + q2 ** 2 + q3 ** 2)
             q0, q1, q2, q3 = q0 * norm, q1 * norm, q2 * norm, q3 * norm
-        sample = _new(T265Sample)  # T265Sample(now - dt, pos, quat, vel, angvel), without the frozen __init__
+        sample = _new(T265Sample)  # T265Sample(t, pos, quat, vel, angvel), without the frozen __init__
         sd = sample.__dict__
-        sd["t"] = now - self.physics.dt
+        sd["t"] = t
         sd["position"] = pos
         sd["quaternion"] = (q0, q1, q2, q3)
         sd["velocity"] = vel
         sd["angular_velocity"] = angvel
         sd["confidence"] = 3
-        buf = self._buf
-        buf.append(sample)
-        out = buf.popleft() if len(buf) > self._delay else None
-        if c.dropout_probability > 0:
-            if self._dropout_left > 0:
-                self._dropout_left -= self._dt
-                out = None
-                self.latest = None
-            elif self.rng.random() < c.dropout_probability:
-                self._dropout_left = self.rng.exponential(c.dropout_mean_s)
-                out = None
-                self.latest = None
-        if out is not None:
-            self.latest = out
-            self.samples += 1
+        return sample
 
 
 # --- IMU --------------------------------------------------------------------------------
@@ -248,7 +268,28 @@ class Imu:
         self._bg, self._ba = self.gyro_bias.tolist(), self.accel_bias.tolist()
         self._noise: list = []
         self._ni = 0
-        self.latest: ImuSample | None = None
+        self.latest = None
+
+    # `latest` is built on first read from the step's record (sensor values, noise row, scales)
+
+    @property
+    def latest(self) -> ImuSample | None:
+        if self._latest is None and self._raw is not None:
+            t, sd, n, g, a, bg, ba, sg, sa = self._raw
+            gx, gy, gz = sd[g:g + 3]
+            ax, ay, az = sd[a:a + 3]
+            sample = _new(ImuSample)  # ImuSample(t, gyro, accel), without the frozen __init__
+            d = sample.__dict__
+            d["t"] = t
+            d["gyro"] = (gx + bg[0] + n[0] * sg, gy + bg[1] + n[1] * sg, gz + bg[2] + n[2] * sg)
+            d["accel"] = (ax + ba[0] + n[3] * sa, ay + ba[1] + n[4] * sa, az + ba[2] + n[5] * sa)
+            self._latest = sample
+        return self._latest
+
+    @latest.setter
+    def latest(self, sample: ImuSample | None) -> None:
+        self._latest = sample
+        self._raw = None
 
     def step(self, now: float) -> None:
         c = self.config
@@ -257,17 +298,9 @@ class Imu:
             self._ni = 0
         n = self._noise[self._ni]
         self._ni += 1
-        sd = self._sd.tolist()
-        g, a = self._g, self._a
-        gx, gy, gz = sd[g:g + 3]
-        ax, ay, az = sd[a:a + 3]
-        bg, ba, sg, sa = self._bg, self._ba, c.gyro_noise_rad_s, c.accel_noise_m_s2
-        sample = _new(ImuSample)  # ImuSample(t, gyro, accel), without the frozen __init__
-        d = sample.__dict__
-        d["t"] = now - self.physics.dt
-        d["gyro"] = (gx + bg[0] + n[0] * sg, gy + bg[1] + n[1] * sg, gz + bg[2] + n[2] * sg)
-        d["accel"] = (ax + ba[0] + n[3] * sa, ay + ba[1] + n[4] * sa, az + ba[2] + n[5] * sa)
-        self.latest = sample
+        self._raw = (now - self.physics.dt, self._sd.tolist(), n, self._g, self._a, self._bg, self._ba,
+                     c.gyro_noise_rad_s, c.accel_noise_m_s2)
+        self._latest = None
 
 
 # --- barometer --------------------------------------------------------------------------
