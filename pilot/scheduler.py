@@ -56,6 +56,9 @@ class SchedulerConfig:
     disable_after_errors: int | None = None
     # s: Python's GIL switch interval while running (None: leave it); restored on stop
     switch_interval_s: float | None = None
+    # s: the i-th thread's deadlines are offset by i * stagger_s, so threads of related rates
+    # (200/100 Hz) do not all wake, spin and queue for the GIL at the same instant
+    stagger_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.spin_s <= 0.01:
@@ -64,6 +67,8 @@ class SchedulerConfig:
             raise ValueError(f"jitter_window must be >= 1 sample, got {self.jitter_window}")
         if self.disable_after_errors is not None and self.disable_after_errors < 1:
             raise ValueError(f"disable_after_errors must be >= 1 or None, got {self.disable_after_errors}")
+        if not 0.0 <= self.stagger_s <= 0.01:
+            raise ValueError(f"stagger_s must be in [0, 0.01] s, got {self.stagger_s}")
         if self.switch_interval_s is not None and not self.switch_interval_s > 0:
             raise ValueError(f"switch_interval_s must be > 0 s or None, got {self.switch_interval_s}")
 
@@ -172,8 +177,9 @@ class _TaskStats:
 class _Runner:
     """One thread stepping a group of tasks of one rate, in order, on absolute deadlines."""
 
-    def __init__(self, name: str, stats: list[_TaskStats], sched: "ThreadedScheduler"):
+    def __init__(self, name: str, stats: list[_TaskStats], sched: "ThreadedScheduler", phase_s: float = 0.0):
         self.name = name
+        self.phase_s = phase_s
         self.stats = stats
         self.sched = sched
         self.period = stats[0].period
@@ -181,7 +187,7 @@ class _Runner:
 
     def _run(self) -> None:
         sched, cfg, clock, stop = self.sched, self.sched.config, self.sched.clock, self.sched._stop
-        t0, period, k = sched._t0, self.period, 0
+        t0, period, k = sched._t0 + self.phase_s, self.period, 0
         while not stop.is_set():
             deadline = t0 + k * period
             if not sleep_until(deadline, clock, cfg.spin_s, stop):
@@ -273,9 +279,10 @@ class ThreadedScheduler:
         if self.config.group_by_rate:
             for st in self._stats:
                 groups.setdefault(st.task.rate_hz, []).append(st)
-            runners = [_Runner("+".join(s.task.name for s in g), g, self) for g in groups.values()]
+            runners = [_Runner("+".join(s.task.name for s in g), g, self, i * self.config.stagger_s)
+                       for i, g in enumerate(groups.values())]  # fmt: skip
         else:
-            runners = [_Runner(st.task.name, [st], self) for st in self._stats]
+            runners = [_Runner(st.task.name, [st], self, i * self.config.stagger_s) for i, st in enumerate(self._stats)]
         # a common t0 slightly ahead, so every thread is up before its first deadline
         self._t0 = self.clock() + 0.01
         self._runners = runners

@@ -178,3 +178,12 @@ def test_scheduler_config_validation_names_the_value():
         SchedulerConfig(disable_after_errors=0)
     with pytest.raises(ValueError, match="rate_hz"):
         ThreadedScheduler([Recorder("zero", 0.0, [])])
+
+
+def test_stagger_offsets_each_threads_deadlines():
+    log: list = []
+    sched = ThreadedScheduler([Recorder("a", 50, log), Recorder("b", 50, log)], SchedulerConfig(stagger_s=0.004))
+    report = sched.run_for(0.3)
+    first = {name: t for name, t in reversed(log)}
+    assert first["b"] - first["a"] == pytest.approx(0.004, abs=0.0015)
+    assert report.task("b").jitter_p50_s < 2e-3  # measured against its own (offset) deadlines
