@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
 import time
 
 import numpy as np
@@ -117,15 +118,16 @@ def main() -> None:
     args = ap.parse_args()
     k = 0.3 if args.quick else 1.0
     bare = bare_mj_step(20 * k)
-    lock = lockstep_rtf(10 * k)
-    sps, rtf = env_rate(int(1500 * k), camera=False)
+    # the CPUs are shared: each figure is the median of several short runs
+    lock = statistics.median(lockstep_rtf(10 * k) for _ in range(5))
+    sps, rtf = sorted((env_rate(int(1500 * k), camera=False) for _ in range(3)), key=lambda r: r[1])[1]
     sps_c, rtf_c = env_rate(int(300 * k), camera=True)
     ms = render_ms(int(100 * k))
     lat, alt, lon = turbulence_std_cm(15 * k)
     rows = [
         Row("bare mj_step, same model", bare, "x real time", notes="no FC, sensors or SBUS: the floor of our cost"),
         Row("lockstep sim (FC 500 Hz, SBUS 7 ms, battery, disturbances, T265+IMU+baro), no camera", lock,
-            "x real time", baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x", goal_met=lock >= 200),
+            "x real time", baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x", goal_met=lock >= 200, notes="median of 5 runs of 10 s"),
         Row("Hover-v0 env steps/s (50 Hz control), no camera", sps, "steps/s", baseline=PYBULLET_HOVER_SPS,
             baseline_name="gym-pybullet-drones HoverAviary, QUOTED"),
         Row("Hover-v0 env real-time factor, no camera", rtf, "x real time", baseline=PYBULLET_HOVER_RTF,

@@ -111,3 +111,12 @@ def test_battery_sag_makes_the_pilot_raise_throttle():
     assert abs(d.qpos[2] - 1.0) < 0.1
     assert volts[-1] < volts[100] - 0.5
     assert np.mean(thr[-100:]) > np.mean(thr[100:200]) + 0.03
+
+
+def test_compiled_runner_sensor_readings_equal_scheduler():
+    # the sensors (T265 / IMU samples built lazily on read) see the same values under both runners
+    a, b = flown(4, "compiled", 0.73), flown(4, "scheduler", 0.73)
+    assert a.t265.latest == b.t265.latest and a.t265.samples == b.t265.samples
+    assert a.imu.latest == b.imu.latest
+    assert a.barometer.latest == b.barometer.latest
+    assert a.physics.data.qvel.tobytes() == b.physics.data.qvel.tobytes()
