@@ -21,6 +21,9 @@ LIPO_CELL_OCV = (
 )  # fmt: skip
 
 
+_OCV_SOC = tuple(s for s, _ in LIPO_CELL_OCV)
+
+
 @dataclass
 class BatteryConfig:
     # number of cells in series (4S in the paper)
@@ -57,7 +60,7 @@ class BatteryConfig:
 def cell_ocv(soc: float) -> float:
     """Open-circuit voltage of one cell (V) at a state of charge (0..1), interpolated."""
     soc = min(1.0, max(0.0, soc))
-    i = bisect_right(LIPO_CELL_OCV, (soc, math.inf)) - 1
+    i = bisect_right(_OCV_SOC, soc) - 1  # == bisect_right(LIPO_CELL_OCV, (soc, inf)) - 1
     if i >= len(LIPO_CELL_OCV) - 1:
         return LIPO_CELL_OCV[-1][1]
     (s0, v0), (s1, v1) = LIPO_CELL_OCV[i], LIPO_CELL_OCV[i + 1]
