@@ -305,4 +305,4 @@ if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "highlevel":
         highlevel_main(int(sys.argv[2]), float(sys.argv[3]))
     else:
-        sys.exit(f"usage: python -m pilot.midlevel.sitl highlevel PORT RATE_HZ")
+        sys.exit("usage: python -m pilot.midlevel.sitl highlevel PORT RATE_HZ")
