@@ -7,7 +7,7 @@ export MUJOCO_GL ?= egl
 .PHONY: setup demo test bench clean
 
 setup:
-	@scripts/setup.sh dev,sim
+	@scripts/setup.sh dev,sim,train
 
 demo: setup
 	$(VENV)/bin/cyberpilot demo $(ARGS)

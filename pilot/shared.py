@@ -267,6 +267,30 @@ class Sticks:
         return cls(roll=r, pitch=p, throttle=t, yaw=y)
 
 
+@dataclass(frozen=True)
+class Inertial:
+    """IMU (and barometer) reading, body frame FLU (x forward, y left, z up).
+
+    gyro: rad/s. accel: m/s^2, specific force (reads +9.81 on z at rest). baro_altitude: m
+    above the start, NaN without a barometer. t_sample: s, when the IMU sampled (sensor clock).
+    """
+
+    gyro: Vec3
+    accel: Vec3
+    baro_altitude: float = math.nan
+    t_sample: float = math.nan
+
+
+@dataclass(frozen=True)
+class GnssFix:
+    """A GNSS fix (WGS84): lat/lon deg, alt m; fix False = no solution (e.g. indoors)."""
+
+    fix: bool
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+    alt_m: float = math.nan
+
+
 # The variables the high-level tasks share, by name (the wiring may add its own).
 HIGH_LEVEL_SCHEMA: dict[str, type | tuple[type, ...]] = {
     "pose": Pose,  # from the pose task (T265), 200 Hz
@@ -274,6 +298,13 @@ HIGH_LEVEL_SCHEMA: dict[str, type | tuple[type, ...]] = {
     "sticks": Sticks,  # from the control task, 100 Hz: what goes to the mid-level
     "human_sticks": Sticks,  # the human's sticks, from the mid-level's status
     "engaged": bool,  # channel 8 high: the cyber pilot flies
+    "authority": int,  # pilot.command_link.Authority, from the mid-level's status
+    "aux_us": tuple,  # the receiver's 16 channels (us) as the mid-level last saw them
+    "inertial": Inertial,  # from the inertial task, 200 Hz
+    "gnss": GnssFix,  # from the GNSS task, 18 Hz
+    "image": np.ndarray,  # FPV frame, H x W x 3 uint8 RGB, from the vision task, 20-30 Hz
+    "markers": tuple,  # vision output: tuple of pilot.vision.Marker
+    "truth": Pose,  # sim only: the true pose (T265 frame), for ground-truth errors
 }
 
 

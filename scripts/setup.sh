@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Create .venv with a Python >= 3.12 and install cyberpilot with the extras named in $1
-# (comma-separated, default "dev,sim"). Idempotent: reinstalls only when pyproject.toml or the
+# (comma-separated, default "dev,sim,train"). Idempotent: reinstalls only when pyproject.toml or the
 # extras change. Uses uv (installed into the venv from PyPI) for fast, cache-friendly installs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-extras="${1:-dev,sim}"
+extras="${1:-dev,sim,train}"
 venv=.venv
 py=$(scripts/find_python.sh)
 

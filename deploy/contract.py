@@ -1,0 +1,159 @@
+"""The observation/action contract between a trained policy and the drone that flies it.
+
+A policy exported to ONNX carries this contract as JSON in the model's metadata
+(`metadata_props[CONTRACT_KEY]`), so deployment needs nothing else: what the inputs are, in
+which order and units, at what rate, how many past frames, which channel map its sticks are
+for, and which dataset it learned from. Normalization lives inside the ONNX graph (inputs
+are raw SI units), the stats are kept here for inspection.
+
+Feature vectors (one frame; the same names are the LeRobot dataset's feature names):
+
+- ``observation.state`` = STATE_NAMES: pose in the T265 frame (pilot.frames: x right, y up,
+  z back of the initial heading; m, m/s, rad, rad/s);
+- ``observation.setpoint`` = SETPOINT_NAMES: the planner's s_hl with its feed-forward, same
+  frame and units;
+- ``action`` = ACTION_NAMES: the four sticks, normalized to [-1, 1] with the flight
+  controller's signs (pilot.shared.Sticks).
+
+ONNX signature (float32; B = batch, H = contract.history):
+    inputs  "state" [B, H, 8], "setpoint" [B, H, 8], and for image policies "image"
+            [B, 3, height, width] (RGB, 0..1);
+    output  "action" [B, 4] (normalized sticks).
+Frame H-1 is the newest; frames are 1 / rate_hz apart.
+
+Pure: no torch, no onnxruntime (deploy.runtime loads models; train.export writes them).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from pilot.shared import Pose, Setpoint, Sticks
+
+CONTRACT_KEY = "cyberpilot.contract"
+CONTRACT_VERSION = 1
+
+STATE_NAMES: tuple[str, ...] = ("x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "yaw_rad", "yaw_rate_rad_s")
+SETPOINT_NAMES: tuple[str, ...] = ("x_d_m", "y_d_m", "z_d_m", "yaw_d_rad",
+                                   "vx_d_m_s", "vy_d_m_s", "vz_d_m_s", "yaw_rate_d_rad_s")  # fmt: skip
+ACTION_NAMES: tuple[str, ...] = ("roll", "pitch", "throttle", "yaw")
+POLICY_TYPES = ("mlp", "history", "cnn")
+
+
+class ContractError(ValueError):
+    """A model's contract is missing, malformed, or does not match what the drone provides."""
+
+
+def state_vector(pose: Pose, out: np.ndarray | None = None) -> np.ndarray:
+    """Pose -> observation.state (STATE_NAMES order), float32. `out` is filled in place."""
+    v = out if out is not None else np.empty(len(STATE_NAMES), np.float32)
+    v[0:3] = pose.position
+    v[3:6] = pose.velocity
+    v[6] = pose.yaw
+    v[7] = pose.yaw_rate
+    return v
+
+
+def setpoint_vector(sp: Setpoint, out: np.ndarray | None = None) -> np.ndarray:
+    """Setpoint -> observation.setpoint (SETPOINT_NAMES order), float32."""
+    v = out if out is not None else np.empty(len(SETPOINT_NAMES), np.float32)
+    v[0:3] = sp.position
+    v[3] = sp.yaw
+    v[4:7] = sp.velocity
+    v[7] = sp.yaw_rate
+    return v
+
+
+def action_to_sticks(action) -> Sticks:
+    """action (ACTION_NAMES order, normalized) -> Sticks (clamped to [-1, 1] by Sticks)."""
+    r, p, t, y = (float(a) for a in action)
+    return Sticks(roll=r, pitch=p, throttle=t, yaw=y)
+
+
+def sticks_to_action(sticks: Sticks) -> np.ndarray:
+    return np.array([sticks.roll, sticks.pitch, sticks.throttle, sticks.yaw], np.float32)
+
+
+@dataclass(frozen=True)
+class ImageSpec:
+    # the dataset's camera key
+    key: str = "observation.images.fpv"
+    # pixels
+    height: int = 96
+    width: int = 128
+
+
+@dataclass(frozen=True)
+class PolicyContract:
+    policy_type: str
+    # Hz: how often the policy expects to be called (the dataset's fps); frames of the
+    # history are 1 / rate_hz apart
+    rate_hz: float
+    # frames of state/setpoint the model sees (1 = the current frame only)
+    history: int = 1
+    state_names: tuple[str, ...] = STATE_NAMES
+    setpoint_names: tuple[str, ...] = SETPOINT_NAMES
+    action_names: tuple[str, ...] = ACTION_NAMES
+    # channel map the sticks are for (pilot.rc.channels names: "AETR", "TAER", ...)
+    channel_map: str = "AETR"
+    # camera input (cnn policies), or None
+    image: ImageSpec | None = None
+    # the dataset the model learned from (repo id or path) and its feature stats
+    # ({"observation.state": {"mean": [...], "std": [...]}, ...}), informative only
+    source_dataset: str = ""
+    stats: Mapping[str, Any] = field(default_factory=dict)
+    version: int = CONTRACT_VERSION
+
+    def __post_init__(self) -> None:
+        if self.policy_type not in POLICY_TYPES:
+            raise ContractError(f"contract policy_type must be one of {POLICY_TYPES}, got {self.policy_type!r}")
+        if not (isinstance(self.rate_hz, (int, float)) and math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ContractError(f"contract rate_hz must be a positive number (Hz), got {self.rate_hz!r}")
+        if not (isinstance(self.history, int) and self.history >= 1):
+            raise ContractError(f"contract history must be an integer >= 1 (frames), got {self.history!r}")
+        if self.version != CONTRACT_VERSION:
+            raise ContractError(f"contract version {self.version!r} is not supported (this build reads {CONTRACT_VERSION})")
+        if (self.policy_type == "cnn") != (self.image is not None):
+            raise ContractError(f"contract: a {self.policy_type!r} policy {'needs' if self.policy_type == 'cnn' else 'takes no'} image spec")
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        return json.dumps(d, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "PolicyContract":
+        try:
+            d = json.loads(text)
+        except (TypeError, json.JSONDecodeError) as e:
+            raise ContractError(f"contract is not valid JSON: {e}") from None
+        if not isinstance(d, dict):
+            raise ContractError(f"contract must be a JSON object, got {type(d).__name__}")
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ContractError(f"contract has unknown fields {sorted(unknown)}")
+        missing = {"policy_type", "rate_hz"} - set(d)
+        if missing:
+            raise ContractError(f"contract lacks required fields {sorted(missing)}")
+        for k in ("state_names", "setpoint_names", "action_names"):
+            if k in d:
+                d[k] = tuple(d[k])
+        if d.get("image") is not None:
+            d["image"] = ImageSpec(**d["image"])
+        return cls(**d)
+
+    def check_compatible(self, channel_map: str = "AETR") -> None:
+        """Raise ContractError unless this build can feed the model: same feature names and
+        order as the drone provides, and the drone's channel map."""
+        for what, got, want in (("state", self.state_names, STATE_NAMES),
+                                ("setpoint", self.setpoint_names, SETPOINT_NAMES),
+                                ("action", self.action_names, ACTION_NAMES)):  # fmt: skip
+            if tuple(got) != want:
+                raise ContractError(f"model's {what} features {list(got)} differ from the drone's {list(want)}")
+        if self.channel_map != channel_map:
+            raise ContractError(f"model was trained for channel map {self.channel_map}, the drone uses {channel_map}")
