@@ -152,12 +152,31 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(duration_s=args.duration, period_s=args.period)
 
 
+# Commands that live with their package; each module's register(sub) adds its parsers and
+# imports nothing heavy at module level (the on-board install has no sim, no torch).
+_COMMAND_MODULES = ("sim.cli_sim", "sim.cli_record", "train.cli_data", "train.cli_policy", "deploy.cli")
+
+
+def _register_package_commands(sub: argparse._SubParsersAction) -> None:
+    import importlib
+    import importlib.util
+
+    for name in _COMMAND_MODULES:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except ModuleNotFoundError:  # the package itself is not installed
+            found = False
+        if found:
+            importlib.import_module(name).register(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cyberpilot", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_midlevel(sub)
     _add_sbus(sub)
     _add_demo(sub)
+    _register_package_commands(sub)
     return parser
 
 
