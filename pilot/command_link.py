@@ -315,3 +315,55 @@ class CommandListener:
 
     def close(self) -> None:
         self.sock.close()
+
+
+# --- in-memory datagrams (lockstep runs) -------------------------------------------------
+
+
+class LoopbackLink:
+    """Both ends of the command link in memory, for lockstep runs: the same 90-byte
+    datagrams, the same CommandGate and the same status replies as over UDP, delivered at
+    once (no sockets, no threads). The high-level end has CommandSender's `send` and
+    `poll_status`; the mid-level end has CommandListener's `drain` and `reply`."""
+
+    def __init__(self, gate: CommandGate | None = None, session: int = 1):
+        self.gate = gate or CommandGate()
+        self.session = session
+        self.seq = 0
+        self._to_mid: list[bytes] = []
+        self._to_high: list[bytes] = []
+        self.latest_status: MidLevelStatus | None = None
+        self.connected = True  # False: datagrams are dropped (the high level is gone)
+
+    # high-level end
+    def send(self, channels_us, t: float, mask: int = STICK_MASK) -> None:
+        self.seq += 1
+        if self.connected:
+            cmd = StickCommand(self.session, self.seq, t, mask, tuple(float(v) for v in channels_us))
+            self._to_mid.append(encode_command(cmd))
+
+    def poll_status(self) -> MidLevelStatus | None:
+        newest = None
+        for data in self._to_high:
+            try:
+                newest = decode_status(data)
+            except LinkMessageError:
+                continue
+        self._to_high.clear()
+        if newest is not None:
+            self.latest_status = newest
+        return newest
+
+    # mid-level end
+    def drain(self, now: float) -> StickCommand | None:
+        newest = None
+        for data in self._to_mid:
+            cmd = self.gate.offer(data, now)
+            if cmd is not None:
+                newest = cmd
+        self._to_mid.clear()
+        return newest
+
+    def reply(self, status: MidLevelStatus) -> None:
+        if self.connected:
+            self._to_high.append(encode_status(status))

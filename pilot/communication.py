@@ -1,0 +1,64 @@
+"""The communication thread (paper Fig. 6, 100 Hz): the high level's side of the local link
+to the mid-level.
+
+Each step it sends the control task's latest sticks s_ll (shared "sticks") as a StickCommand
+and reads back the mid-level's status: who has authority, the human's channels (so the
+control task can engage bumplessly and mirror the human while not engaged), channel 8 and
+the aux channels. The link is a `pilot.command_link.CommandSender` (UDP on board and in
+real-time SITL) or a `LoopbackLink` (lockstep); both have `send` and `poll_status`.
+
+Shared variables written: "engaged" (the mid-level gives the cyber pilot authority),
+"authority", "human_sticks", "aux_us" (16 channels, us).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from pilot.command_link import STICK_MASK, Authority, MidLevelStatus, StatusFlag
+from pilot.rc.channels import AETR, ChannelMap
+from pilot.shared import SharedState, Sticks
+
+
+class MidLevelLink(Protocol):
+    def send(self, channels_us, t: float, mask: int = STICK_MASK) -> None: ...
+
+    def poll_status(self) -> MidLevelStatus | None: ...
+
+
+class CommunicationTask:
+    """max_sticks_age_s: sticks older than this are not sent (a stalled control task must
+    let the mid-level's stale-command rule hand the human the sticks, not keep its last
+    command alive). status_timeout_s: without a status for this long, "engaged" is False."""
+
+    def __init__(self, state: SharedState, link: MidLevelLink, rate_hz: float = 100.0, name: str = "communication",
+                 channel_map: ChannelMap = AETR, max_sticks_age_s: float = 0.05, status_timeout_s: float = 0.2):
+        self.state, self.link, self.rate_hz, self.name = state, link, rate_hz, name
+        self.channel_map = channel_map
+        self.max_sticks_age_s = max_sticks_age_s
+        self.status_timeout_s = status_timeout_s
+        self.sent = 0
+        self.statuses = 0
+        self.last_status: MidLevelStatus | None = None
+        self._last_status_t: float | None = None
+        self._last_sent_seq = -1
+
+    def step(self, now: float) -> None:
+        status = self.link.poll_status()
+        if status is not None:
+            self.statuses += 1
+            self.last_status, self._last_status_t = status, now
+            human = Sticks.from_channels_us(status.channels_us, self.channel_map) \
+                if status.flags & StatusFlag.RX_ALIVE else None
+            values = {"authority": int(status.authority), "aux_us": tuple(status.channels_us),
+                      "engaged": status.authority == Authority.CYBER}
+            if human is not None:
+                values["human_sticks"] = human
+            self.state.write_many(values, now)
+        elif self._last_status_t is not None and now - self._last_status_t > self.status_timeout_s:
+            self.state.write("engaged", False, now)  # the mid-level went silent: it is not ours
+        sticks = self.state.read("sticks")
+        if sticks is not None and sticks.seq != self._last_sent_seq and sticks.age(now) <= self.max_sticks_age_s:
+            self._last_sent_seq = sticks.seq
+            self.link.send(sticks.value.to_channels_us(self.channel_map), t=now, mask=STICK_MASK)
+            self.sent += 1

@@ -1,0 +1,569 @@
+"""The whole cyber-pilot stack against the simulated drone, in lockstep on sim time.
+
+    human (100 Hz) -> receiver -> SBUS -> mid-level (pilot.midlevel.MidLevel, the real core)
+        -> SBUS -> flight controller -> physics, battery, disturbances, sensors, camera
+        -> high level: pose 200 Hz, inertial 200 Hz, GNSS 18 Hz, planner 20 Hz,
+           control 100 Hz, communication 100 Hz (-> 90-byte commands -> the mid-level)
+
+Everything between the human's sticks and the motors is the code that flies on the drone:
+the same MidLevel core, the same CommandGate and datagram encoding (over an in-memory
+`LoopbackLink` instead of UDP), the same high-level tasks; only the clock is simulated. The
+simulated human holds channel 8 on a schedule (`engage_at_s`, `takeback_at_s`) and flies
+the drone whenever the mid-level gives it the sticks.
+
+    stack = SimStack(StackConfig(mission="circle", seed=0))
+    log = stack.run()          # FlightLog: truth, estimate, setpoints, sticks, authority
+    print(log.summary())
+
+Same config and seed: the same flight, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Callable, Protocol
+
+import numpy as np
+
+from pilot.command_link import Authority, CommandGate, LoopbackLink
+from pilot.communication import CommunicationTask
+from pilot.control import CascadeConfig, CascadePid, ControlTask, Controller
+from pilot.frames import wrap_angle
+from pilot.inertial import GnssTask, InertialTask
+from pilot.midlevel.relay import MidLevel
+from pilot.midlevel.switch import MidLevelSwitch, SwitchConfig, SwitchEvent
+from pilot.planner import Mission, PlannerTask, mission_by_name
+from pilot.pose import PoseTask, pose_from_t265
+from pilot.rc.sbus import FRAME_WIRE_TIME_S
+from pilot.shared import GnssFix, Inertial, Pose, Setpoint, SharedState, Sticks, high_level_state
+from sim.frames import euler_from_quat
+from sim.lockstep import CompiledLockstep
+from sim.simulator import SimConfig, Simulator
+
+ENGAGE_CHANNEL = 7  # 0-based: channel 8
+ENGAGE_HIGH_US = 2012.0
+ENGAGE_LOW_US = 988.0
+
+
+# --- the simulated human ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HumanView:
+    """What the human pilot perceives: t s; pose = the true pose (T265 frame); the mission's
+    setpoint (what the pilot is asked to fly; None before the planner runs); battery V."""
+
+    t: float
+    pose: Pose
+    setpoint: Setpoint | None
+    voltage_v: float
+
+
+class HumanPilot(Protocol):
+    def reset(self, rng: np.random.Generator) -> None: ...
+
+    def sticks(self, now: float, view: HumanView) -> Sticks: ...
+
+
+class ExpertHuman:
+    """An ideal human: the PID expert on the true pose, no delay, no noise."""
+
+    def __init__(self, config: CascadeConfig | None = None):
+        self.pid = CascadePid(config)
+        self._last_t: float | None = None
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.pid.reset()
+        self._last_t = None
+
+    def sticks(self, now: float, view: HumanView) -> Sticks:
+        if self._last_t is None:
+            self.pid.engage(Sticks(throttle=self.pid.config.hover_throttle), view.pose)
+        dt = 0.01 if self._last_t is None else max(now - self._last_t, 1e-4)
+        self._last_t = now
+        return self.pid.compute(view.pose, view.setpoint or Setpoint.hold(view.pose), dt)
+
+
+# --- config -------------------------------------------------------------------------------
+
+
+@dataclass
+class StackConfig:
+    # mission name (pilot.planner.mission_by_name) or a Mission
+    mission: str | Mission = "hover"
+    seed: int = 0
+    # s of sim time to run; None = until the mission is done + `settle_s`
+    duration_s: float | None = None
+    settle_s: float = 2.0
+    # s: the human switches channel 8 high (None: never, the human flies throughout)
+    engage_at_s: float | None = 1.0
+    # s: the human switches channel 8 low again, taking back the sticks (None: never)
+    takeback_at_s: float | None = None
+    sim: SimConfig = field(default_factory=SimConfig)
+    switch: SwitchConfig = field(default_factory=SwitchConfig)
+    # randomize the start from the seed: position +-0.3 m horizontally and 0.8..1.2 m up,
+    # heading +-0.5 rad, battery 0.55..1.0 charge, turbulence 0.7..1.3x
+    randomize: bool = False
+    # Hz of the tasks (the paper's Fig. 6)
+    pose_hz: float = 200.0
+    inertial_hz: float = 200.0
+    gnss_hz: float = 18.0
+    planner_hz: float = 20.0
+    control_hz: float = 100.0
+    communication_hz: float = 100.0
+    human_hz: float = 100.0
+    # Hz: how often the mid-level polls the receiver wire (a real one wakes on bytes)
+    midlevel_poll_hz: float = 1000.0
+    # s: the mid-level's processing time before its output frame starts on the wire
+    midlevel_latency_s: float = 100e-6
+    # the planner starts at the first pose instead of at engage (the human flies the
+    # mission too: demonstrations)
+    plan_from_start: bool = False
+    # crash: tilt above this (deg), or the drone below this height (m) after t = 0.5 s
+    crash_tilt_deg: float = 75.0
+    crash_height_m: float = 0.08
+
+    def __post_init__(self) -> None:
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise ValueError(f"StackConfig.duration_s must be > 0 s or None, got {self.duration_s!r}")
+        if self.engage_at_s is not None and self.engage_at_s < 0:
+            raise ValueError(f"StackConfig.engage_at_s must be >= 0 s or None, got {self.engage_at_s!r}")
+        if self.takeback_at_s is not None and self.engage_at_s is not None and self.takeback_at_s <= self.engage_at_s:
+            raise ValueError(f"StackConfig.takeback_at_s ({self.takeback_at_s}) must come after engage_at_s ({self.engage_at_s})")
+        for name in ("pose_hz", "inertial_hz", "gnss_hz", "planner_hz", "control_hz", "communication_hz",
+                     "human_hz", "midlevel_poll_hz"):  # fmt: skip
+            if not getattr(self, name) > 0:
+                raise ValueError(f"StackConfig.{name} must be > 0 Hz, got {getattr(self, name)!r}")
+
+    def get_mission(self) -> Mission:
+        return mission_by_name(self.mission) if isinstance(self.mission, str) else self.mission
+
+
+# --- tasks that join the sim to the pilot ---------------------------------------------------
+
+
+class MidLevelTask:
+    """The mid-level core between the receiver's wire and the flight controller's wire.
+
+    Polls the receiver link; every chunk that has arrived is fed to MidLevel.on_rx_bytes with
+    the newest accepted command; output frames go on the FC link `latency_s` later, taking
+    the SBUS wire time to arrive. Replies with a status after each frame, like SerialRelay."""
+
+    name = "midlevel"
+
+    def __init__(self, core: MidLevel, rx_link, fc_link, link: LoopbackLink, rate_hz: float, latency_s: float):
+        self.core, self.rx, self.fc, self.link = core, rx_link, fc_link, link
+        self.rate_hz, self.latency_s = rate_hz, latency_s
+        self._q = rx_link._timed
+        self.command = None
+        self._status_seq = 0
+
+    def step(self, now: float) -> None:
+        cmd = self.link.drain(now)
+        if cmd is not None:
+            self.command = cmd
+        q = self._q
+        if not q or q[0][0] > now:
+            self.core.check_rx_timeout(now)
+            return
+        data = b"".join(d for _, d in self.rx.read_until(now))
+        out = self.core.on_rx_bytes(data, now, self.command)
+        if out:
+            t0 = now + self.latency_s
+            self.fc.write_at(out, t0 + FRAME_WIRE_TIME_S * (len(out) / 25.0), t0)
+        self._status_seq += 1
+        self.link.reply(self.core.status(now, self._status_seq, self.link.gate.stats.rejected, self.command))
+
+
+class _T265Source:
+    def __init__(self, t265):
+        self.t265 = t265
+        self._sample = None
+        self._pose: Pose | None = None
+
+    def read(self) -> Pose | None:
+        s = self.t265.latest
+        if s is None:
+            return None
+        if s is not self._sample:
+            self._sample = s
+            self._pose = pose_from_t265(s.position, s.quaternion, s.velocity, s.angular_velocity)
+        return self._pose
+
+
+class _InertialSource:
+    def __init__(self, imu, barometer):
+        self.imu, self.barometer = imu, barometer
+        self._key = None
+        self._value: Inertial | None = None
+
+    def read(self) -> Inertial | None:
+        s = self.imu.latest
+        if s is None:
+            return None
+        b = self.barometer.latest if self.barometer is not None else None
+        key = (s, b)
+        if key != self._key:
+            self._key = key
+            self._value = Inertial(s.gyro, s.accel, b.altitude_m if b is not None else math.nan, s.t)
+        return self._value
+
+
+class _GnssSource:
+    def __init__(self, gnss):
+        self.gnss = gnss
+        self._sample = None
+        self._value: GnssFix | None = None
+
+    def read(self) -> GnssFix | None:
+        s = self.gnss.latest
+        if s is None:
+            return None
+        if s is not self._sample:
+            self._sample = s
+            self._value = GnssFix(s.fix, s.lat_deg, s.lon_deg, s.alt_m)
+        return self._value
+
+
+class _CameraImageTask:
+    """Puts each new FPV frame into the shared "image" (H x W x 3 uint8 RGB)."""
+
+    name = "camera_image"
+
+    def __init__(self, state: SharedState, camera, rate_hz: float):
+        self.state, self.camera, self.rate_hz = state, camera, rate_hz
+        self._last = None
+
+    def step(self, now: float) -> None:
+        f = self.camera.latest
+        if f is not None and f is not self._last:
+            self._last = f
+            self.state.write("image", f.image, now)
+
+
+class _HumanTask:
+    """The human at the transmitter: ch8 on the schedule, sticks from the HumanPilot."""
+
+    name = "human"
+
+    def __init__(self, stack: "SimStack", human: HumanPilot, rate_hz: float):
+        self.stack, self.human, self.rate_hz = stack, human, rate_hz
+        self.last_sticks: Sticks | None = None
+
+    def step(self, now: float) -> None:
+        st, cfg = self.stack, self.stack.config
+        high = cfg.engage_at_s is not None and now >= cfg.engage_at_s and (cfg.takeback_at_s is None or now < cfg.takeback_at_s)
+        st.sim.source.set_channel(ENGAGE_CHANNEL, ENGAGE_HIGH_US if high else ENGAGE_LOW_US)
+        sp = st.state.read("setpoint")
+        view = HumanView(now, st.truth_pose(), sp.value if sp is not None else None, st.sim.battery.voltage)
+        s = self.human.sticks(now, view)
+        self.last_sticks = s
+        st.sim.source.set_sticks(s.roll, s.pitch, s.throttle, s.yaw)
+
+
+class _TruthTask:
+    name = "truth"
+
+    def __init__(self, stack: "SimStack", rate_hz: float):
+        self.stack, self.rate_hz = stack, rate_hz
+
+    def step(self, now: float) -> None:
+        self.stack.state.write("truth", self.stack.truth_pose(), now)
+
+
+# --- the flight log -----------------------------------------------------------------------
+
+PAPER_AXES = ("x", "y", "z", "yaw")  # x horizontal (lateral), y altitude, z longitudinal, yaw
+
+
+@dataclass
+class FlightLog:
+    """A flight sampled at the control rate. Positions m and yaw rad in the T265 frame;
+    sticks normalized (roll, pitch, throttle, yaw) as the FC decoded them; voltage V."""
+
+    t: np.ndarray
+    truth_position: np.ndarray
+    estimate_position: np.ndarray
+    truth_yaw: np.ndarray
+    estimate_yaw: np.ndarray
+    setpoint_position: np.ndarray
+    setpoint_yaw: np.ndarray
+    sticks_fc: np.ndarray
+    authority: np.ndarray
+    voltage: np.ndarray
+    tilt_deg: np.ndarray
+    crashed: bool
+    crash_t: float | None
+    events: list = field(default_factory=list)
+    mission_done: bool = False
+
+    def engaged_mask(self) -> np.ndarray:
+        return self.authority == int(Authority.CYBER)
+
+    def errors(self, kind: str = "truth") -> np.ndarray:
+        """(N, 4) errors position - setpoint (m) and yaw (rad), paper axes."""
+        if kind not in ("truth", "estimate"):
+            raise ValueError(f"kind must be 'truth' or 'estimate', got {kind!r}")
+        pos = self.truth_position if kind == "truth" else self.estimate_position
+        yaw = self.truth_yaw if kind == "truth" else self.estimate_yaw
+        e = np.empty((len(self.t), 4))
+        e[:, :3] = pos - self.setpoint_position
+        e[:, 3] = np.arctan2(np.sin(yaw - self.setpoint_yaw), np.cos(yaw - self.setpoint_yaw))
+        return e
+
+    def summary(self, mask: np.ndarray | None = None, skip_s: float = 0.0) -> dict:
+        """Per-axis std and RMSE of the error over `mask` (default: while the cyber pilot had
+        authority, after `skip_s` of it): std against the estimate (the paper's measure,
+        what the T265 saw) and against the truth; RMSE against the truth. cm and deg."""
+        if mask is None:
+            mask = self.engaged_mask()
+        if skip_s > 0 and mask.any():
+            mask = mask & (self.t >= self.t[np.argmax(mask)] + skip_s)
+        out: dict = {"samples": int(mask.sum()), "duration_s": float(mask.sum() * self._dt()),
+                     "crashed": self.crashed, "crash_t": self.crash_t, "mission_done": self.mission_done}
+        scale = np.array([100.0, 100.0, 100.0, 180.0 / math.pi])
+        units = ("cm", "cm", "cm", "deg")
+        for kind in ("estimate", "truth"):
+            e = self.errors(kind)[mask] * scale if mask.any() else np.full((0, 4), np.nan)
+            for i, ax in enumerate(PAPER_AXES):
+                col = e[:, i]
+                out[f"std_{ax}_{kind}_{units[i]}"] = float(np.std(col)) if len(col) else math.nan
+                if kind == "truth":
+                    out[f"rmse_{ax}_{units[i]}"] = float(np.sqrt(np.mean(col**2))) if len(col) else math.nan
+                    out[f"max_abs_{ax}_{units[i]}"] = float(np.max(np.abs(col))) if len(col) else math.nan
+        if mask.any():
+            d = (self.truth_position - self.setpoint_position)[mask]
+            out["rmse_3d_cm"] = float(100.0 * np.sqrt(np.mean(np.sum(d**2, axis=1))))
+            out["max_error_3d_cm"] = float(100.0 * np.max(np.linalg.norm(d, axis=1)))
+        return out
+
+    def _dt(self) -> float:
+        return float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
+
+    def to_npz(self, path) -> None:
+        np.savez_compressed(path, **{k: getattr(self, k) for k in ("t", "truth_position", "estimate_position",
+                            "truth_yaw", "estimate_yaw", "setpoint_position", "setpoint_yaw", "sticks_fc",
+                            "authority", "voltage", "tilt_deg")})  # fmt: skip
+
+
+class _LogTask:
+    name = "flight_log"
+
+    def __init__(self, stack: "SimStack", rate_hz: float):
+        self.stack, self.rate_hz = stack, rate_hz
+        self.rows: list[tuple] = []
+        self.crash_t: float | None = None
+
+    def step(self, now: float) -> None:
+        st = self.stack
+        truth = st.truth_pose()
+        pose_s = st.state.read("pose")
+        est = pose_s.value if pose_s is not None else truth
+        sp_s = st.state.read("setpoint")
+        sp = sp_s.value if sp_s is not None else Setpoint.hold(truth)
+        f = st.sim.fc.last_frame
+        if f is not None:
+            sticks = Sticks.from_channels_us(f.channels_us, st.sim.config.flight_controller.channel_map)
+            stick_row = (sticks.roll, sticks.pitch, sticks.throttle, sticks.yaw)
+        else:
+            stick_row = (math.nan,) * 4
+        q = st.sim.physics.data.qpos
+        roll, pitch, _ = euler_from_quat(q[3], q[4], q[5], q[6])
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
+        self.rows.append((now, *truth.position, *est.position, truth.yaw, est.yaw, *sp.position, sp.yaw,
+                          *stick_row, int(st.midlevel.switch.authority), st.sim.battery.voltage, tilt))
+        cfg = st.config
+        if self.crash_t is None and (tilt > cfg.crash_tilt_deg or (now > 0.5 and q[2] < cfg.crash_height_m)):
+            self.crash_t = now
+
+    def flight_log(self, events: list, mission_done: bool) -> FlightLog:
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 20)
+        return FlightLog(
+            t=a[:, 0], truth_position=a[:, 1:4], estimate_position=a[:, 4:7], truth_yaw=a[:, 7],
+            estimate_yaw=a[:, 8], setpoint_position=a[:, 9:12], setpoint_yaw=a[:, 12], sticks_fc=a[:, 13:17],
+            authority=a[:, 17].astype(np.int64), voltage=a[:, 18], tilt_deg=a[:, 19],
+            crashed=self.crash_t is not None, crash_t=self.crash_t, events=events, mission_done=mission_done,
+        )  # fmt: skip
+
+
+# --- the stack ----------------------------------------------------------------------------
+
+
+class SimStack:
+    """controller: the cyber pilot (default the PID expert, pilot.control.CascadePid).
+    human: who holds the transmitter (default ExpertHuman). hook: the mid-level's record hook
+    (FrameRecords and switch events; a recorder). Tasks added with add_task run after the
+    high-level tasks at their own rates."""
+
+    def __init__(self, config: StackConfig | None = None, controller: Controller | None = None,
+                 human: HumanPilot | None = None, hook: Callable | None = None,
+                 state: SharedState | None = None):
+        self.config = cfg = config or StackConfig()
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5717]))
+        sim_cfg = cfg.sim
+        qpos = None
+        if cfg.randomize:
+            sim_cfg, qpos = self._randomized(sim_cfg)
+        self.sim = Simulator(sim_cfg, seed=cfg.seed, fc_input=None)
+        self.fc_link = type(self.sim.link)()  # a TimedByteChannel: mid-level -> FC
+        self.sim.fc.input = self.fc_link
+        self.sim.reset(cfg.seed, qpos=qpos)
+        self.state = state or high_level_state()
+        self.events: list = []
+        self.link = LoopbackLink(CommandGate(max_age_s=cfg.switch.stale_after_s))
+        self._user_hook = hook
+        self.midlevel = MidLevel(MidLevelSwitch(cfg.switch), hook=self._on_record)
+        self.mission = cfg.get_mission()
+        self.controller = controller or CascadePid()
+        self.human = human or ExpertHuman()
+        self.human.reset(np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x4855])))
+
+        sim = self.sim
+        self.human_task = _HumanTask(self, self.human, cfg.human_hz)
+        self.midlevel_task = MidLevelTask(self.midlevel, sim.link, self.fc_link, self.link, cfg.midlevel_poll_hz,
+                                          cfg.midlevel_latency_s)
+        self.pose_task = PoseTask(self.state, _T265Source(sim.t265), cfg.pose_hz) if sim.t265 else None
+        self.inertial_task = InertialTask(self.state, _InertialSource(sim.imu, sim.barometer), cfg.inertial_hz) \
+            if sim.imu else None
+        self.gnss_task = GnssTask(self.state, _GnssSource(sim.gnss), cfg.gnss_hz) if sim.gnss else None
+        self.camera_task = _CameraImageTask(self.state, sim.camera, sim.camera.rate_hz) if sim.camera else None
+        self.planner = PlannerTask(self.state, self.mission, cfg.planner_hz, wait_for_engage=not cfg.plan_from_start)
+        fcc = sim.config.flight_controller
+        self.control = ControlTask(self.state, self.controller, cfg.control_hz, channel_map=fcc.channel_map)
+        self.communication = CommunicationTask(self.state, self.link, cfg.communication_hz, channel_map=fcc.channel_map)
+        self.truth_task = _TruthTask(self, cfg.control_hz)
+        self.log_task = _LogTask(self, cfg.control_hz)
+        self.extra_tasks: list = []
+        self._runner: CompiledLockstep | None = None
+        self.armed = self._arm()
+
+    # -- setup -------------------------------------------------------------------------------
+
+    def _randomized(self, sim_cfg: SimConfig):
+        r = self.rng
+        battery = replace(sim_cfg.battery, initial_soc=float(r.uniform(0.55, 1.0)))
+        k = float(r.uniform(0.7, 1.3))
+        d = sim_cfg.disturbances
+        dist = replace(d, turbulence_force_xy_n=d.turbulence_force_xy_n * k, turbulence_force_z_n=d.turbulence_force_z_n * k,
+                       turbulence_torque_rp_n_m=d.turbulence_torque_rp_n_m * k,
+                       turbulence_torque_yaw_n_m=d.turbulence_torque_yaw_n_m * k)  # fmt: skip
+        x, y = r.uniform(-0.3, 0.3, 2)
+        z = r.uniform(0.8, 1.2)
+        yaw = r.uniform(-0.5, 0.5)
+        qpos = np.array([x, y, z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+        return replace(sim_cfg, battery=battery, disturbances=dist), qpos
+
+    def _arm(self) -> bool:
+        """Arm through the whole RC path (receiver -> mid-level -> FC) with the physics
+        paused, as Simulator.arm does; the human holds hover throttle afterwards."""
+        sim, rx, fc, mid = self.sim, self.sim.receiver, self.sim.fc, self.midlevel_task
+        src = sim.source
+        src.set_channel(ENGAGE_CHANNEL, ENGAGE_LOW_US)
+        src.set_sticks(0.0, 0.0, -1.0, 0.0)
+        period = rx.config.period_s
+        t = -0.25
+        for armed in (False, True):
+            src.set_arm(armed)
+            end = t + 0.1
+            while t < end:
+                rx.step(t)
+                for k in range(1, 8):  # the mid-level and FC poll within the frame period
+                    tk = t + k * period / 7.0
+                    mid.step(tk)
+                    fc.step(tk)
+                t += period
+        ok = fc.armed
+        hover = CascadeConfig().hover_throttle
+        src.set_sticks(0.0, 0.0, hover, 0.0)
+        fc._last_t = None
+        rx.reset(rx.rng)
+        fc.last_valid_t = 0.0
+        self.fc_link.read_all()
+        sim.link.read_all()
+        self.midlevel.last_rx_t = None
+        return ok
+
+    def add_task(self, task) -> None:
+        if self._runner is not None:
+            raise RuntimeError("add tasks before the first run")
+        self.extra_tasks.append(task)
+
+    @property
+    def tasks(self) -> list:
+        """Every task, in the order they run at equal times."""
+        sim = self.sim
+        sim_tasks = [t for t in sim.tasks if t is not sim.receiver]
+        hl = [self.pose_task, self.inertial_task, self.gnss_task, self.camera_task, self.truth_task, self.planner,
+              self.control, self.communication]
+        return [self.human_task, sim.receiver, self.midlevel_task, *sim_tasks,
+                *[t for t in hl if t is not None], self.log_task, *self.extra_tasks]
+
+    # -- running -----------------------------------------------------------------------------
+
+    def truth_pose(self) -> Pose:
+        """The true pose of the T265 (its site), in the T265 frame."""
+        sim = self.sim
+        d = sim.physics.data
+        ref = sim.t265.reference if sim.t265 else None
+        if ref is None:
+            from sim.frames import T265Reference  # noqa: PLC0415
+            ref = T265Reference()
+        site = sim.physics.model.site("t265").id
+        p = ref.position(d.site_xpos[site])
+        v = ref.vector(d.qvel[0:3])
+        q = d.qpos
+        _, _, yaw_w = euler_from_quat(q[3], q[4], q[5], q[6])
+        # a free joint's angular velocity is in the body frame: yaw rate = its world z component
+        xmat = d.xmat[sim.physics.body_id]
+        yaw_rate = float(xmat[6] * d.qvel[3] + xmat[7] * d.qvel[4] + xmat[8] * d.qvel[5])
+        return Pose(tuple(p.tolist()), tuple(v.tolist()), wrap_angle(yaw_w - ref.yaw0), yaw_rate)
+
+    def default_duration(self) -> float:
+        m = self.mission
+        dur = getattr(m, "duration_s", None)
+        if dur is None and hasattr(m, "period_s"):
+            dur = m.period_s * getattr(m, "laps", 1)
+        start = self.config.engage_at_s or 0.0
+        return start + self.config.switch.debounce_s + (dur if dur else 10.0) + self.config.settle_s
+
+    def run(self, duration_s: float | None = None, stop_on_crash: bool = True,
+            progress: Callable[[float, float], None] | None = None) -> FlightLog:
+        """Run until duration_s (default: config.duration_s, or the mission's length) of sim
+        time; stop early on a crash. progress(t, t_end) is called about once per sim second."""
+        if self._runner is None:
+            self._runner = CompiledLockstep(self.tasks)
+        t_end = duration_s or self.config.duration_s or self.default_duration()
+        t = self._runner.now
+        while t < t_end - 1e-9:
+            t = min(t + 1.0, t_end)
+            self._runner.run_until(t)
+            self.sim.time = t
+            if progress is not None:
+                progress(t, t_end)
+            if stop_on_crash and self.log_task.crash_t is not None:
+                break
+        return self.log_task.flight_log(self.events, self.planner.done)
+
+    def _on_record(self, record) -> None:
+        if isinstance(record, SwitchEvent):
+            self.events.append(record)
+        if self._user_hook is not None:
+            self._user_hook(record)
+
+    @property
+    def hook(self):
+        return self._user_hook
+
+    @hook.setter
+    def hook(self, fn) -> None:
+        self._user_hook = fn
+
+    def close(self) -> None:
+        self.sim.close()
+
+    def __enter__(self) -> "SimStack":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
