@@ -1,0 +1,454 @@
+"""Behaviour cloning on CPU (or GPUs): a policy learns the demonstrator's sticks from a dataset.
+
+    result = train("datasets/circle", "runs/mlp", TrainConfig(policy="mlp"))
+    policy, meta = load_checkpoint(result.checkpoint)
+
+Recipe (TrainConfig defaults): AdamW, cosine learning-rate decay, MSE on standardized actions,
+global batch 512, up to 60 epochs, early stopping when the validation loss (held-out episodes)
+has not improved for `patience` epochs; gradients clipped. Seeded: the same seed, data and
+thread count give the same weights (the initial weights come from torch.manual_seed(seed),
+the batch order of epoch e from numpy's default_rng([seed, e])).
+
+Checkpoints (a folder): `model.safetensors` (weights and normalization buffers) and
+`config.json` (policy type and config, training config, feature stats, dataset, contract
+fields, losses) for the best validation loss; `last/` holds the latest epoch plus
+`training_state.pt` (optimizer, scheduler, counters) to resume from.
+
+Data parallel: under `torchrun --nproc_per_node=N` (env WORLD_SIZE > 1) each process trains
+on its 1/N share of every global batch inside DistributedDataParallel (gloo on CPU, nccl on
+GPUs); gradients are averaged, so N processes follow the same path as one with the same
+global batch. Only rank 0 writes checkpoints and shows progress.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
+from train.data import PolicyData, load_dataset, rows_of, split_episodes, window_indices
+from train.policies import (DEFAULT_HISTORY, FEATURE_NAMES, POLICIES, PilotPolicy, build_policy,
+                            observation_features)
+
+CHECKPOINT_FORMAT = "cyberpilot.checkpoint"
+CHECKPOINT_VERSION = 1
+WEIGHTS_FILE = "model.safetensors"
+CONFIG_FILE = "config.json"
+STATE_FILE = "training_state.pt"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, malformed, or of another policy type than asked for."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # policy type (train.policies.POLICIES)
+    policy: str = "mlp"
+    # frames of history (None: the type's default, train.policies.DEFAULT_HISTORY)
+    history: int | None = None
+    # hidden layer widths
+    hidden: tuple[int, ...] = (256, 256)
+    # passes over the training episodes (at most; early stopping may end sooner)
+    epochs: int = 60
+    # samples per optimizer step, over all processes
+    batch_size: int = 512
+    # AdamW learning rate (peak), 1/step
+    lr: float = 2e-3
+    weight_decay: float = 1e-5
+    # "cosine" (to lr_min_fraction * lr at the last epoch), "step" (x0.3 every third of the
+    # epochs) or "constant"
+    lr_schedule: str = "cosine"
+    lr_min_fraction: float = 0.02
+    # "mse" or "huber" on standardized actions
+    loss: str = "mse"
+    huber_delta: float = 1.0
+    # gradient-norm clip (0: off)
+    grad_clip: float = 1.0
+    # share of episodes held out for validation (by episode, never by frame)
+    val_fraction: float = 0.2
+    # epochs without a better validation loss before stopping (0: never stop early)
+    patience: int = 10
+    # the validation loss must drop by this fraction to count as better
+    min_improvement: float = 1e-3
+    seed: int = 0
+    # torch intra-op threads per process (None: the CPU count / number of processes)
+    threads: int | None = None
+    # minutes of wall time after which training stops at the end of an epoch (None: no limit)
+    max_minutes: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"TrainConfig.policy must be one of {sorted(POLICIES)}, got {self.policy!r}")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        for name in ("epochs", "batch_size"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {v!r}")
+        if self.history is not None and not (isinstance(self.history, int) and self.history >= 1):
+            raise ValueError(f"TrainConfig.history must be an integer >= 1 or None, got {self.history!r}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr!r}")
+        if self.lr_schedule not in ("cosine", "step", "constant"):
+            raise ValueError(f"TrainConfig.lr_schedule must be cosine, step or constant, got {self.lr_schedule!r}")
+        if self.loss not in ("mse", "huber"):
+            raise ValueError(f"TrainConfig.loss must be 'mse' or 'huber', got {self.loss!r}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"TrainConfig.val_fraction must be in [0, 1), got {self.val_fraction!r}")
+        if self.patience < 0:
+            raise ValueError(f"TrainConfig.patience must be >= 0 epochs, got {self.patience!r}")
+
+    @property
+    def frames(self) -> int:
+        return self.history if self.history is not None else DEFAULT_HISTORY[self.policy]
+
+
+@dataclass
+class TrainResult:
+    # folder of the best checkpoint (model.safetensors + config.json)
+    checkpoint: Path
+    # per epoch: {"epoch", "train_loss", "val_loss", "lr", "samples_per_s", "wall_s"}
+    epochs: list[dict] = field(default_factory=list)
+    # best validation loss (standardized action MSE/Huber), or the last training loss without validation
+    best_val_loss: float = math.nan
+    # samples per second over the whole run (all processes), s of wall time
+    samples_per_s: float = math.nan
+    wall_s: float = math.nan
+    stopped_early: bool = False
+
+
+# --- distributed -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Dist:
+    rank: int = 0
+    world: int = 1
+    device: torch.device = torch.device("cpu")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _init_distributed() -> _Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Dist()
+    import torch.distributed as dist
+
+    use_cuda = torch.cuda.is_available()
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if use_cuda else "gloo")
+    rank = dist.get_rank()
+    device = torch.device("cpu")
+    if use_cuda:
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        device = torch.device("cuda", local)
+    return _Dist(rank, dist.get_world_size(), device)
+
+
+# --- stats -------------------------------------------------------------------------------
+
+
+def _stats(x: np.ndarray) -> dict:
+    return {"mean": x.mean(axis=0).astype(float).tolist(), "std": x.std(axis=0).astype(float).tolist()}
+
+
+def dataset_stats(data: PolicyData, rows: np.ndarray) -> dict:
+    """Mean and std of the raw features, the policy's observation features and the actions
+    over the given rows (the training episodes)."""
+    with torch.no_grad():
+        feats = observation_features(torch.from_numpy(data.state[rows]), torch.from_numpy(data.setpoint[rows])).numpy()
+    return {"observation.state": {**_stats(data.state[rows]), "names": list(STATE_NAMES)},
+            "observation.setpoint": {**_stats(data.setpoint[rows]), "names": list(SETPOINT_NAMES)},
+            "action": {**_stats(data.action[rows]), "names": list(ACTION_NAMES)},
+            "features": {**_stats(feats), "names": list(FEATURE_NAMES)}}  # fmt: skip
+
+
+def apply_stats(policy: PilotPolicy, stats: dict) -> None:
+    policy.obs_norm.set_stats(stats["features"]["mean"], stats["features"]["std"])
+    policy.action_norm.set_stats(stats["action"]["mean"], stats["action"]["std"])
+
+
+# --- checkpoints -------------------------------------------------------------------------
+
+
+def save_checkpoint(folder: Path, policy: PilotPolicy, meta: dict) -> Path:
+    from safetensors.torch import save_file
+
+    folder.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+    tmp = folder / (WEIGHTS_FILE + ".tmp")
+    save_file(state, str(tmp), metadata={"format": CHECKPOINT_FORMAT, "policy_type": policy.policy_type})
+    tmp.replace(folder / WEIGHTS_FILE)
+    tmp = folder / (CONFIG_FILE + ".tmp")
+    tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
+    tmp.replace(folder / CONFIG_FILE)
+    return folder
+
+
+def read_checkpoint_config(path: str | Path) -> dict:
+    """The config.json of a checkpoint folder (or of the folder holding model.safetensors)."""
+    folder = Path(path)
+    if folder.is_file():
+        folder = folder.parent
+    cfg_path = folder / CONFIG_FILE
+    if not (folder / WEIGHTS_FILE).is_file() or not cfg_path.is_file():
+        raise CheckpointError(f"{path}: not a cyberpilot checkpoint (needs {WEIGHTS_FILE} and {CONFIG_FILE}; "
+                              "`cyberpilot train --out DIR` writes them)")
+    try:
+        meta = json.loads(cfg_path.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{cfg_path}: not valid JSON ({e})") from None
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{cfg_path}: format is {meta.get('format')!r}, not {CHECKPOINT_FORMAT!r}")
+    if meta.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{cfg_path}: checkpoint version {meta.get('version')!r} is not supported "
+                              f"(this build reads {CHECKPOINT_VERSION})")
+    return meta
+
+
+def load_checkpoint(path: str | Path, expect_type: str | None = None) -> tuple[PilotPolicy, dict]:
+    """(policy in eval mode, its config.json) from a checkpoint folder. expect_type: raise
+    CheckpointError if the checkpoint holds another policy type."""
+    from safetensors.torch import load_file
+
+    folder = Path(path)
+    if folder.is_file():
+        folder = folder.parent
+    meta = read_checkpoint_config(folder)
+    ptype = meta.get("policy_type")
+    if expect_type is not None and ptype != expect_type:
+        raise CheckpointError(f"{folder}: checkpoint holds a {ptype!r} policy, not {expect_type!r}")
+    try:
+        policy = build_policy(ptype, **meta["policy_config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{folder}: cannot rebuild the policy from config.json ({e})") from None
+    state = load_file(str(folder / WEIGHTS_FILE))
+    try:
+        policy.load_state_dict(state)
+    except RuntimeError as e:
+        raise CheckpointError(f"{folder}: weights do not fit a {ptype!r} policy with {meta['policy_config']} ({e})") from None
+    policy.eval()
+    return policy, meta
+
+
+# --- training ----------------------------------------------------------------------------
+
+
+def _lr_factor(cfg: TrainConfig, epoch: int) -> float:
+    """Learning-rate multiplier for an epoch (0-based)."""
+    if cfg.lr_schedule == "constant" or cfg.epochs == 1:
+        return 1.0
+    if cfg.lr_schedule == "step":
+        return 0.3 ** (epoch // max(1, math.ceil(cfg.epochs / 3)))
+    lo = cfg.lr_min_fraction
+    return lo + (1.0 - lo) * 0.5 * (1.0 + math.cos(math.pi * epoch / (cfg.epochs - 1)))
+
+
+def _loss_fn(cfg: TrainConfig) -> nn.Module:
+    return nn.MSELoss() if cfg.loss == "mse" else nn.HuberLoss(delta=cfg.huber_delta)
+
+
+def _batches(n: int, global_batch: int, seed: int, epoch: int) -> np.ndarray:
+    """[steps, global_batch] positions into the training rows for one epoch (last partial
+    batch dropped, so every step has the same global batch on any number of processes)."""
+    perm = np.random.default_rng([seed, epoch]).permutation(n)
+    steps = n // global_batch
+    return perm[: steps * global_batch].reshape(steps, global_batch)
+
+
+def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainConfig | None = None,
+          resume: str | Path | None = None, progress: bool = True) -> TrainResult:
+    """Train a policy on a dataset folder (or loaded PolicyData); checkpoints go to out_dir.
+    resume: a checkpoint folder written by an earlier run (out_dir/last) to continue from."""
+    cfg = config or TrainConfig()
+    dist = _init_distributed()
+    threads = cfg.threads or max(1, (os.cpu_count() or 1) // dist.world)
+    torch.set_num_threads(threads)
+    data = dataset if isinstance(dataset, PolicyData) else load_dataset(dataset)
+    out = Path(out_dir)
+    H = cfg.frames
+
+    train_eps, val_eps = split_episodes(data.episodes, cfg.val_fraction, cfg.seed)
+    train_rows, val_rows = rows_of(data, train_eps), rows_of(data, val_eps)
+    stats = dataset_stats(data, train_rows)
+    torch.manual_seed(cfg.seed)
+    policy = build_policy(cfg.policy, history=H, hidden=cfg.hidden)
+    apply_stats(policy, stats)
+
+    global_batch = min(cfg.batch_size, len(train_rows))
+    global_batch -= global_batch % dist.world
+    if global_batch < dist.world:
+        raise ValueError(f"{len(train_rows)} training frames cannot fill a batch on {dist.world} processes")
+    local_batch = global_batch // dist.world
+
+    dev = dist.device
+    state_t = torch.from_numpy(data.state).to(dev)
+    setpoint_t = torch.from_numpy(data.setpoint).to(dev)
+    action_t = torch.from_numpy(data.action).to(dev)
+    train_win = torch.from_numpy(window_indices(data.episode_index, H, train_rows)).to(dev)
+    val_win = torch.from_numpy(window_indices(data.episode_index, H, val_rows)).to(dev)
+    train_tgt_rows = torch.from_numpy(train_rows).to(dev)
+    val_tgt_rows = torch.from_numpy(val_rows).to(dev)
+
+    policy.to(dev)
+    model: nn.Module = policy
+    if dist.world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        model = DistributedDataParallel(policy, device_ids=[dev.index] if dev.type == "cuda" else None)
+    opt = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    loss_fn = _loss_fn(cfg)
+
+    start_epoch, best, bad_epochs, log = 0, math.inf, 0, []
+    if resume is not None:
+        start_epoch, best, bad_epochs, log = _resume(Path(resume), cfg, policy, opt, dev)
+
+    meta = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "policy_type": cfg.policy,
+            "policy_config": policy.config(), "train_config": _jsonable(dataclasses.asdict(cfg)),
+            "stats": stats,
+            "dataset": {"repo_id": data.repo_id, "root": data.root, "fps": data.fps, "frames": len(data),
+                        "train_episodes": train_eps.tolist(), "val_episodes": val_eps.tolist()},
+            "contract": {"policy_type": cfg.policy, "rate_hz": data.fps, "history": H, "channel_map": "AETR",
+                         "state_names": list(STATE_NAMES), "setpoint_names": list(SETPOINT_NAMES),
+                         "action_names": list(ACTION_NAMES), "source_dataset": data.repo_id}}  # fmt: skip
+
+    def evaluate() -> float:
+        if len(val_rows) == 0:
+            return math.nan
+        policy.eval()
+        total = 0.0
+        with torch.no_grad():
+            for i in range(0, len(val_rows), 4096):
+                w = val_win[i:i + 4096]
+                pred = policy.forward_normalized(state_t[w], setpoint_t[w])
+                tgt = policy.action_norm(action_t[val_tgt_rows[i:i + 4096]])
+                total += float(loss_fn(pred, tgt)) * len(w)
+        policy.train()
+        return total / len(val_rows)
+
+    steps_per_epoch = len(train_rows) // global_batch
+    bar = None
+    if progress and dist.main:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps_per_epoch * (cfg.epochs - start_epoch), desc=f"train {cfg.policy}", unit="step",
+                   file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    t0 = time.perf_counter()
+    train_s, samples = 0.0, 0
+    stopped_early = False
+    policy.train()
+    epoch = start_epoch
+    for epoch in range(start_epoch, cfg.epochs):
+        lr = cfg.lr * _lr_factor(cfg, epoch)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        te = time.perf_counter()
+        batches = _batches(len(train_rows), global_batch, cfg.seed, epoch)
+        run_loss = 0.0
+        for b in batches:
+            mine = torch.from_numpy(b[dist.rank * local_batch:(dist.rank + 1) * local_batch]).to(dev)
+            w = train_win[mine]
+            pred = model(state_t[w], setpoint_t[w], normalized=True)
+            loss = loss_fn(pred, policy.action_norm(action_t[train_tgt_rows[mine]]))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
+            opt.step()
+            run_loss += float(loss.detach())
+            if bar is not None:
+                bar.update(1)
+        dt = time.perf_counter() - te
+        train_s += dt
+        samples += len(batches) * global_batch
+        train_loss = _mean_over_ranks(run_loss / max(1, len(batches)), dist)
+        val_loss = evaluate()
+        rec = {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss, "lr": lr,
+               "samples_per_s": len(batches) * global_batch / dt if dt > 0 else math.nan,
+               "wall_s": time.perf_counter() - t0}
+        log.append(rec)
+        score = val_loss if math.isfinite(val_loss) else train_loss
+        improved = score < best * (1.0 - cfg.min_improvement) if math.isfinite(best) else True
+        if improved:
+            best, bad_epochs = score, 0
+        else:
+            bad_epochs += 1
+        if dist.main:
+            meta.update(epoch=epoch, best_val_loss=best, epochs_log=log)
+            if improved:
+                save_checkpoint(out, policy, meta)
+            _save_last(out / "last", policy, meta, opt, epoch, best, bad_epochs, log)
+        if bar is not None:
+            bar.set_postfix(epoch=epoch, loss=f"{train_loss:.4f}", val=f"{val_loss:.4f}",
+                            samples_s=f"{rec['samples_per_s']:.0f}", refresh=False)
+        if cfg.patience and bad_epochs >= cfg.patience:
+            stopped_early = True
+            break
+        if cfg.max_minutes is not None and (time.perf_counter() - t0) > 60.0 * cfg.max_minutes:
+            stopped_early = True
+            break
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - t0
+    if dist.world > 1:
+        import torch.distributed as tdist
+
+        tdist.barrier()
+    return TrainResult(out, log, best, samples / train_s if train_s > 0 else math.nan, wall, stopped_early)
+
+
+def _mean_over_ranks(x: float, dist: _Dist) -> float:
+    if dist.world == 1:
+        return x
+    import torch.distributed as tdist
+
+    t = torch.tensor([x], dtype=torch.float64, device=dist.device)
+    tdist.all_reduce(t)
+    return float(t.item()) / dist.world
+
+
+def _jsonable(d):
+    if isinstance(d, dict):
+        return {k: _jsonable(v) for k, v in d.items()}
+    if isinstance(d, (tuple, list)):
+        return [_jsonable(v) for v in d]
+    return d
+
+
+def _save_last(folder: Path, policy, meta, opt, epoch, best, bad_epochs, log) -> None:
+    save_checkpoint(folder, policy, meta)
+    tmp = folder / (STATE_FILE + ".tmp")
+    torch.save({"optimizer": opt.state_dict(), "epoch": epoch, "best": best, "bad_epochs": bad_epochs,
+                "log": log, "policy_type": policy.policy_type}, tmp)
+    tmp.replace(folder / STATE_FILE)
+
+
+def _resume(folder: Path, cfg: TrainConfig, policy: PilotPolicy, opt, dev) -> tuple[int, float, int, list]:
+    if (folder / "last" / STATE_FILE).is_file() and not (folder / STATE_FILE).is_file():
+        folder = folder / "last"
+    meta = read_checkpoint_config(folder)
+    if meta.get("policy_type") != cfg.policy:
+        raise CheckpointError(f"{folder}: cannot resume a {cfg.policy!r} run from a {meta.get('policy_type')!r} checkpoint")
+    if not (folder / STATE_FILE).is_file():
+        raise CheckpointError(f"{folder}: no {STATE_FILE} to resume from (resume from the run's last/ folder)")
+    loaded, _ = load_checkpoint(folder, expect_type=cfg.policy)
+    if loaded.config() != policy.config():
+        raise CheckpointError(f"{folder}: checkpoint policy config {loaded.config()} differs from this run's {policy.config()}")
+    policy.load_state_dict(loaded.state_dict())
+    st = torch.load(folder / STATE_FILE, map_location=dev, weights_only=True)
+    opt.load_state_dict(st["optimizer"])
+    return int(st["epoch"]) + 1, float(st["best"]), int(st["bad_epochs"]), list(st["log"])
