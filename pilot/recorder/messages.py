@@ -1,0 +1,120 @@
+"""Pure encoders: the stack's records -> the JSON messages of pilot.recorder.schemas.
+
+Each function returns the message as a dict (JSON-ready: NaN becomes null, bytes become
+base64). `t_ns` is the message's time (ns, the recording's clock); it is repeated inside as
+`timestamp` {sec, nsec} because Foxglove's schemas carry it there.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from typing import Any
+
+import numpy as np
+
+from pilot.shared import GnssFix, Inertial, Pose, Setpoint, Sticks
+
+
+def stamp(t_ns: int) -> dict:
+    if t_ns < 0:
+        raise ValueError(f"message time {t_ns} ns is negative; the recording clock starts at 0 or later")
+    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+
+
+def seconds_to_ns(t: float) -> int:
+    """s -> ns, rounded (sim times like 0.005 are not exact in binary)."""
+    return int(round(t * 1e9))
+
+
+def _f(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _v(v) -> dict:
+    return {"x": v[0], "y": v[1], "z": v[2]}
+
+
+def pose_in_frame(t_ns: int, pose: Pose, frame_id: str = "t265") -> dict:
+    """foxglove.PoseInFrame: yaw about +y (up in the T265 frame) as a quaternion."""
+    h = 0.5 * pose.yaw
+    return {"timestamp": stamp(t_ns), "frame_id": frame_id,
+            "pose": {"position": _v(pose.position),
+                     "orientation": {"x": 0.0, "y": math.sin(h), "z": 0.0, "w": math.cos(h)}}}  # fmt: skip
+
+
+def pose_state(t_ns: int, pose: Pose) -> dict:
+    return {"timestamp": stamp(t_ns), "position": _v(pose.position), "velocity": _v(pose.velocity),
+            "yaw": pose.yaw, "yaw_rate": pose.yaw_rate}  # fmt: skip
+
+
+def setpoint(t_ns: int, sp: Setpoint) -> dict:
+    return {"timestamp": stamp(t_ns), "position": _v(sp.position), "yaw": sp.yaw,
+            "velocity": _v(sp.velocity), "yaw_rate": sp.yaw_rate}  # fmt: skip
+
+
+def sticks(t_ns: int, s: Sticks) -> dict:
+    return {"timestamp": stamp(t_ns), "roll": s.roll, "pitch": s.pitch, "throttle": s.throttle, "yaw": s.yaw}
+
+
+def rc_frame(t_ns: int, wire: str, protocol: str, raw: bytes, frame, authority: str) -> dict:
+    """frame: a pilot.rc.frame.RcFrame, or None for non-RC frames (CRSF link statistics)."""
+    return {"timestamp": stamp(t_ns), "wire": wire, "protocol": protocol,
+            "raw": base64.b64encode(raw).decode("ascii"),
+            "channels_us": None if frame is None else list(frame.channels_us),
+            "ch17": bool(frame and frame.ch17), "ch18": bool(frame and frame.ch18),
+            "frame_lost": bool(frame and frame.frame_lost), "failsafe": bool(frame and frame.failsafe),
+            "authority": authority}  # fmt: skip
+
+
+def switch_event(t_ns: int, kind: str, detail: str) -> dict:
+    return {"timestamp": stamp(t_ns), "kind": kind, "detail": detail}
+
+
+def authority(t_ns: int, name: str, engaged: bool | None) -> dict:
+    return {"timestamp": stamp(t_ns), "authority": name, "engaged": engaged}
+
+
+def inertial(t_ns: int, i: Inertial) -> dict:
+    return {"timestamp": stamp(t_ns), "gyro": _v(i.gyro), "accel": _v(i.accel),
+            "baro_altitude": _f(i.baro_altitude), "t_sample": _f(i.t_sample)}  # fmt: skip
+
+
+def gnss(t_ns: int, g: GnssFix) -> dict:
+    return {"timestamp": stamp(t_ns), "fix": bool(g.fix), "lat_deg": _f(g.lat_deg), "lon_deg": _f(g.lon_deg),
+            "alt_m": _f(g.alt_m)}  # fmt: skip
+
+
+def compressed_image(t_ns: int, data: bytes, fmt: str = "jpeg", frame_id: str = "fpv") -> dict:
+    return {"timestamp": stamp(t_ns), "frame_id": frame_id, "data": base64.b64encode(data).decode("ascii"),
+            "format": fmt}
+
+
+def raw_image(t_ns: int, image: np.ndarray, frame_id: str = "fpv") -> dict:
+    """image: H x W x 3 uint8 RGB."""
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"image must be H x W x 3 uint8 RGB, got {image.dtype} {image.shape}")
+    h, w, _ = image.shape
+    return {"timestamp": stamp(t_ns), "frame_id": frame_id, "width": w, "height": h, "encoding": "rgb8",
+            "step": 3 * w, "data": base64.b64encode(np.ascontiguousarray(image).tobytes()).decode("ascii")}
+
+
+def decode_image(msg: dict[str, Any]) -> np.ndarray:
+    """A foxglove.CompressedImage (JPEG/PNG, needs opencv) or foxglove.RawImage (rgb8) message
+    -> H x W x 3 uint8 RGB."""
+    data = base64.b64decode(msg["data"])
+    if "format" in msg:
+        try:
+            import cv2
+        except ImportError:
+            raise RuntimeError("decoding a compressed image needs opencv (pip install opencv-python-headless)") from None
+        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"image data ({len(data)} bytes, format {msg['format']!r}) does not decode")
+        return bgr[:, :, ::-1].copy()
+    if msg.get("encoding") != "rgb8":
+        raise ValueError(f"raw image encoding {msg.get('encoding')!r} is not supported (rgb8 only)")
+    h, w = int(msg["height"]), int(msg["width"])
+    if len(data) != h * w * 3:
+        raise ValueError(f"raw image holds {len(data)} bytes, {h}x{w} rgb8 needs {h * w * 3}")
+    return np.frombuffer(data, np.uint8).reshape(h, w, 3).copy()

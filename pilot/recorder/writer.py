@@ -1,0 +1,302 @@
+"""The flight recorder: one MCAP file per run, crash-safe.
+
+    with Recorder("run.mcap", metadata={"mission": "circle", ...}, clock="sim") as rec:
+        midlevel.hook = rec.relay_hook          # every RC frame in/out and switch event
+        scheduler.add(rec.task(state))          # shared variables (pose at its full 200 Hz)
+        ...
+
+Clock: every message is stamped in ns on the one clock the caller's times come from (the
+scheduler's: sim time in lockstep, time.monotonic on board); `clock` names it in the file's
+metadata, with the wall-clock time of the start and the run's configuration.
+
+Crash safety: messages collect in a small chunk (`chunk_size` bytes uncompressed) that is
+written out when full or when `flush_interval_s` of wall time (time.monotonic) has passed
+since the last write-out, whichever comes first, then flushed to the OS (and fsync'ed if
+`fsync`). A SIGKILL or power cut therefore loses at most the open chunk: about
+flush_interval_s of recording. The time check runs when a message arrives (a silent
+recorder has nothing to lose). `pilot.recorder.recover` makes such a file readable.
+
+Thread safety: one lock around the writer, so the relay hook and the task may run on
+different threads (pilot.scheduler.ThreadedScheduler).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from pilot.command_link import Authority
+from pilot.recorder import messages as m
+from pilot.recorder.schemas import TOPICS, schema_bytes, schema_name
+from pilot.shared import SharedState
+
+FORMAT_VERSION = "1"
+METADATA_NAME = "cyberpilot"  # MCAP metadata record: clock, wall-clock start, configuration
+STATS_METADATA_NAME = "cyberpilot.stats"  # written at close: message counts, misses, errors
+
+# shared variable -> topics it is logged on (the recorder task's default set)
+DEFAULT_VARIABLES = ("pose", "setpoint", "sticks", "human_sticks", "authority", "engaged",
+                     "inertial", "gnss", "image", "truth")  # fmt: skip
+
+
+def _compression(name: str) -> CompressionType:
+    name = name.lower()
+    if name == "zstd":
+        try:
+            import zstandard  # noqa: F401
+            return CompressionType.ZSTD
+        except ImportError:
+            name = "lz4"
+    if name == "lz4":
+        try:
+            import lz4.frame  # noqa: F401
+            return CompressionType.LZ4
+        except ImportError:
+            name = "none"
+    if name == "none":
+        return CompressionType.NONE
+    raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {name!r}")
+
+
+def _jpeg_encoder(quality: int) -> Callable[[np.ndarray], bytes] | None:
+    """RGB image -> JPEG bytes with opencv, or None when opencv is not installed (the on-board
+    set does not require it; images are then stored raw)."""
+    try:
+        import cv2
+    except ImportError:
+        return None
+    params = [int(cv2.IMWRITE_JPEG_QUALITY), int(quality)]
+
+    def encode(rgb: np.ndarray) -> bytes:
+        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[:, :, ::-1]), params)
+        if not ok:
+            raise ValueError(f"JPEG encoding failed for an image of shape {rgb.shape}")
+        return buf.tobytes()
+
+    return encode
+
+
+@dataclass
+class RecorderStats:
+    messages: dict[str, int] = field(default_factory=dict)  # per topic
+    chunks_flushed: int = 0
+    bytes_written: int = 0
+    # shared-variable writes the task did not see (it polls; a value overwritten twice
+    # between two polls is missed), per variable
+    missed: dict[str, int] = field(default_factory=dict)
+    dropped_after_close: int = 0
+
+
+class Recorder:
+    """Writes one MCAP recording. See the module doc for the clock and crash safety.
+
+    path: the .mcap file (parent folders are made). metadata: the run's configuration (any
+    JSON-serializable dict), stored as JSON in the "cyberpilot" metadata record.
+    clock: "sim" (lockstep sim time) or "monotonic" (time.monotonic on board).
+    chunk_size: bytes of uncompressed messages per chunk (64-256 KiB keeps losses small).
+    flush_interval_s: s of wall time after which an open chunk is written out anyway.
+    compression: "zstd", "lz4" or "none" (falls back to lz4, then none, if not installed).
+    jpeg_quality: 1..100 for FPV frames (JPEG needs opencv; without it frames are raw).
+    fsync: also fsync after each write-out (survives a power cut, not only a SIGKILL).
+    """
+
+    def __init__(self, path: str | os.PathLike, metadata: Mapping[str, Any] | None = None, *, clock: str = "sim",
+                 chunk_size: int = 128 * 1024, flush_interval_s: float = 0.5, compression: str = "zstd",
+                 jpeg_quality: int = 85, fsync: bool = True, jpeg: bool = True):
+        if clock not in ("sim", "monotonic"):
+            raise ValueError(f"clock must be 'sim' or 'monotonic', got {clock!r}")
+        if not 4096 <= chunk_size <= 64 * 1024 * 1024:
+            raise ValueError(f"chunk_size must be 4 KiB .. 64 MiB, got {chunk_size} bytes")
+        if not 0 < flush_interval_s <= 10:
+            raise ValueError(f"flush_interval_s must be in (0, 10] s, got {flush_interval_s}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.metadata = dict(metadata or {})
+        try:
+            config_json = json.dumps(self.metadata, sort_keys=True, default=str)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"recorder metadata must be JSON-serializable: {e}") from None
+        self.clock = clock
+        self.flush_interval_s = flush_interval_s
+        self.fsync = fsync
+        self.stats = RecorderStats()
+        self._lock = threading.Lock()
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_compression(compression))
+        # The writer closes a chunk only when it is full; closing it on time as well is what
+        # bounds the loss on a crash. mcap's Writer has no public call for it.
+        self._finalize_chunk = getattr(self._writer, "_Writer__finalize_chunk", None)
+        if self._finalize_chunk is None:
+            raise RuntimeError("this mcap version has no chunk flush (Writer.__finalize_chunk); "
+                               "the recorder needs mcap>=1.1,<2")
+        self._writer.start(profile="", library="cyberpilot-recorder")
+        self._channels: dict[str, int] = {}
+        self._closed = False
+        self._last_flush = time.monotonic()
+        self._jpeg = _jpeg_encoder(jpeg_quality) if jpeg else None
+        wall = time.time_ns()
+        self._writer.add_metadata(METADATA_NAME, {
+            "format_version": FORMAT_VERSION,
+            "clock": clock,
+            "wall_clock_start_unix_ns": str(wall),
+            "wall_clock_start_iso": _dt.datetime.fromtimestamp(wall / 1e9, _dt.timezone.utc).isoformat(),
+            "config": config_json,
+        })
+        self._flush_locked()
+
+    # -- writing --
+
+    def write(self, topic: str, t: float, message: dict) -> None:
+        """Log a prepared message (a dict of pilot.recorder.messages) on topic at t (s)."""
+        self._write(topic, m.seconds_to_ns(t), message)
+
+    def _write(self, topic: str, t_ns: int, message: dict) -> None:
+        data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+        with self._lock:
+            if self._closed:
+                self.stats.dropped_after_close += 1
+                return
+            cid = self._channels.get(topic)
+            if cid is None:
+                if topic not in TOPICS:
+                    raise KeyError(f"unknown recording topic {topic!r}; known: {sorted(TOPICS)}")
+                sid = self._writer.register_schema(schema_name(topic), "jsonschema", schema_bytes(topic))
+                cid = self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+            n = self.stats.messages.get(topic, 0)
+            self.stats.messages[topic] = n + 1
+            self._writer.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=n)
+            if time.monotonic() - self._last_flush >= self.flush_interval_s:
+                self._flush_locked()
+
+    def flush(self) -> None:
+        """Write out the open chunk now and flush it to the OS (and disk, if fsync)."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        self._finalize_chunk()
+        self._file.flush()
+        if self.fsync:
+            os.fsync(self._file.fileno())
+        self.stats.chunks_flushed += 1
+        self.stats.bytes_written = self._file.tell()
+        self._last_flush = time.monotonic()
+
+    # -- the stack's records --
+
+    def relay_hook(self, record) -> None:
+        """Give to MidLevel.hook: logs every FrameRecord (on /rc/rx or /rc/fc) and SwitchEvent."""
+        kind = getattr(record, "kind", None)
+        t_ns = m.seconds_to_ns(record.t)
+        if kind is not None:  # pilot.midlevel.switch.SwitchEvent
+            self._write("/switch/events", t_ns, m.switch_event(t_ns, kind.value, record.detail))
+            return
+        authority = "cyber" if record.authority == Authority.CYBER else "human"
+        self._write("/rc/" + record.wire, t_ns,
+                    m.rc_frame(t_ns, record.wire, record.protocol, record.raw, record.frame, authority))
+
+    def log_pose(self, t: float, pose, topic: str = "/pose") -> None:
+        t_ns = m.seconds_to_ns(t)
+        if topic == "/pose":
+            self._write("/pose", t_ns, m.pose_in_frame(t_ns, pose))
+            self._write("/pose/state", t_ns, m.pose_state(t_ns, pose))
+        else:
+            self._write(topic, t_ns, m.pose_state(t_ns, pose))
+
+    def log_image(self, t: float, image: np.ndarray) -> None:
+        """image: H x W x 3 uint8 RGB -> /camera/fpv (JPEG) or /camera/fpv/raw (no opencv)."""
+        t_ns = m.seconds_to_ns(t)
+        if self._jpeg is not None:
+            self._write("/camera/fpv", t_ns, m.compressed_image(t_ns, self._jpeg(image)))
+        else:
+            self._write("/camera/fpv/raw", t_ns, m.raw_image(t_ns, image))
+
+    def log_variable(self, name: str, t: float, value) -> None:
+        """One shared variable (HIGH_LEVEL_SCHEMA name) written at t (s)."""
+        t_ns = m.seconds_to_ns(t)
+        if name == "pose":
+            self.log_pose(t, value)
+        elif name == "truth":
+            self.log_pose(t, value, topic="/truth/state")
+        elif name == "setpoint":
+            self._write("/setpoint", t_ns, m.setpoint(t_ns, value))
+        elif name == "sticks":
+            self._write("/sticks/command", t_ns, m.sticks(t_ns, value))
+        elif name == "human_sticks":
+            self._write("/sticks/human", t_ns, m.sticks(t_ns, value))
+        elif name == "authority":
+            self._write("/authority", t_ns, m.authority(t_ns, Authority(value).name.lower(), None))
+        elif name == "engaged":
+            self._write("/authority", t_ns, m.authority(t_ns, "", bool(value)))
+        elif name == "inertial":
+            self._write("/inertial", t_ns, m.inertial(t_ns, value))
+        elif name == "gnss":
+            self._write("/gnss", t_ns, m.gnss(t_ns, value))
+        elif name == "image":
+            self.log_image(t, value)
+        else:
+            raise KeyError(f"the recorder does not log shared variable {name!r}")
+
+    def task(self, state: SharedState, rate_hz: float = 200.0, variables: Iterable[str] = DEFAULT_VARIABLES,
+             name: str = "log") -> "RecorderTask":
+        """A Task logging the shared variables. At 200 Hz after the pose task (as the stack
+        adds it, in lockstep) it sees every pose; each value is stamped with its write time."""
+        return RecorderTask(self, state, rate_hz, tuple(v for v in variables if v in state.schema), name)
+
+    # -- lifecycle --
+
+    def close(self) -> RecorderStats:
+        """Finish the file (summary, indexes, footer). Idempotent."""
+        with self._lock:
+            if self._closed:
+                return self.stats
+            self._closed = True
+            self._writer.add_metadata(STATS_METADATA_NAME, {
+                "messages": json.dumps(self.stats.messages, sort_keys=True),
+                "missed_variable_writes": json.dumps(self.stats.missed, sort_keys=True),
+            })
+            self._writer.finish()
+            self._file.flush()
+            if self.fsync:
+                os.fsync(self._file.fileno())
+            self.stats.bytes_written = self._file.tell()
+            self._file.close()
+        return self.stats
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class RecorderTask:
+    """Polls the shared variables at rate_hz and logs each new write once (by write count)."""
+
+    def __init__(self, recorder: Recorder, state: SharedState, rate_hz: float, variables: tuple[str, ...], name: str):
+        if rate_hz <= 0:
+            raise ValueError(f"recorder task rate_hz must be > 0, got {rate_hz}")
+        self.recorder, self.state, self.rate_hz, self.variables, self.name = recorder, state, rate_hz, variables, name
+        self._seen: dict[str, int] = {v: 0 for v in variables}
+
+    def step(self, now: float) -> None:
+        snap = self.state.snapshot(*self.variables)
+        rec = self.recorder
+        for var, stamped in snap.items():
+            if stamped is None or stamped.seq == self._seen[var]:
+                continue
+            missed = stamped.seq - self._seen[var] - 1
+            if missed > 0:
+                rec.stats.missed[var] = rec.stats.missed.get(var, 0) + missed
+            self._seen[var] = stamped.seq
+            rec.log_variable(var, stamped.t, stamped.value)

@@ -1,0 +1,152 @@
+"""A scripted human-like pilot: the PID expert seen through a model of a human.
+
+What makes it human (Drones 2021 and the motor-control literature: visuomotor latency about
+0.2 s, voluntary command bandwidth 2-3 Hz, physiological tremor near 8-12 Hz):
+
+- reaction delay: the expert acts on what the pilot saw `delay_s` ago (a FIFO of views);
+- command bandwidth: its sticks pass a first-order low-pass at `bandwidth_hz`;
+- tremor: band-limited noise (AR(1) around `tremor_hz`) added after the low-pass;
+- skill in [0, 1]: scales the per-flight gain errors (a pilot over- or under-reacts), a
+  per-flight stick offset (a thumb that rests off centre) and the tremor amplitude, and adds
+  delay; skill 1 is the expert with delay, bandwidth limit and a faint tremor.
+
+The expert is a detuned copy of pilot.control.CascadePid (`HUMAN_EXPERT`: softer position
+and velocity gains) so the loop stays stable with 0.2 s of delay and the 2.5 Hz low-pass in
+it. All randomness comes from the Generator given to reset(): same seed, same flight.
+Implements sim.stack.HumanPilot (reset(rng), sticks(now, view)); called at 100 Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from pilot.control import CascadeConfig, CascadePid, PidConfig
+from pilot.shared import Pose, Setpoint, Sticks
+
+# The expert a human imitates, detuned for the delay: the cascade's crossover well below
+# 1 / delay, with the prediction across the delay (HumanModel.prediction). Checked by
+# flying hover and circle at skills 0, 0.7, 1 (tests/recording/test_pilots.py).
+HUMAN_EXPERT = CascadeConfig(
+    position_kp_horizontal=0.7,
+    position_kp_vertical=0.9,
+    velocity_horizontal=PidConfig(kp=1.2, ki=0.25, kd=0.0),
+    velocity_vertical=PidConfig(kp=0.16, ki=0.25, kd=0.0, output_min=-2.0, output_max=2.0,
+                                integral_min=-0.5, integral_max=0.5),  # fmt: skip
+    yaw_kp=1.2,
+)
+
+
+@dataclass(frozen=True)
+class HumanModel:
+    # s: visuomotor reaction delay at skill 1; lower skill adds up to `extra_delay_s`
+    delay_s: float = 0.2
+    extra_delay_s: float = 0.05
+    # Hz: -3 dB bandwidth of the pilot's commands (first-order low-pass)
+    bandwidth_hz: float = 2.5
+    # Hz: centre of the tremor band; stick units (normalized): tremor std at skill 0 and 1
+    tremor_hz: float = 9.0
+    tremor_std_low_skill: float = 0.04
+    tremor_std_high_skill: float = 0.005
+    # relative std of the per-flight gain error per stick at skill 0 (0 at skill 1)
+    gain_error_std: float = 0.25
+    # stick units: std of the per-flight offset per stick at skill 0 (throttle excluded:
+    # the vertical loop's integral absorbs it anyway)
+    offset_std: float = 0.03
+    # how much of the delay the pilot predicts across (0: none, 1: all of it)
+    prediction: float = 1.0
+    # the expert the human imitates
+    expert: CascadeConfig = field(default_factory=lambda: HUMAN_EXPERT)
+
+    def __post_init__(self) -> None:
+        for name in ("delay_s", "extra_delay_s", "tremor_std_low_skill", "tremor_std_high_skill",
+                     "gain_error_std", "offset_std"):  # fmt: skip
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"HumanModel.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("bandwidth_hz", "tremor_hz"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"HumanModel.{name} must be > 0 Hz, got {getattr(self, name)!r}")
+
+
+class SyntheticHuman:
+    """A human-like pilot (see the module doc). skill in [0, 1]."""
+
+    def __init__(self, skill: float = 0.7, model: HumanModel | None = None):
+        if not (isinstance(skill, (int, float)) and 0.0 <= skill <= 1.0):
+            raise ValueError(f"skill must be a number in [0, 1], got {skill!r}")
+        self.skill = float(skill)
+        self.model = model or HumanModel()
+        self.pid = CascadePid(self.model.expert)
+        self.rng: np.random.Generator | None = None
+        self._views: deque = deque()
+        self._last_t: float | None = None
+        self._expert_t: float | None = None
+
+    @property
+    def delay_s(self) -> float:
+        return self.model.delay_s + (1.0 - self.skill) * self.model.extra_delay_s
+
+    def reset(self, rng: np.random.Generator) -> None:
+        m, clumsy = self.model, 1.0 - self.skill
+        self.rng = rng
+        self.pid.reset()
+        self._views.clear()
+        self._last_t = self._expert_t = None
+        self.gains = 1.0 + clumsy * m.gain_error_std * rng.standard_normal(4)
+        self.gains = np.clip(self.gains, 0.5, 1.5)
+        self.offset = clumsy * m.offset_std * rng.standard_normal(4)
+        self.offset[2] = 0.0
+        self.tremor_std = m.tremor_std_high_skill + clumsy * (m.tremor_std_low_skill - m.tremor_std_high_skill)
+        self._v_prev: np.ndarray | None = None
+        self._acc = np.zeros(3)
+        self._lp: np.ndarray | None = None  # low-passed sticks (roll, pitch, throttle, yaw)
+        self._tremor = np.zeros(4)
+
+    def _predict(self, seen, dt: float) -> Pose:
+        """Where the pilot expects the drone to be now: the seen pose carried forward over the
+        delay at the seen velocity and (low-passed) acceleration; people steer by prediction."""
+        p, v = np.array(seen.pose.position), np.array(seen.pose.velocity)
+        if self._v_prev is not None:
+            a_raw = (v - self._v_prev) / dt
+            k = min(1.0, dt / 0.1)  # 0.1 s smoothing of the differentiated velocity
+            self._acc += k * (a_raw - self._acc)
+        self._v_prev = v
+        d = self.model.prediction * self.delay_s
+        return Pose(tuple(p + v * d + 0.5 * self._acc * d * d), tuple(v + self._acc * d),
+                    seen.pose.yaw + seen.pose.yaw_rate * d, seen.pose.yaw_rate)
+
+    def sticks(self, now: float, view) -> Sticks:
+        if self.rng is None:
+            raise RuntimeError("SyntheticHuman.reset(rng) must be called before sticks()")
+        m = self.model
+        self._views.append(view)
+        # the newest view at least delay_s old is what the pilot acts on now
+        seen = self._views[0]
+        while len(self._views) > 1 and self._views[1].t <= now - self.delay_s:
+            self._views.popleft()
+            seen = self._views[0]
+        dt = 0.01 if self._last_t is None else max(now - self._last_t, 1e-4)
+        self._last_t = now
+        if self._expert_t is None:
+            self.pid.engage(Sticks(throttle=m.expert.hover_throttle), seen.pose)
+        e_dt = 0.01 if self._expert_t is None else max(seen.t - self._expert_t, 1e-4)
+        self._expert_t = seen.t
+        pose = self._predict(seen, e_dt)
+        want = self.pid.compute(pose, seen.setpoint or Setpoint.hold(seen.pose), e_dt)
+        target = np.array([want.roll, want.pitch, want.throttle, want.yaw])
+        # gain error around the neutral stick (hover throttle for the throttle stick)
+        neutral = np.array([0.0, 0.0, m.expert.hover_throttle, 0.0])
+        target = neutral + self.gains * (target - neutral) + self.offset
+        # command bandwidth: first-order low-pass
+        tau = 1.0 / (2.0 * math.pi * m.bandwidth_hz)
+        a = dt / (tau + dt)
+        self._lp = target if self._lp is None else self._lp + a * (target - self._lp)
+        # tremor: AR(1) noise with a correlation time of one tremor period's quarter, scaled
+        # to the wanted std (band-limited, not white: it stays near tremor_hz and below)
+        rho = math.exp(-dt * 4.0 * m.tremor_hz)
+        self._tremor = rho * self._tremor + math.sqrt(1.0 - rho * rho) * self.tremor_std * self.rng.standard_normal(4)
+        out = self._lp + self._tremor
+        return Sticks(roll=out[0], pitch=out[1], throttle=out[2], yaw=out[3])
