@@ -33,22 +33,22 @@ from pilot.shared import Pose, Setpoint, Sticks
 
 def _vel_xy() -> PidConfig:
     # m/s^2 per m/s of velocity error; limits set from max_tilt_deg by the controller
-    return PidConfig(kp=1.8, ki=0.4, kd=0.0)
+    return PidConfig(kp=5.0, ki=0.4, kd=0.0)
 
 
 def _vel_vertical() -> PidConfig:
     # throttle stick per m/s of velocity error; the integral holds hover thrust - hover_throttle
     # (+-0.5 stick: battery sag and payload, not more, so it cannot wind far)
     # (output limits are narrowed by the controller so hover_throttle + output stays in [-1, 1])
-    return PidConfig(kp=0.25, ki=0.35, kd=0.0, output_min=-2.0, output_max=2.0, integral_min=-0.5, integral_max=0.5)
+    return PidConfig(kp=0.8, ki=1.0, kd=0.0, output_min=-2.0, output_max=2.0, integral_min=-0.5, integral_max=0.5)
 
 
 @dataclass(frozen=True)
 class CascadeConfig:
     # 1/s: horizontal position error -> velocity setpoint
-    position_kp_horizontal: float = 1.0
+    position_kp_horizontal: float = 2.0
     # 1/s: altitude error -> vertical velocity setpoint
-    position_kp_vertical: float = 1.2
+    position_kp_vertical: float = 2.5
     # m/s: limits of the velocity setpoints
     max_speed_horizontal_m_s: float = 1.0
     max_speed_vertical_m_s: float = 0.8
@@ -97,7 +97,10 @@ class CascadePid:
         self.config = c = config or CascadeConfig()
         a_max = c.gravity_m_s2 * math.tan(math.radians(c.max_tilt_deg))  # m/s^2
         vh = c.velocity_horizontal
-        limited = replace(vh, output_min=max(vh.output_min, -a_max), output_max=min(vh.output_max, a_max))
+        # each axis may reach 2 a_max (bounded windup); the vector is then limited to a_max as
+        # a whole, so saturation keeps the direction of the asked acceleration
+        self._a_max = a_max
+        limited = replace(vh, output_min=max(vh.output_min, -2.0 * a_max), output_max=min(vh.output_max, 2.0 * a_max))
         self.vel_x = Pid(limited)  # T265 x (right), m/s^2
         self.vel_z = Pid(limited)  # T265 z (back), m/s^2
         vv = c.velocity_vertical
@@ -154,6 +157,9 @@ class CascadePid:
         # inner loop: velocity -> acceleration (horizontal, m/s^2) and throttle stick
         ax = self.vel_x.update(v_sp[0], v[0], dt)
         az = self.vel_z.update(v_sp[2], v[2], dt)
+        a_norm = math.hypot(ax, az)
+        if a_norm > self._a_max:
+            ax, az = ax * self._a_max / a_norm, az * self._a_max / a_norm
         throttle = c.hover_throttle + self.vel_y.update(v_sp[1], v[1], dt)
         a_right, _, a_back = t265_to_heading((ax, 0.0, az), pose.yaw)
         g = c.gravity_m_s2
