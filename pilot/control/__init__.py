@@ -34,7 +34,8 @@ class Controller(Protocol):
         ...
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
-        """Sticks for this period (dt: s since the last call)."""
+        """Sticks for this period (dt: s since the last call). None = send nothing this period
+        (the mid-level's stale-command rule then gives the human the sticks)."""
         ...
 
 
@@ -69,6 +70,7 @@ class ControlTask:
         self.idle_sticks = idle_sticks or Sticks(throttle=CascadeConfig().hover_throttle)
         self.engaged = False
         self.stale_pose_steps = 0
+        self.yielded_steps = 0  # ticks the controller returned None (sent nothing)
         self.last_sticks: Sticks | None = None
         self._last_t: float | None = None
 
@@ -97,7 +99,11 @@ class ControlTask:
         setpoint = snap["setpoint"].value if snap["setpoint"] is not None else Setpoint.hold(pose)
         dt = 1.0 / self.rate_hz if self._last_t is None else min(max(now - self._last_t, 1e-6), 5.0 / self.rate_hz)
         self._last_t = now
-        self._emit(self.controller.compute(pose, setpoint, dt), now)
+        sticks = self.controller.compute(pose, setpoint, dt)
+        if sticks is None:  # the controller yields (deploy's human rung): send nothing, so the
+            self.yielded_steps += 1  # mid-level's stale-command rule gives the human the sticks
+            return
+        self._emit(sticks, now)
 
     def _emit(self, sticks: Sticks, now: float) -> None:
         self.last_sticks = sticks
