@@ -1,0 +1,103 @@
+"""The whole stack in lockstep: the PID expert flies the sim through the real mid-level core and
+SBUS path; the human's channel 8 and a dead high level behave as on the drone."""
+
+import numpy as np
+import pytest
+
+from pilot.command_link import Authority
+from pilot.midlevel.switch import EventKind
+from pilot.planner import CircleMission
+from sim.stack import ENGAGE_CHANNEL, SimStack, StackConfig
+
+STICK_CHANNELS = range(4)
+
+
+class Records:
+    """Collects the mid-level's FrameRecords and events."""
+
+    def __init__(self):
+        self.rx, self.fc, self.events = [], [], []
+
+    def __call__(self, r):
+        if hasattr(r, "wire"):
+            (self.rx if r.wire == "rx" else self.fc).append(r)
+        else:
+            self.events.append(r)
+
+
+def fly(**kw):
+    rec = Records()
+    stack = SimStack(StackConfig(**kw), hook=rec)
+    log = stack.run()
+    stack.close()
+    return stack, log, rec
+
+
+def test_pid_hover_holds_position_through_the_whole_path():
+    stack, log, rec = fly(mission="hover", duration_s=8.0, engage_at_s=1.0)
+    assert stack.armed and not log.crashed
+    s = log.summary(skip_s=1.0)
+    assert s["duration_s"] > 5.5  # engaged after the 0.2 s debounce, from ~1.2 s
+    assert s["max_error_3d_cm"] < 8.0 and s["rmse_3d_cm"] < 3.0
+    assert [e.kind for e in log.events] == [EventKind.ENGAGE]
+    # every frame the FC got is one the mid-level encoded (the sticks differ from the human's)
+    assert len(rec.fc) == len(rec.rx) > 1000
+
+
+def test_pid_circle_tracks_the_papers_figures():
+    _, log, _ = fly(mission="circle", engage_at_s=1.0)
+    s = log.summary(skip_s=2.0)
+    assert not log.crashed and log.mission_done
+    # the paper's table (std of the error, cm / deg): x 1.36, y 2.20, z 0.42, yaw 0.22
+    assert s["std_x_estimate_cm"] < 1.36 and s["std_y_estimate_cm"] < 2.20 and s["std_yaw_estimate_deg"] < 0.22
+    assert s["std_z_estimate_cm"] < 0.8
+    # the circle really was flown: the setpoint spans the 1 m diameter laterally and vertically
+    sp = log.setpoint_position[log.engaged_mask()]
+    assert np.ptp(sp[:, 0]) == pytest.approx(1.0, abs=0.02) and np.ptp(sp[:, 1]) == pytest.approx(1.0, abs=0.02)
+
+
+def test_lockstep_runs_are_deterministic():
+    kw = dict(mission=CircleMission(laps=0.2), seed=7, randomize=True, engage_at_s=0.5)
+    _, a, _ = fly(**kw)
+    _, b, _ = fly(**kw)
+    assert np.array_equal(a.truth_position, b.truth_position) and np.array_equal(a.sticks_fc, b.sticks_fc)
+    _, c, _ = fly(**{**kw, "seed": 8})
+    assert not np.array_equal(a.truth_position, c.truth_position)
+
+
+def test_channel_8_low_gives_the_human_the_sticks_on_the_next_frame():
+    _, log, rec = fly(mission="circle", duration_s=6.0, engage_at_s=0.5, takeback_at_s=4.0)
+    # the first receiver frame with ch8 low after engagement, and the FC frame made from it
+    i = next(k for k, r in enumerate(rec.rx) if r.t > 1.0 and r.frame.channels_us[ENGAGE_CHANNEL] < 1500)
+    before = rec.fc[i - 1]
+    assert before.authority == Authority.CYBER
+    assert any(before.frame.channels_us[c] != rec.rx[i - 1].frame.channels_us[c] for c in STICK_CHANNELS)
+    # from that very frame on, the FC gets the human's bytes unchanged
+    for r_in, r_out in zip(rec.rx[i:], rec.fc[i:]):
+        assert r_out.raw == r_in.raw and r_out.authority == Authority.HUMAN
+    assert [e.kind for e in rec.events] == [EventKind.ENGAGE, EventKind.TAKEOVER]
+    assert not log.crashed  # and the (ideal) human flies on
+
+
+def test_channels_the_cyber_pilot_does_not_own_pass_bit_exact():
+    _, _, rec = fly(mission="circle", duration_s=3.0, engage_at_s=0.3)
+    engaged = [(a, b) for a, b in zip(rec.rx, rec.fc) if b.authority == Authority.CYBER]
+    assert len(engaged) > 300
+    for a, b in engaged:
+        assert a.frame.channels_us[4:] == b.frame.channels_us[4:]
+        assert (a.frame.ch17, a.frame.ch18, a.frame.frame_lost, a.frame.failsafe) == \
+               (b.frame.ch17, b.frame.ch18, b.frame.frame_lost, b.frame.failsafe)
+
+
+def test_a_dead_high_level_leaves_the_human_flying():
+    rec = Records()
+    stack = SimStack(StackConfig(mission="hover", duration_s=6.0, engage_at_s=0.5), hook=rec)
+    stack.run(3.0)
+    stack.link.connected = False  # the high-level process is gone: no more commands, no status
+    log = stack.run(6.0)
+    stack.close()
+    stale = [e for e in rec.events if e.kind == EventKind.STALE_COMMAND]
+    assert len(stale) == 1 and 3.0 < stale[0].t <= 3.0 + 0.1 + 0.01  # stale_after_s + one frame
+    after = [(a, b) for a, b in zip(rec.rx, rec.fc) if a.t > stale[0].t]
+    assert after and all(b.raw == a.raw for a, b in after)  # the human's frames, byte for byte
+    assert not log.crashed and np.all(log.authority[log.t > 3.2] == int(Authority.HUMAN))
