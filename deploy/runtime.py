@@ -1,0 +1,281 @@
+"""The ONNX policy as a pilot.control.Controller, on onnxruntime (no torch).
+
+`OnnxPolicy(path)` loads a model exported with its PolicyContract (deploy.contract) and checks,
+before anything flies, that the drone can feed it: the file exists and is ONNX, the contract
+is in the metadata and matches this build's features and channel map, and the graph's inputs
+and output have the contract's names, types and shapes. Any failure is a `PolicyLoadError`
+whose message says what was wrong; the caller then flies the PID alone (deploy.pilot).
+
+Per tick (`infer`): the pose and setpoint go into preallocated float32 buffers (raw SI units,
+T265 frame: normalization is in the graph), the history (contract.history frames,
+1 / contract.rate_hz apart, newest last) is picked from a ring of recent frames, the FPV image
+(cnn policies) is read from the shared variable "image" (H x W x 3 uint8 RGB) and scaled to
+0..1 CHW in place. onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
+a 100 Hz control thread owns one core and nothing spins. `infer` returns the raw action (may
+be non-finite: the guard, deploy.guard, decides); `compute` is the plain Controller call.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from deploy.contract import (ACTION_NAMES, CONTRACT_KEY, SETPOINT_NAMES, STATE_NAMES, ContractError,
+                             PolicyContract, action_to_sticks, setpoint_vector, state_vector)  # fmt: skip
+from pilot.shared import Pose, Setpoint, SharedState, Sticks
+
+ONNX_MAGIC_HINT = "an ONNX model (protobuf ModelProto, usually *.onnx)"
+
+
+class PolicyLoadError(Exception):
+    """The model cannot fly on this drone (missing, not ONNX, no or mismatched contract)."""
+
+
+class PolicyInputError(RuntimeError):
+    """This tick's input cannot be built (e.g. no camera image yet, wrong image size)."""
+
+
+class PolicyOutputError(RuntimeError):
+    """The model returned something that is not four finite stick values."""
+
+
+def session_options(intra_op_threads: int = 1):
+    """onnxruntime options for the control thread: one intra-op thread, one inter-op thread,
+    sequential execution, no spinning, full graph optimization."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = intra_op_threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    so.log_severity_level = 3  # errors only: load failures are reported through PolicyLoadError
+    return so
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    # the file loaded
+    path: str
+    # bytes
+    size_bytes: int
+    contract: PolicyContract
+    # input name -> shape as the graph declares it (ints, or names for symbolic dims)
+    inputs: dict
+    # output name -> shape
+    outputs: dict
+    producer: str = ""
+
+
+def _check_shape(what: str, got, want: list) -> None:
+    """want: ints or None (None = any, e.g. the batch dim). A symbolic dim in the model is
+    accepted for any want; a fixed dim must equal want (the batch dim must allow 1)."""
+    if len(got) != len(want):
+        raise PolicyLoadError(f"model {what} has shape {list(got)}, the contract needs rank {len(want)} {want}")
+    for i, (g, w) in enumerate(zip(got, want)):
+        if isinstance(g, int) and g > 0:
+            if w is None and g != 1:
+                raise PolicyLoadError(f"model {what} dim {i} (batch) is fixed to {g}; it must be 1 or symbolic")
+            if w is not None and g != w:
+                raise PolicyLoadError(f"model {what} has shape {list(got)}, the contract needs {want} "
+                                      f"(dim {i}: {g} != {w})")
+
+
+def load_session(path: str | os.PathLike, channel_map: str = "AETR", intra_op_threads: int = 1):
+    """Open and validate a policy model: (onnxruntime.InferenceSession, ModelInfo).
+    Raises PolicyLoadError with what was wrong."""
+    p = Path(path)
+    if not p.exists():
+        raise PolicyLoadError(f"policy model {str(p)!r} does not exist")
+    if not p.is_file():
+        raise PolicyLoadError(f"policy model {str(p)!r} is not a file")
+    data = p.read_bytes()
+    if not data:
+        raise PolicyLoadError(f"policy model {str(p)!r} is empty (0 bytes); expected {ONNX_MAGIC_HINT}")
+    try:
+        import onnxruntime as ort
+    except ImportError as e:  # pragma: no cover - a base dependency
+        raise PolicyLoadError(f"onnxruntime is not installed ({e}); install the cyberpilot base package") from None
+    try:
+        sess = ort.InferenceSession(data, session_options(intra_op_threads), providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own Fail/InvalidProtobuf/... classes
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise PolicyLoadError(f"policy model {str(p)!r} ({len(data)} bytes) is not a loadable ONNX model "
+                              f"(truncated or not ONNX?): {msg}") from None
+    meta = sess.get_modelmeta()
+    text = meta.custom_metadata_map.get(CONTRACT_KEY)
+    if text is None:
+        raise PolicyLoadError(f"policy model {str(p)!r} carries no contract (metadata key {CONTRACT_KEY!r} missing; "
+                              "export it with `cyberpilot export`, which embeds the contract)")
+    try:
+        contract = PolicyContract.from_json(text)
+        contract.check_compatible(channel_map)
+    except (ContractError, TypeError, ValueError) as e:
+        raise PolicyLoadError(f"policy model {str(p)!r}: {e}") from None
+    inputs = {i.name: list(i.shape) for i in sess.get_inputs()}
+    outputs = {o.name: list(o.shape) for o in sess.get_outputs()}
+    want_in = {"state": [None, contract.history, len(STATE_NAMES)],
+               "setpoint": [None, contract.history, len(SETPOINT_NAMES)]}  # fmt: skip
+    if contract.image is not None:
+        want_in["image"] = [None, 3, contract.image.height, contract.image.width]
+    if set(inputs) != set(want_in):
+        raise PolicyLoadError(f"policy model {str(p)!r} has inputs {sorted(inputs)}, its {contract.policy_type!r} "
+                              f"contract needs {sorted(want_in)}")
+    for i in sess.get_inputs():
+        if i.type != "tensor(float)":
+            raise PolicyLoadError(f"policy model input {i.name!r} is {i.type}, the contract needs tensor(float)")
+        _check_shape(f"input {i.name!r}", i.shape, want_in[i.name])
+    if list(outputs) != ["action"]:
+        raise PolicyLoadError(f"policy model {str(p)!r} has outputs {list(outputs)}, the contract needs ['action']")
+    o = sess.get_outputs()[0]
+    if o.type != "tensor(float)":
+        raise PolicyLoadError(f"policy model output 'action' is {o.type}, the contract needs tensor(float)")
+    _check_shape("output 'action'", o.shape, [None, len(ACTION_NAMES)])
+    info = ModelInfo(str(p), len(data), contract, inputs, outputs, meta.producer_name or "")
+    return sess, info
+
+
+class _History:
+    """The last frames (one per tick) with their times, and the pick of contract.history of
+    them at lags 0, P, 2P, ... (P = 1 / rate_hz), each the stored frame nearest in time.
+    Before enough frames exist, the oldest one repeats (as LeRobot pads episode starts)."""
+
+    def __init__(self, history: int, rate_hz: float, width: int, max_tick_hz: float = 1000.0):
+        self.h, self.period = history, 1.0 / rate_hz
+        self.cap = int(math.ceil((history - 1) * self.period * max_tick_hz)) + 2
+        self.frames = np.zeros((self.cap, width), np.float32)
+        self.times = np.zeros(self.cap)
+        self.n = 0  # frames stored
+        self.head = -1  # index of the newest
+
+    def clear(self) -> None:
+        self.n, self.head = 0, -1
+
+    def push(self, t: float) -> np.ndarray:
+        """Slot for the frame at t (s); fill it in place."""
+        self.head = (self.head + 1) % self.cap
+        self.n = min(self.n + 1, self.cap)
+        self.times[self.head] = t
+        return self.frames[self.head]
+
+    def pick(self, out: np.ndarray) -> None:
+        """out[H-1-k] = the frame nearest t_newest - k P, for k = 0..H-1."""
+        frames, times, cap = self.frames, self.times, self.cap
+        j = self.head  # walks back from the newest
+        back = 0  # how many steps j is behind the head
+        t0 = times[j]
+        for k in range(self.h):
+            target = t0 - k * self.period
+            while back + 1 < self.n:
+                jp = (j - 1) % cap
+                if abs(times[jp] - target) < abs(times[j] - target):
+                    j, back = jp, back + 1
+                else:
+                    break
+            out[self.h - 1 - k] = frames[j]
+
+
+class OnnxPolicy:
+    """A trained policy (ONNX + contract) behind the Controller interface.
+
+    state: the SharedState to read "image" from (cnn policies); may be attached later.
+    channel_map: the drone's stick channel map (the contract must match it).
+    """
+
+    def __init__(self, path: str | os.PathLike, state: SharedState | None = None, channel_map: str = "AETR",
+                 intra_op_threads: int = 1):
+        self.session, self.info = load_session(path, channel_map, intra_op_threads)
+        self.contract = c = self.info.contract
+        self.state = state
+        h = c.history
+        self._state_in = np.zeros((1, h, len(STATE_NAMES)), np.float32)
+        self._setpoint_in = np.zeros((1, h, len(SETPOINT_NAMES)), np.float32)
+        self._feeds: dict[str, np.ndarray] = {"state": self._state_in, "setpoint": self._setpoint_in}
+        self._image_in = None
+        if c.image is not None:
+            self._image_in = np.zeros((1, 3, c.image.height, c.image.width), np.float32)
+            self._feeds["image"] = self._image_in
+        self._outputs = ["action"]
+        n_s = len(STATE_NAMES)
+        self._hist = _History(h, c.rate_hz, n_s + len(SETPOINT_NAMES)) if h > 1 else None
+        self._frame = np.zeros((h, n_s + len(SETPOINT_NAMES)), np.float32)  # picked history (h > 1)
+        self._clock = 0.0  # s of policy time since reset (sum of dt)
+        self._inv255 = np.float32(1.0 / 255.0)
+        self.last_infer_s = math.nan  # s, wall time of the last session.run
+        self.last_image_seq = -1
+
+    def attach(self, state: SharedState) -> None:
+        self.state = state
+
+    # -- Controller --
+
+    def reset(self, pose: Pose | None = None) -> None:
+        """Forget the history (the next tick starts a new one)."""
+        self._clock = 0.0
+        if self._hist is not None:
+            self._hist.clear()
+
+    def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
+        self.reset(pose)
+
+    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+        a = self.infer(pose, setpoint, dt)
+        if not (math.isfinite(a[0]) and math.isfinite(a[1]) and math.isfinite(a[2]) and math.isfinite(a[3])):
+            raise PolicyOutputError(f"policy output {a.tolist()} is not finite")
+        return action_to_sticks(a)
+
+    # -- the tick --
+
+    def prepare(self, pose: Pose, setpoint: Setpoint, dt: float) -> None:
+        """Fill the input buffers for this tick (dt: s since the last tick)."""
+        hist = self._hist
+        if hist is None:
+            state_vector(pose, self._state_in[0, 0])
+            setpoint_vector(setpoint, self._setpoint_in[0, 0])
+        else:
+            if hist.n:
+                self._clock += dt
+            slot = hist.push(self._clock)
+            n_s = len(STATE_NAMES)
+            state_vector(pose, slot[:n_s])
+            setpoint_vector(setpoint, slot[n_s:])
+            hist.pick(self._frame)
+            self._state_in[0] = self._frame[:, :n_s]
+            self._setpoint_in[0] = self._frame[:, n_s:]
+        if self._image_in is not None:
+            self._prepare_image()
+
+    def _prepare_image(self) -> None:
+        spec = self.contract.image
+        if self.state is None:
+            raise PolicyInputError("cnn policy has no shared state to read the 'image' variable from (attach(state))")
+        s = self.state.read("image")
+        if s is None:
+            raise PolicyInputError("cnn policy: no camera image yet (shared variable 'image' never written)")
+        img = s.value
+        if img.shape != (spec.height, spec.width, 3) or img.dtype != np.uint8:
+            raise PolicyInputError(f"cnn policy needs a {spec.height} x {spec.width} x 3 uint8 RGB image, "
+                                   f"got {img.shape} {img.dtype}")
+        if s.seq != self.last_image_seq:  # a new frame: HWC uint8 -> CHW float 0..1, in place
+            np.multiply(img.transpose(2, 0, 1), self._inv255, out=self._image_in[0], casting="unsafe")
+            self.last_image_seq = s.seq
+
+    def run(self) -> np.ndarray:
+        """Run the model on the prepared buffers: the raw action (4,), float32."""
+        t0 = time.perf_counter()
+        out = self.session.run(self._outputs, self._feeds)[0]
+        self.last_infer_s = time.perf_counter() - t0
+        return out[0]
+
+    def infer(self, pose: Pose, setpoint: Setpoint, dt: float) -> np.ndarray:
+        """prepare + run: the raw action (roll, pitch, throttle, yaw; normalized sticks,
+        possibly non-finite or out of range)."""
+        self.prepare(pose, setpoint, dt)
+        return self.run()
