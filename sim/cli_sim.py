@@ -1,0 +1,131 @@
+"""`cyberpilot sim`: the whole stack against the MuJoCo drone.
+
+    cyberpilot sim --mission circle --lockstep --repeat 10 --out runs/circle
+    cyberpilot sim --mission hover                     # real time, mid-level as its own process
+
+Lockstep runs as fast as the CPU allows on sim time (deterministic); the default runs on the
+wall clock with the real `cyberpilot midlevel` process relaying SBUS over two pty pairs to
+the simulated flight controller, and the high level on real threads sending UDP commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_stack_arguments(p: argparse.ArgumentParser) -> None:
+    """The flight options shared by `sim` (and the commands built on it)."""
+    p.add_argument("--mission", default="hover", help="mission name (hover, circle, figure_eight, takeoff_circle_land, "
+                                                      "...) or a .json/.toml mission file")
+    p.add_argument("--mission-name", default=None, help="which mission of the file (default: the only/first one)")
+    p.add_argument("--speed", type=float, default=None, help="m/s: override the mission's speed (circle)")
+    p.add_argument("--radius", type=float, default=None, help="m: override the circle's radius")
+    p.add_argument("--laps", type=float, default=None, help="override the mission's laps")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--randomize", action="store_true", help="random start pose, battery charge and turbulence from the seed")
+    p.add_argument("--duration", type=float, default=None, help="s of sim time (default: the mission's length + 2 s)")
+    p.add_argument("--engage-at", type=float, default=1.0, help="s: the simulated human switches channel 8 high")
+    p.add_argument("--takeback-at", type=float, default=None, help="s: the human switches channel 8 low again")
+    p.add_argument("--no-turbulence", action="store_true", help="switch off propeller turbulence")
+
+
+def mission_from_args(args):
+    from dataclasses import replace  # noqa: PLC0415
+
+    from pilot.planner import load_mission_file, mission_by_name  # noqa: PLC0415
+
+    if args.mission.endswith((".json", ".toml")):
+        table = load_mission_file(args.mission)
+        name = args.mission_name or next(iter(table))
+        mission = mission_by_name(name, table)
+    else:
+        mission = mission_by_name(args.mission)
+    over = {k: v for k, v in (("speed_m_s", args.speed), ("radius_m", args.radius), ("laps", args.laps)) if v is not None}
+    bad = [k for k in over if not hasattr(mission, k)]
+    if bad:
+        raise ValueError(f"mission {args.mission!r} has no {', '.join(bad)} to override")
+    return replace(mission, **over) if over else mission
+
+
+def stack_config_from_args(args, **extra):
+    from dataclasses import replace  # noqa: PLC0415
+
+    from sim.disturbances import DisturbanceConfig  # noqa: PLC0415
+    from sim.simulator import SimConfig  # noqa: PLC0415
+    from sim.stack import StackConfig  # noqa: PLC0415
+
+    sim_cfg = extra.pop("sim", None) or SimConfig()
+    if args.no_turbulence:
+        sim_cfg = replace(sim_cfg, disturbances=DisturbanceConfig.none())
+    return StackConfig(mission=mission_from_args(args), seed=args.seed, randomize=args.randomize,
+                       duration_s=args.duration, engage_at_s=args.engage_at, takeback_at_s=args.takeback_at,
+                       sim=sim_cfg, **extra)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="fly the whole stack against the MuJoCo drone (lockstep or real time)")
+    add_stack_arguments(p)
+    p.add_argument("--lockstep", action="store_true", help="run on sim time as fast as the CPU allows (deterministic)")
+    p.add_argument("--repeat", type=int, default=None, metavar="N",
+                   help="fly the mission N times (seeds seed..seed+N-1) and write the paper's table (lockstep)")
+    p.add_argument("--out", default=None, help="folder for results (JSON, Markdown, PNG)")
+    p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG figures")
+    p.set_defaults(func=cmd_sim)
+
+
+def _progress(msg: str) -> None:
+    print(f"sim: {msg}", file=sys.stderr, flush=True)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    try:
+        cfg = stack_config_from_args(args)
+    except (KeyError, ValueError, OSError) as e:
+        print(f"cyberpilot sim: {e}", file=sys.stderr)
+        return 2
+    if args.repeat is not None:
+        if not args.lockstep:
+            print("cyberpilot sim: --repeat runs in lockstep; add --lockstep", file=sys.stderr)
+            return 2
+        from sim.experiment import run_experiment, to_markdown  # noqa: PLC0415
+
+        res = run_experiment(cfg, args.repeat, out_dir=args.out, progress=_progress, plots=not args.no_plots)
+        print(to_markdown(res))
+        return 1 if res["table"]["crashed"] else 0
+    if args.lockstep:
+        return _run_lockstep(cfg, args)
+    from sim.sitl_stack import run_realtime  # noqa: PLC0415
+
+    return run_realtime(cfg, args)
+
+
+def _run_lockstep(cfg, args) -> int:
+    import time  # noqa: PLC0415
+
+    from sim.stack import SimStack  # noqa: PLC0415
+
+    stack = SimStack(cfg)
+    if not stack.armed:
+        print("cyberpilot sim: the flight controller did not arm", file=sys.stderr)
+        return 1
+    w0 = time.perf_counter()
+    log = stack.run(progress=lambda t, end: _progress(f"t = {t:5.1f} / {end:.1f} s") if int(t) % 5 == 0 else None)
+    wall = time.perf_counter() - w0
+    stack.close()
+    s = log.summary(skip_s=2.0)
+    s.update(sim_s=float(log.t[-1]), wall_s=wall, realtime_factor=float(log.t[-1]) / wall if wall > 0 else None,
+             events=[(round(e.t, 3), e.kind.value) for e in log.events])
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").write_text(json.dumps(s, indent=2, default=float))
+        log.to_npz(out / "flight.npz")
+        if not args.no_plots:
+            from sim.plots import plot_flight  # noqa: PLC0415
+
+            plot_flight(log, out)
+    print(json.dumps(s, indent=2, default=float))
+    return 1 if log.crashed else 0
