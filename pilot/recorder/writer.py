@@ -288,6 +288,10 @@ class RecorderTask:
             raise ValueError(f"recorder task rate_hz must be > 0, got {rate_hz}")
         self.recorder, self.state, self.rate_hz, self.variables, self.name = recorder, state, rate_hz, variables, name
         self._seen: dict[str, int] = {v: 0 for v in variables}
+        self._last_value: dict[str, object] = {}
+
+    # rewritten every tick with the same value by their writers: logged on change only
+    ON_CHANGE = ("authority", "engaged")
 
     def step(self, now: float) -> None:
         snap = self.state.snapshot(*self.variables)
@@ -299,4 +303,8 @@ class RecorderTask:
             if missed > 0:
                 rec.stats.missed[var] = rec.stats.missed.get(var, 0) + missed
             self._seen[var] = stamped.seq
+            if var in self.ON_CHANGE:
+                if self._last_value.get(var, None) == stamped.value and var in self._last_value:
+                    continue
+                self._last_value[var] = stamped.value
             rec.log_variable(var, stamped.t, stamped.value)

@@ -1,0 +1,141 @@
+"""`cyberpilot record`: manual flights in the sim, one MCAP per episode.
+
+    cyberpilot record --pilot synthetic --mission circle --episodes 5 --out datasets/runs/circle
+    cyberpilot record --pilot joystick --calibrate --mission hover --episodes 1 --out runs/
+    cyberpilot record --pilot playback --replay runs/circle/episode_000.mcap --mission circle ...
+
+Each episode is one SimStack run (sim.stack) with the human flying (channel 8 low); with
+`--takeover-every K`, every K-th episode the human hands over to the PID cyber pilot at a
+third of the flight and takes the sticks back at two thirds, so the recording holds both
+control sources and a takeover. The recorder gets every RC frame (in and out) and switch
+event from the mid-level's hook and the shared variables from a 200 Hz log task.
+Progress on stderr, one line per episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def record_episode(out: Path, human, mission: str, seed: int, duration_s: float | None, camera: bool,
+                   engage_at_s: float | None = None, takeback_at_s: float | None = None,
+                   extra_metadata: dict | None = None, recorder_kwargs: dict | None = None) -> dict:
+    """Fly one episode with `human` (a sim.stack.HumanPilot) and record it to `out`.
+    Returns a summary (duration, crash, messages per topic, file size)."""
+    from pilot.recorder import Recorder
+    from sim.camera import CameraConfig
+    from sim.simulator import SimConfig
+    from sim.stack import SimStack, StackConfig
+
+    sim_cfg = SimConfig(camera=CameraConfig(width=128, height=96, rate_hz=30.0) if camera else None)
+    cfg = StackConfig(mission=mission, seed=seed, duration_s=duration_s, engage_at_s=engage_at_s,
+                      takeback_at_s=takeback_at_s, sim=sim_cfg, randomize=True, plan_from_start=True)
+    fcc = sim_cfg.flight_controller
+    metadata = {
+        "source": "sim", "mission": mission, "seed": seed, "pilot": type(human).__name__,
+        "skill": getattr(human, "skill", None), "duration_s": duration_s, "engage_at_s": engage_at_s,
+        "takeback_at_s": takeback_at_s, "controller": "pid", "channel_map": fcc.channel_map.name,
+        "arm_channel": fcc.arm_channel + 1, "engage_channel": cfg.switch.engage_channel,
+        "camera": {"width": 128, "height": 96, "rate_hz": 30.0} if camera else None,
+        "task": f"fly the {mission} mission", **(extra_metadata or {}),
+    }
+    t0 = time.perf_counter()
+    with Recorder(out, metadata, clock="sim", **(recorder_kwargs or {})) as rec:
+        stack = SimStack(cfg, human=human, hook=rec.relay_hook)
+        try:
+            stack.add_task(rec.task(stack.state, rate_hz=cfg.pose_hz))
+            log = stack.run()
+        finally:
+            stack.close()
+    return {"file": str(out), "sim_s": float(log.t[-1]) if len(log.t) else 0.0, "crashed": log.crashed,
+            "wall_s": time.perf_counter() - t0, "bytes": out.stat().st_size,
+            "messages": dict(rec.stats.messages), "missed": dict(rec.stats.missed),
+            "summary": log.summary(mask=log.t > 2.0)}
+
+
+def _make_human(args, episode: int):
+    if args.pilot == "synthetic":
+        from sim.human import SyntheticHuman
+        return SyntheticHuman(args.skill)
+    if args.pilot == "playback":
+        from sim.playback import PlaybackPilot
+        if not args.replay:
+            raise SystemExit("record --pilot playback needs --replay RUN.mcap")
+        return PlaybackPilot(args.replay[episode % len(args.replay)])
+    from sim.joystick import Calibration, JoystickDevice, JoystickPilot
+    return JoystickPilot(Calibration.load(args.calibration), args._device)
+
+
+def _cmd_record(args) -> int:
+    from sim.joystick import JoystickError
+
+    def say(msg: str) -> None:
+        print(f"record: {msg}", file=sys.stderr, flush=True)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    args._device = None
+    try:
+        if args.pilot == "joystick":
+            from sim.joystick import ChannelMap, JoystickDevice, calibrate
+            args._device = JoystickDevice(args.joystick_index)
+            if args.calibrate or not Path(args.calibration).exists():
+                cmap = ChannelMap(*args.axes, invert=tuple(args.invert))
+                cal = calibrate(args._device, cmap, say)
+                cal.save(args.calibration)
+                say(f"calibration saved to {args.calibration}")
+        results = []
+        for k in range(args.episodes):
+            seed = args.seed + k
+            engage = takeback = None
+            duration = args.duration
+            if args.takeover_every and (k + 1) % args.takeover_every == 0:
+                d = duration or 30.0
+                duration, engage, takeback = d, d / 3.0, 2.0 * d / 3.0
+            path = out / f"episode_{k:03d}.mcap"
+            human = _make_human(args, k)
+            if args.pilot == "playback" and duration is None:
+                duration = human.duration_s
+            r = record_episode(path, human, args.mission, seed, duration, args.camera, engage, takeback,
+                               extra_metadata={"episode": k})
+            results.append(r)
+            say(f"episode {k + 1}/{args.episodes} seed {seed}: {r['sim_s']:.1f} s flown "
+                f"({'CRASHED' if r['crashed'] else 'ok'}) in {r['wall_s']:.1f} s, "
+                f"{sum(r['messages'].values())} messages, {r['bytes'] / 1e6:.2f} MB -> {path}")
+        (out / "record_summary.json").write_text(json.dumps(results, indent=2, default=str))
+        crashed = sum(r["crashed"] for r in results)
+        say(f"done: {len(results)} episodes in {out}" + (f", {crashed} crashed" if crashed else ""))
+        return 0
+    except JoystickError as e:
+        say(f"error: {e}")
+        return 2
+    finally:
+        if args._device is not None:
+            args._device.close()
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("record", help="fly the sim by joystick, synthetic human or playback; one MCAP per episode")
+    p.add_argument("--pilot", choices=("joystick", "synthetic", "playback"), default="synthetic")
+    p.add_argument("--mission", default="circle", help="pilot.planner mission name (hover, circle, ...)")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--out", required=True, help="folder for episode_NNN.mcap")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode k uses seed + k)")
+    p.add_argument("--duration", type=float, default=None, help="s of sim time per episode (default: the mission's)")
+    p.add_argument("--camera", action=argparse.BooleanOptionalAction, default=True, help="record FPV frames (128x96, 30 Hz)")
+    p.add_argument("--skill", type=float, default=0.7, help="synthetic pilot skill in [0, 1]")
+    p.add_argument("--takeover-every", type=int, default=0, metavar="K",
+                   help="every K-th episode: engage the PID at 1/3 and take back at 2/3 (0: never)")
+    p.add_argument("--replay", nargs="*", default=[], help="playback: recorded MCAP(s) whose rx sticks to replay")
+    p.add_argument("--calibration", default=str(Path.home() / ".config" / "cyberpilot" / "joystick.json"),
+                   help="joystick calibration JSON (made on first use or with --calibrate)")
+    p.add_argument("--calibrate", action="store_true", help="joystick: run the calibration step first")
+    p.add_argument("--joystick-index", type=int, default=0)
+    p.add_argument("--axes", type=int, nargs=4, default=[0, 1, 2, 3], metavar=("ROLL", "PITCH", "THROTTLE", "YAW"),
+                   help="joystick axis index of each stick")
+    p.add_argument("--invert", nargs="*", default=["pitch"], help="sticks whose axis is inverted")
+    p.set_defaults(func=_cmd_record)

@@ -1,0 +1,401 @@
+"""MCAP recordings -> a LeRobot v3 dataset, through lerobot's own LeRobotDataset API.
+
+    report = convert(["runs/episode_000.mcap", ...], "datasets/circle", ConvertConfig(fps=50))
+
+Resampling (all streams are on the recorder's one clock, so no offsets are estimated):
+- frame k of an episode is at t_k = t_start + k / fps;
+- pose (/pose/state, 200 Hz): linear interpolation of position, velocity, yaw rate and the
+  unwrapped yaw (then wrapped to (-pi, pi]);
+- sticks, authority (/rc/fc, every RC frame, 7-14 ms), setpoint (/setpoint, 20 Hz), FPV
+  frame (/camera/fpv, 30 Hz): zero-order hold, the newest sample at or before t_k: what the
+  flight controller had at that instant. `action` is the sticks of the frames the mid-level
+  sent to the FC: the human's sticks when the human flew, the cyber pilot's when it flew.
+- Clock-alignment tolerance (documented in ConvertConfig): a held sample is at most
+  `max_gap_s` old and pose samples are at most `max_gap_s` apart; a longer gap in a stream
+  (dropout, clock jump) ends the episode there and a new one starts after it (counted).
+  Against the FC's own view the action lags by at most one RC frame period plus the
+  wire time (about 10 ms at 7 ms SBUS): the round-trip test checks exactly this.
+
+Episodes: one per armed flight segment (the arm channel of /rc/rx high), cut at gaps;
+segments shorter than `min_episode_s` are skipped and counted. Task string: the recording's
+config "task" (e.g. "fly the circle mission"). control_source: 0 human, 1 pid, 2 policy
+(train.features.CONTROL_SOURCES; the cyber pilot's kind is the config's "controller");
+takeover: 1 at the first frame at or after each takeover event.
+
+Bad input never passes silently: unfinished files are recovered (or refused with
+allow_unfinished=False) and their losses reported; duplicate and out-of-order timestamps
+are dropped/sorted and counted per stream; missing channels are errors naming the file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from pilot.rc.channels import ChannelMap
+from pilot.recorder import Recording, RecordingError, read_recording
+from train.features import CONTROL_SOURCES, DEFAULT_FPS, IMAGE_KEY, dataset_features
+
+ARM_ON_US = 1500.0  # the arm switch counts as on above this (us)
+
+
+class ConversionError(ValueError):
+    """A recording that cannot be converted (the text names the file and what is wrong)."""
+
+
+@dataclass(frozen=True)
+class ConvertConfig:
+    # frames per second of the dataset
+    fps: int = DEFAULT_FPS
+    # write observation.images.fpv (needs /camera/fpv in every recording)
+    video: bool = True
+    # (height, width) of the dataset's images; recorded frames are resized to it
+    image_size: tuple[int, int] = (96, 128)
+    # s: shortest episode kept
+    min_episode_s: float = 1.0
+    # s: the clock-alignment tolerance: the oldest a held sample may be, and the largest gap
+    # between pose samples; longer gaps split the episode
+    max_gap_s: float = 0.1
+    # split episodes at arm/disarm ("armed") or one episode per file ("file")
+    split: str = "armed"
+    # recover recordings that were never finished (else refuse them)
+    allow_unfinished: bool = True
+    # dataset's robot type (LeRobot metadata)
+    robot_type: str = "cyberpilot_quad330"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.fps, int) and 1 <= self.fps <= 1000):
+            raise ValueError(f"fps must be an integer in 1..1000, got {self.fps!r}")
+        if not self.min_episode_s > 0 or not self.max_gap_s > 0:
+            raise ValueError(f"min_episode_s and max_gap_s must be > 0 s, got {self.min_episode_s}, {self.max_gap_s}")
+        if self.max_gap_s < 1.0 / self.fps:
+            raise ValueError(f"max_gap_s ({self.max_gap_s} s) must be at least one frame (1/{self.fps} s)")
+        if self.split not in ("armed", "file"):
+            raise ValueError(f"split must be 'armed' or 'file', got {self.split!r}")
+
+
+@dataclass
+class ConversionReport:
+    files: int = 0
+    episodes: int = 0
+    frames: int = 0
+    # s of flight converted, and per control source (frames / fps)
+    duration_s: float = 0.0
+    frames_by_source: dict[str, int] = field(default_factory=dict)
+    takeovers: int = 0
+    skipped_short: list[str] = field(default_factory=list)
+    recovered: list[str] = field(default_factory=list)  # unfinished files and what they lost
+    duplicates: dict[str, int] = field(default_factory=dict)  # per stream, dropped
+    out_of_order: dict[str, int] = field(default_factory=dict)  # per stream, sorted back
+    gaps: list[str] = field(default_factory=list)  # gaps/clock jumps that split episodes
+    warnings: list[str] = field(default_factory=list)
+
+    def lines(self) -> list[str]:
+        out = [f"{self.files} file(s) -> {self.episodes} episode(s), {self.frames} frames, {self.duration_s:.1f} s "
+               f"(by source: {self.frames_by_source}), {self.takeovers} takeover(s)"]
+        out += [f"recovered: {r}" for r in self.recovered]
+        out += [f"skipped: {s}" for s in self.skipped_short]
+        out += [f"gap: {g}" for g in self.gaps]
+        if self.duplicates:
+            out.append(f"duplicate timestamps dropped: {self.duplicates}")
+        if self.out_of_order:
+            out.append(f"out-of-order timestamps sorted: {self.out_of_order}")
+        out += [f"warning: {w}" for w in self.warnings]
+        return out
+
+
+# --- pure core: streams and resampling -------------------------------------------------------
+
+
+@dataclass
+class Stream:
+    """Samples of one recorded quantity: t (s, recording clock, sorted, unique), values (N, ...)."""
+
+    t: np.ndarray
+    values: np.ndarray
+
+
+def clean_stream(t_ns: np.ndarray, values: np.ndarray, name: str, report: ConversionReport) -> Stream:
+    """Sort by time (stable) and drop exact duplicate timestamps (keeping the first), counting both."""
+    t_ns = np.asarray(t_ns, np.int64)
+    back = int(np.sum(np.diff(t_ns) < 0)) if len(t_ns) > 1 else 0
+    if back:
+        report.out_of_order[name] = report.out_of_order.get(name, 0) + back
+        order = np.argsort(t_ns, kind="stable")
+        t_ns, values = t_ns[order], values[order]
+    dup = np.zeros(len(t_ns), bool)
+    if len(t_ns) > 1:
+        dup[1:] = np.diff(t_ns) == 0
+    if dup.any():
+        report.duplicates[name] = report.duplicates.get(name, 0) + int(dup.sum())
+        t_ns, values = t_ns[~dup], values[~dup]
+    return Stream(t_ns.astype(np.float64) / 1e9, values)
+
+
+def gap_segments(t: np.ndarray, max_gap_s: float) -> list[tuple[float, float]]:
+    """[start, end] spans of t without a step longer than max_gap_s."""
+    if len(t) == 0:
+        return []
+    cut = np.nonzero(np.diff(t) > max_gap_s)[0]
+    starts = np.concatenate([[0], cut + 1])
+    ends = np.concatenate([cut, [len(t) - 1]])
+    return [(float(t[a]), float(t[b])) for a, b in zip(starts, ends)]
+
+
+def intersect(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    out = []
+    for s0, e0 in a:
+        for s1, e1 in b:
+            s, e = max(s0, s1), min(e0, e1)
+            if e > s:
+                out.append((s, e))
+    return sorted(out)
+
+
+def hold_index(t: np.ndarray, tk: np.ndarray) -> np.ndarray:
+    """Index of the newest sample at or before each tk (-1 if none)."""
+    return np.searchsorted(t, tk, side="right") - 1
+
+
+def interp_pose(pose: Stream, tk: np.ndarray) -> np.ndarray:
+    """(K, 8) observation.state at tk: linear in position, velocity, yaw rate and unwrapped yaw."""
+    v = pose.values
+    out = np.empty((len(tk), 8))
+    for j in (0, 1, 2, 3, 4, 5, 7):
+        out[:, j] = np.interp(tk, pose.t, v[:, j])
+    yaw = np.interp(tk, pose.t, np.unwrap(v[:, 6]))
+    out[:, 6] = np.arctan2(np.sin(yaw), np.cos(yaw))
+    return out
+
+
+# --- reading a recording into streams --------------------------------------------------------
+
+
+def _xyz(d: dict) -> list[float]:
+    return [d["x"], d["y"], d["z"]]
+
+
+@dataclass
+class FlightStreams:
+    path: Path
+    pose: Stream  # (N, 8) STATE_NAMES order
+    sticks: Stream  # (N, 4) action, from the FC-side frames
+    authority: Stream  # (N,) 0 human, 1 cyber
+    armed: Stream  # (N,) bool, from the receiver's arm channel
+    setpoint: Stream  # (N, 8) SETPOINT_NAMES order
+    takeovers: np.ndarray  # s, times of takeover events
+    images: list  # [(t_s, message dict)] or []
+    task: str
+    cyber_source: int  # CONTROL_SOURCES index of the cyber pilot
+
+
+def flight_streams(rec: Recording, report: ConversionReport, need_images: bool) -> FlightStreams:
+    name = str(rec.path)
+    missing = [t for t in ("/pose/state", "/setpoint") if not rec.topic(t)]
+    if not rec.topic("/rc/fc") and not rec.topic("/rc/rx"):
+        missing.append("/rc/fc (or /rc/rx)")
+    if need_images and not rec.topic("/camera/fpv") and not rec.topic("/camera/fpv/raw"):
+        missing.append("/camera/fpv (convert with --no-video for flights without a camera)")
+    if missing:
+        raise ConversionError(f"{name}: missing channel(s) {missing}; present: {sorted(rec.topics)}")
+    cfg = rec.config
+    try:
+        cmap = ChannelMap.from_name(cfg.get("channel_map", "AETR"))
+    except Exception as e:  # noqa: BLE001
+        raise ConversionError(f"{name}: bad channel_map in the recording's config: {e}") from None
+    arm_index = int(cfg.get("arm_channel", 5)) - 1
+
+    msgs = rec.topic("/pose/state")
+    pose = clean_stream(np.array([t for t, _ in msgs]), np.array(
+        [[*_xyz(m["position"]), *_xyz(m["velocity"]), m["yaw"], m["yaw_rate"]] for _, m in msgs]), "pose", report)
+    msgs = rec.topic("/setpoint")
+    setpoint = clean_stream(np.array([t for t, _ in msgs]), np.array(
+        [[*_xyz(m["position"]), m["yaw"], *_xyz(m["velocity"]), m["yaw_rate"]] for _, m in msgs]), "setpoint", report)
+    fc_topic = "/rc/fc" if rec.topic("/rc/fc") else "/rc/rx"
+    if fc_topic == "/rc/rx":
+        report.warnings.append(f"{name}: no /rc/fc frames; actions come from the receiver frames")
+    msgs = [(t, m) for t, m in rec.topic(fc_topic) if m.get("channels_us")]
+    idx = cmap.stick_indices
+    ch = np.array([m["channels_us"] for _, m in msgs], np.float64).reshape(-1, 16)
+    sticks_v = np.clip((ch[:, list(idx)] - 1500.0) / 512.0, -1.0, 1.0)
+    t_fc = np.array([t for t, _ in msgs])
+    sticks = clean_stream(t_fc, sticks_v, "sticks", report)
+    authority = clean_stream(t_fc, np.array([m["authority"] == "cyber" for _, m in msgs]), "authority_dup", report)
+    report.duplicates.pop("authority_dup", None)
+    report.out_of_order.pop("authority_dup", None)
+    rx = [(t, m) for t, m in rec.topic("/rc/rx") if m.get("channels_us")] or msgs
+    armed = clean_stream(np.array([t for t, _ in rx]),
+                         np.array([m["channels_us"][arm_index] > ARM_ON_US and not m["failsafe"] for _, m in rx]),
+                         "rx", report)
+    takeovers = np.array([t / 1e9 for t, m in rec.topic("/switch/events") if m["kind"] == "takeover"])
+    images = [(t / 1e9, m) for t, m in (rec.topic("/camera/fpv") or rec.topic("/camera/fpv/raw"))] if need_images else []
+    images.sort(key=lambda x: x[0])
+    controller = str(cfg.get("controller", "pid"))
+    cyber = CONTROL_SOURCES.index(controller) if controller in CONTROL_SOURCES else 1
+    task = cfg.get("task") or (f"fly the {cfg['mission']} mission" if cfg.get("mission") else "fly the drone")
+    return FlightStreams(rec.path, pose, sticks, authority, armed, setpoint, takeovers, images, task, cyber)
+
+
+def _bool_segments(s: Stream) -> list[tuple[float, float]]:
+    on = s.values.astype(bool)
+    out, start = [], None
+    for t, v in zip(s.t, on):
+        if v and start is None:
+            start = t
+        elif not v and start is not None:
+            out.append((start, t))
+            start = None
+    if start is not None:
+        out.append((start, float(s.t[-1])))
+    return out
+
+
+def episodes_of(fs: FlightStreams, cfg: ConvertConfig, report: ConversionReport) -> list[tuple[float, float]]:
+    """[start, end] (s) of each episode of a flight, after arm segments and gap cuts."""
+    name = str(fs.path)
+    spans = _bool_segments(fs.armed) if cfg.split == "armed" else [(float(fs.sticks.t[0]), float(fs.sticks.t[-1]))]
+    if cfg.split == "armed" and not spans:
+        report.warnings.append(f"{name}: never armed (arm channel low throughout): no episode")
+    for label, s in (("pose", fs.pose), ("sticks", fs.sticks)):
+        segs = gap_segments(s.t, cfg.max_gap_s)
+        for (a0, a1), (b0, _) in zip(segs, segs[1:]):
+            report.gaps.append(f"{name}: {label} stream has no samples from {a1:.3f} s to {b0:.3f} s "
+                               f"({b0 - a1:.3f} s > {cfg.max_gap_s} s): episode split")
+        spans = intersect(spans, segs)
+    first = max(fs.pose.t[0], fs.sticks.t[0], fs.setpoint.t[0], fs.images[0][0] if fs.images else -math.inf)
+    out = []
+    for a, b in spans:
+        a = max(a, first)
+        if b - a < cfg.min_episode_s:
+            if b > a or b > first:
+                report.skipped_short.append(f"{name}: segment {a:.3f}..{b:.3f} s is {max(b - a, 0):.3f} s "
+                                            f"< {cfg.min_episode_s} s minimum")
+            continue
+        out.append((a, b))
+    return out
+
+
+def resample(fs: FlightStreams, start: float, end: float, fps: int) -> dict[str, np.ndarray]:
+    """Frames of one episode: times and every feature (see the module doc)."""
+    n = int(math.floor((end - start) * fps + 1e-9)) + 1
+    tk = start + np.arange(n) / fps
+    out = {"t": tk, "observation.state": interp_pose(fs.pose, tk)}
+    for key, s in (("action", fs.sticks), ("observation.setpoint", fs.setpoint), ("cyber", fs.authority)):
+        i = hold_index(s.t, tk)
+        if (i < 0).any():
+            raise ConversionError(f"{fs.path}: {key} has no sample before {tk[np.argmax(i < 0)]:.3f} s")
+        out[key] = s.values[i]
+        out[key + ".age"] = tk - s.t[i]
+    out["control_source"] = np.where(out.pop("cyber").astype(bool), fs.cyber_source, 0).astype(np.int64)
+    take = np.zeros(n, np.int64)
+    for te in fs.takeovers:
+        if start <= te <= end:
+            take[min(n - 1, int(math.ceil((te - start) * fps - 1e-9)))] = 1
+    out["takeover"] = take
+    if fs.images:
+        it = np.array([t for t, _ in fs.images])
+        out["image_index"] = hold_index(it, tk)
+        out["image_index.age"] = tk - it[np.maximum(out["image_index"], 0)]
+    return out
+
+
+# --- the LeRobot edge --------------------------------------------------------------------------
+
+
+def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: ConvertConfig | None = None,
+            repo_id: str | None = None, overwrite: bool = False,
+            progress: Callable[[str], None] | None = None) -> ConversionReport:
+    """Convert recordings into a new LeRobot dataset at `root` (repo_id default "local/<name>")."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from pilot.recorder.messages import decode_image
+
+    cfg = config or ConvertConfig()
+    root = Path(root)
+    say = progress or (lambda msg: print(f"convert: {msg}", file=sys.stderr, flush=True))
+    if not paths:
+        raise ConversionError("no recordings given")
+    if root.exists():
+        if not overwrite:
+            raise ConversionError(f"{root} already exists; choose a new dataset folder or pass overwrite")
+        shutil.rmtree(root)
+    report = ConversionReport()
+    # read and check everything first, so a bad file fails before anything is written
+    flights = []
+    for p in paths:
+        try:
+            rec = read_recording(p, allow_unfinished=cfg.allow_unfinished)
+        except RecordingError as e:
+            raise ConversionError(str(e)) from None
+        if not rec.scan.finished:
+            s = rec.scan
+            report.recovered.append(f"{p}: unfinished at offset {s.truncated_at} ({s.reason}); lost {s.lost_bytes} "
+                                    f"bytes, {s.lost_chunks} chunk(s); kept {len(s.messages)} messages up to "
+                                    f"{(s.last_time_ns or 0) / 1e9:.3f} s")
+        fs = flight_streams(rec, report, cfg.video)
+        flights.append((fs, episodes_of(fs, cfg, report)))
+        report.files += 1
+    h, w = cfg.image_size
+    features = dataset_features(with_video=cfg.video, image_shape=(h, w, 3))
+    ds = LeRobotDataset.create(repo_id or f"local/{root.name}", cfg.fps, features, root=root,
+                               robot_type=cfg.robot_type, use_videos=cfg.video)
+    try:
+        for fs, spans in flights:
+            for start, end in spans:
+                fr = resample(fs, start, end, cfg.fps)
+                frames = _frames(fs, fr, cfg, decode_image)
+                for frame in frames:
+                    ds.add_frame(frame)
+                ds.save_episode()
+                n = len(fr["t"])
+                report.episodes += 1
+                report.frames += n
+                report.duration_s += n / cfg.fps
+                report.takeovers += int(fr["takeover"].sum())
+                for k, name in enumerate(CONTROL_SOURCES):
+                    c = int(np.sum(fr["control_source"] == k))
+                    if c:
+                        report.frames_by_source[name] = report.frames_by_source.get(name, 0) + c
+                say(f"episode {report.episodes}: {fs.path.name} {start:.2f}..{end:.2f} s, {n} frames")
+    finally:
+        ds.finalize()
+    if report.episodes == 0:
+        raise ConversionError(f"no episode came out of {len(paths)} recording(s): " + "; ".join(report.lines()[1:]))
+    return report
+
+
+def _frames(fs: FlightStreams, fr: dict, cfg: ConvertConfig, decode_image):
+    n = len(fr["t"])
+    state = fr["observation.state"].astype(np.float32)
+    sp = fr["observation.setpoint"].astype(np.float32)
+    act = fr["action"].astype(np.float32)
+    img_cache: dict[int, np.ndarray] = {}
+    for k in range(n):
+        frame = {"observation.state": state[k], "observation.setpoint": sp[k], "action": act[k],
+                 "control_source": np.array([fr["control_source"][k]], np.int64),
+                 "takeover": np.array([fr["takeover"][k]], np.int64), "task": fs.task}  # fmt: skip
+        if cfg.video:
+            i = int(fr["image_index"][k])
+            if i < 0:
+                raise ConversionError(f"{fs.path}: no FPV frame before {fr['t'][k]:.3f} s")
+            if i not in img_cache:
+                img_cache.clear()
+                img_cache[i] = _fit(decode_image(fs.images[i][1]), cfg.image_size)
+            frame[IMAGE_KEY] = img_cache[i]
+        yield frame
+
+
+def _fit(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    h, w = size
+    if img.shape[:2] == (h, w):
+        return img
+    import cv2
+
+    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
