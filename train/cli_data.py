@@ -1,0 +1,75 @@
+"""`cyberpilot convert` (MCAP -> LeRobot dataset) and `cyberpilot dataset info|check|plot`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _cmd_convert(args) -> int:
+    from train.convert import ConversionError, ConvertConfig, convert
+
+    try:
+        h, w = (int(v) for v in args.image_size.lower().split("x"))
+        cfg = ConvertConfig(fps=args.fps, video=args.video, image_size=(h, w), min_episode_s=args.min_episode,
+                            max_gap_s=args.max_gap, split=args.split, allow_unfinished=not args.no_recover)
+        report = convert(args.recordings, args.to, cfg, repo_id=args.repo_id, overwrite=args.overwrite)
+    except (ConversionError, ValueError) as e:
+        _say(f"convert: error: {e}")
+        return 2
+    for line in report.lines():
+        _say(f"convert: {line}")
+    return 0
+
+
+def _cmd_dataset(args) -> int:
+    from train import dataset_tools as dt
+
+    try:
+        if args.action == "info":
+            d = dt.info(args.path)
+            print(json.dumps(d, indent=2) if args.json else dt.format_info(d))
+            return 0
+        if args.action == "check":
+            problems = dt.check(args.path)
+            for p in problems:
+                print(f"problem: {p}")
+            print(f"{args.path}: {'OK' if not problems else f'{len(problems)} problem(s)'}")
+            return 0 if not problems else 1
+        if args.out is None:
+            _say("dataset plot: --out FILE.png is required")
+            return 2
+        print(dt.plot(args.path, args.episode, args.out))
+        return 0
+    except (FileNotFoundError, ValueError) as e:
+        _say(f"dataset {args.action}: error: {e}")
+        return 2
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("convert", help="MCAP recordings -> a LeRobot v3 dataset")
+    p.add_argument("recordings", nargs="+", help="RUN.mcap files")
+    p.add_argument("--to", required=True, help="dataset folder (e.g. datasets/NAME); must not exist")
+    p.add_argument("--fps", type=int, default=50)
+    p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True, help="FPV video feature")
+    p.add_argument("--image-size", default="96x128", help="HxW of the dataset's images")
+    p.add_argument("--min-episode", type=float, default=1.0, help="s; shorter segments are skipped (counted)")
+    p.add_argument("--max-gap", type=float, default=0.1, help="s; clock-alignment tolerance; longer gaps split episodes")
+    p.add_argument("--split", choices=("armed", "file"), default="armed")
+    p.add_argument("--no-recover", action="store_true", help="refuse unfinished recordings instead of recovering them")
+    p.add_argument("--repo-id", default=None, help="LeRobot repo id (default local/<folder name>)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_cmd_convert)
+
+    d = sub.add_parser("dataset", help="describe, validate or plot a LeRobot dataset")
+    d.add_argument("action", choices=("info", "check", "plot"))
+    d.add_argument("path")
+    d.add_argument("--episode", type=int, default=0)
+    d.add_argument("--out", default=None, help="plot: PNG file")
+    d.add_argument("--json", action="store_true", help="info: JSON output")
+    d.set_defaults(func=_cmd_dataset)
