@@ -122,7 +122,7 @@ class Recorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.metadata = dict(metadata or {})
         try:
-            config_json = json.dumps(self.metadata, sort_keys=True, default=str)
+            config_json = json.dumps(self.metadata, sort_keys=True, default=str, allow_nan=False)
         except (TypeError, ValueError) as e:
             raise ValueError(f"recorder metadata must be JSON-serializable: {e}") from None
         self.clock = clock
@@ -213,6 +213,12 @@ class Recorder:
         else:
             self._write(topic, t_ns, m.pose_state(t_ns, pose))
 
+    def log_authority(self, t: float, authority: int | None, engaged: bool | None) -> None:
+        """authority: pilot.command_link.Authority value (None: unknown); engaged: ch8 state."""
+        t_ns = m.seconds_to_ns(t)
+        name = "" if authority is None else Authority(authority).name.lower()
+        self._write("/authority", t_ns, m.authority(t_ns, name, engaged))
+
     def log_image(self, t: float, image: np.ndarray) -> None:
         """image: H x W x 3 uint8 RGB -> /camera/fpv (JPEG) or /camera/fpv/raw (no opencv)."""
         t_ns = m.seconds_to_ns(t)
@@ -235,9 +241,9 @@ class Recorder:
         elif name == "human_sticks":
             self._write("/sticks/human", t_ns, m.sticks(t_ns, value))
         elif name == "authority":
-            self._write("/authority", t_ns, m.authority(t_ns, Authority(value).name.lower(), None))
+            self.log_authority(t, int(value), None)
         elif name == "engaged":
-            self._write("/authority", t_ns, m.authority(t_ns, "", bool(value)))
+            self.log_authority(t, None, bool(value))
         elif name == "inertial":
             self._write("/inertial", t_ns, m.inertial(t_ns, value))
         elif name == "gnss":
@@ -289,6 +295,7 @@ class RecorderTask:
         self.recorder, self.state, self.rate_hz, self.variables, self.name = recorder, state, rate_hz, variables, name
         self._seen: dict[str, int] = {v: 0 for v in variables}
         self._last_value: dict[str, object] = {}
+        self._authority_t: float | None = None
 
     # rewritten every tick with the same value by their writers: logged on change only
     ON_CHANGE = ("authority", "engaged")
@@ -304,7 +311,13 @@ class RecorderTask:
                 rec.stats.missed[var] = rec.stats.missed.get(var, 0) + missed
             self._seen[var] = stamped.seq
             if var in self.ON_CHANGE:
-                if self._last_value.get(var, None) == stamped.value and var in self._last_value:
+                if var in self._last_value and self._last_value[var] == stamped.value:
                     continue
                 self._last_value[var] = stamped.value
+                self._authority_t = max(self._authority_t or stamped.t, stamped.t)
+                continue
             rec.log_variable(var, stamped.t, stamped.value)
+        if self._authority_t is not None:  # one /authority message with both values
+            a = self._last_value.get("authority")
+            rec.log_authority(self._authority_t, None if a is None else int(a), self._last_value.get("engaged"))
+            self._authority_t = None

@@ -1,0 +1,70 @@
+"""Small hand-made recordings for the recorder and converter tests (no sim)."""
+
+from __future__ import annotations
+
+import math
+
+from pilot.command_link import Authority
+from pilot.midlevel.relay import FrameRecord
+from pilot.midlevel.switch import EventKind, SwitchEvent
+from pilot.rc import sbus
+from pilot.rc.frame import RcFrame
+from pilot.recorder import Recorder
+from pilot.shared import Pose, Setpoint, Sticks
+
+
+def rc_record(t: float, sticks: Sticks, wire: str = "rx", armed: bool = True, cyber: bool = False) -> FrameRecord:
+    ch = list(sticks.to_channels_us())
+    ch[4] = 2012.0 if armed else 988.0
+    ch[7] = 2012.0 if cyber else 988.0
+    frame = RcFrame(tuple(ch))
+    raw = sbus.encode_frame(frame)
+    return FrameRecord(t, wire, "sbus", raw, sbus.decode_frame(raw), Authority.CYBER if cyber else Authority.HUMAN)
+
+
+def sticks_at(t: float) -> Sticks:
+    return Sticks(roll=0.3 * math.sin(2 * t), pitch=0.2 * math.cos(3 * t), throttle=-0.2 + 0.1 * math.sin(t),
+                  yaw=0.1 * math.sin(5 * t))
+
+
+def write_flight(path, duration_s: float = 3.0, *, gap: tuple[float, float] | None = None, armed_until: float | None = None,
+                 duplicate_every: int = 0, swap_every: int = 0, skip_topics: tuple[str, ...] = (),
+                 engage: tuple[float, float] | None = None, close: bool = True, **rec_kw) -> Recorder:
+    """A flight: pose 200 Hz, RC frames 7 ms (rx + fc), setpoint 20 Hz. gap: (t0, t1) with no
+    samples at all (a clock jump); armed_until: disarm there; duplicate_every: every n-th
+    pose sample written twice; swap_every: every n-th pair of pose samples written out of
+    order; engage: (t_on, t_off) the cyber pilot flies (fc frames CYBER, takeover at t_off)."""
+    rec = Recorder(path, {"mission": "hover", "task": "fly the hover mission", "controller": "pid"}, **rec_kw)
+    events = []
+    for k in range(int(duration_s / 0.005) + 1):
+        t = k * 0.005
+        if gap and gap[0] < t < gap[1]:
+            continue
+        if "/pose/state" not in skip_topics:
+            pose = Pose((0.1 * t, 1.0 + 0.01 * t, -0.05 * t), (0.1, 0.01, -0.05), yaw=3.0 + 0.5 * t, yaw_rate=0.5)
+            if swap_every and k % swap_every == 1:
+                rec.log_pose(t + 0.005, Pose((0.1 * (t + 0.005), 1.0, 0.0)))  # the next sample first
+            rec.log_pose(t, pose)
+            if duplicate_every and k % duplicate_every == 0:
+                rec.log_pose(t, pose)
+        if k % 10 == 0 and "/setpoint" not in skip_topics:
+            rec.log_variable("setpoint", t, Setpoint((0.0, 1.0, 0.0), 0.0))
+    events = []
+    k = 0
+    while k * 0.007 <= duration_s:
+        t = k * 0.007
+        k += 1
+        if gap and gap[0] < t < gap[1]:
+            continue
+        armed = armed_until is None or t < armed_until
+        cyber = bool(engage and engage[0] <= t < engage[1])
+        s = sticks_at(t)
+        rec.relay_hook(rc_record(t, s, "rx", armed, cyber=False))
+        fc = Sticks(roll=-0.5, pitch=0.5, throttle=0.1, yaw=0.0) if cyber else s
+        rec.relay_hook(rc_record(t, fc, "fc", armed, cyber=cyber))
+        if engage and abs(t - engage[1]) < 0.0035:
+            events.append(SwitchEvent(t, EventKind.TAKEOVER, "channel 8 low"))
+            rec.relay_hook(events[-1])
+    if close:
+        rec.close()
+    return rec

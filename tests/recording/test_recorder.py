@@ -1,0 +1,188 @@
+"""The recorder's files: structure (the official mcap reader, and `mcap doctor` when the
+binary is on PATH), recovery of unfinished files, and SIGKILL at random points."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from pilot.recorder import Recorder, RecordingError, read_recording, recover, scan
+from pilot.recorder.messages import decode_image
+from pilot.shared import GnssFix, Inertial, Pose, Sticks, high_level_state
+from tests.recording.synth import write_flight
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _full_recording(path: Path) -> None:
+    state = high_level_state()
+    rng = np.random.default_rng(0)
+    with Recorder(path, {"mission": "circle", "nested": {"a": [1, 2]}}) as rec:
+        task = rec.task(state)
+        for k in range(400):
+            t = k / 200
+            state.write("pose", Pose((t, 1.0, 0.0), (1.0, 0.0, 0.0), 0.1, 0.0), t)
+            state.write("inertial", Inertial((0.0, 0.0, 0.1), (0.0, 0.0, 9.81)), t)  # baro NaN -> null
+            if k % 2 == 0:
+                state.write_many({"sticks": Sticks(), "human_sticks": Sticks(roll=0.5), "authority": 0,
+                                  "engaged": False}, t)  # fmt: skip
+            if k % 11 == 0:
+                state.write("gnss", GnssFix(False), t)
+            if k % 7 == 0:
+                state.write("image", rng.integers(0, 255, (24, 32, 3), dtype=np.uint8), t)
+            task.step(t)
+    write_flight(path.with_name("flight.mcap"), 1.0)
+
+
+def test_file_is_valid_for_the_official_reader_and_doctor(tmp_path):
+    path = tmp_path / "full.mcap"
+    _full_recording(path)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count > 1500
+        topics = {c.topic for c in summary.channels.values()}
+        assert {"/pose", "/pose/state", "/inertial", "/gnss", "/camera/fpv", "/sticks/command", "/sticks/human",
+                "/authority"} <= topics
+        for schema in summary.schemas.values():
+            assert schema.encoding == "jsonschema"
+            assert json.loads(schema.data)["title"] == schema.name
+        names = {summary.channels[cid].topic: summary.schemas[c.schema_id].name for cid, c in summary.channels.items()}
+        assert names["/pose"] == "foxglove.PoseInFrame" and names["/camera/fpv"] == "foxglove.CompressedImage"
+        n = 0
+        last = {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            d = json.loads(message.data)  # strict JSON (no NaN)
+            ts = d["timestamp"]
+            assert ts["sec"] * 10**9 + ts["nsec"] == message.log_time
+            assert message.log_time >= last.get(channel.topic, 0)
+            last[channel.topic] = message.log_time
+            n += 1
+        assert n == summary.statistics.message_count
+        md = {r.name: r.metadata for r in reader.iter_metadata()}
+    assert md["cyberpilot"]["clock"] == "sim" and int(md["cyberpilot"]["wall_clock_start_unix_ns"]) > 0
+    assert json.loads(md["cyberpilot"]["config"]) == {"mission": "circle", "nested": {"a": [1, 2]}}
+    rec = read_recording(path)
+    assert len(rec.topic("/pose/state")) == 400  # every 200 Hz pose, none missed
+    assert len(rec.topic("/authority")) == 1  # unchanged values are logged once
+    assert rec.topic("/inertial")[0][1]["baro_altitude"] is None
+    img = decode_image(rec.topic("/camera/fpv")[0][1])
+    assert img.shape == (24, 32, 3) and img.dtype == np.uint8
+    # the mcap CLI's structural check, where it is installed (go install
+    # github.com/foxglove/mcap/go/cli/mcap@latest); the Python reader check above runs always
+    doctor = shutil.which("mcap")
+    if doctor:
+        for p in (path, tmp_path / "flight.mcap"):
+            out = subprocess.run([doctor, "doctor", str(p)], capture_output=True, text=True, timeout=60)
+            assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_raw_images_without_jpeg(tmp_path):
+    with Recorder(tmp_path / "raw.mcap", jpeg=False) as rec:
+        img = np.arange(6 * 8 * 3, dtype=np.uint8).reshape(6, 8, 3)
+        rec.log_image(0.0, img)
+    (t, msg), = read_recording(tmp_path / "raw.mcap").topic("/camera/fpv/raw")
+    assert msg["encoding"] == "rgb8" and np.array_equal(decode_image(msg), img)
+
+
+def test_bad_arguments_and_files(tmp_path):
+    with pytest.raises(ValueError, match="clock"):
+        Recorder(tmp_path / "a.mcap", clock="wall")
+    with pytest.raises(ValueError, match="JSON-serializable"):
+        Recorder(tmp_path / "b.mcap", {"x": float("nan")})
+    (tmp_path / "not.mcap").write_bytes(b"hello world, not an mcap")
+    with pytest.raises(RecordingError, match=r"not\.mcap.*no MCAP magic at offset 0"):
+        scan(tmp_path / "not.mcap")
+    with pytest.raises(RecordingError, match="cannot read"):
+        scan(tmp_path / "missing.mcap")
+    with Recorder(tmp_path / "c.mcap") as rec:
+        with pytest.raises(KeyError, match="unknown recording topic"):
+            rec.write("/nope", 0.0, {})
+        with pytest.raises(ValueError, match="negative"):
+            rec.log_pose(-1.0, Pose((0, 0, 0)))
+
+
+def test_truncated_file_error_and_recovery(tmp_path):
+    path = tmp_path / "flight.mcap"
+    write_flight(path, 4.0, chunk_size=8 * 1024)
+    data = path.read_bytes()
+    full = read_recording(path)
+    n_full = sum(len(v) for v in full.topics.values())
+    rng = np.random.default_rng(1)
+    for cut in sorted(rng.integers(2000, len(data) - 100, 8)):
+        p = tmp_path / f"cut_{cut}.mcap"
+        p.write_bytes(data[:cut])
+        with pytest.raises(RecordingError, match=rf"cut_{cut}\.mcap: recording was never finished.*at offset \d+"):
+            read_recording(p)
+        rep = recover(p)
+        assert not rep.was_finished and rep.lost_bytes > 0 and rep.truncated_at <= cut
+        assert str(rep.truncated_at) in rep.describe()
+        with open(rep.out, "rb") as f:  # a finished file for the official reader
+            msgs = list(make_reader(f).iter_messages())
+        assert len(msgs) == rep.messages
+        assert 0 < rep.messages <= n_full  # a cut in the summary section loses no message
+        # everything kept is exactly what the full file has at those times
+        r = read_recording(rep.out)
+        pose = r.topic("/pose/state")
+        assert pose == full.topic("/pose/state")[: len(pose)]
+        assert json.loads(r.metadata["cyberpilot"]["config"])["mission"] == "hover"
+        assert int(r.metadata["cyberpilot.recovery"]["lost_bytes"]) == rep.lost_bytes
+    rep = recover(path, tmp_path / "copy.mcap")
+    assert rep.was_finished and rep.messages == n_full and "nothing to recover" in rep.describe()
+
+
+CHILD = r"""
+import sys, time, numpy as np
+from pilot.recorder import Recorder
+from pilot.shared import Pose, Sticks, Inertial
+from tests.recording.synth import rc_record
+rec = Recorder(sys.argv[1], {"test": "sigkill"}, clock="monotonic", chunk_size=256 * 1024, flush_interval_s=0.5)
+img = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+print("ready", flush=True)
+k = 0
+while True:   # full rates on the monotonic clock: pose+IMU 200 Hz, RC in/out 143 Hz, camera 30 Hz
+    t = time.monotonic()
+    rec.log_pose(t, Pose((0.0, 1.0, 0.0)))
+    rec.log_variable("inertial", t, Inertial((0.0, 0.0, 0.0), (0.0, 0.0, 9.81)))
+    if k % 7 < 5:
+        rec.relay_hook(rc_record(t, Sticks(), "rx")); rec.relay_hook(rc_record(t, Sticks(), "fc"))
+    if k % 7 == 0:
+        rec.log_image(t, img)
+    k += 1
+    time.sleep(0.005)
+"""
+
+
+def test_sigkill_at_random_points_loses_at_most_about_a_second(tmp_path):
+    rng = np.random.default_rng(7)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    losses = []
+    for i in range(10):
+        path = tmp_path / f"killed_{i}.mcap"
+        child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, env=env, cwd=REPO)
+        assert child.stdout.readline().strip() == b"ready"
+        time.sleep(float(rng.uniform(0.8, 2.5)))
+        t_kill = time.monotonic()
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+        res = scan(path)
+        assert not res.finished
+        rep = recover(path)
+        r = read_recording(rep.out)
+        last = max(t for msgs in r.topics.values() for t, _ in msgs) / 1e9
+        losses.append(t_kill - last)
+        assert len(r.topic("/pose/state")) > 0 and len(r.topic("/rc/fc")) > 0
+        with open(rep.out, "rb") as f:
+            assert sum(1 for _ in make_reader(f).iter_messages()) == rep.messages
+    # flush every 0.5 s: the open chunk is all a kill can take (plus scheduling slack on a busy machine)
+    assert max(losses) <= 1.0, losses
