@@ -270,6 +270,8 @@ def build_view_tasks(state: SharedState, flags: ViewFlags, camera_source: Any = 
 
     Call `close_view_tasks(tasks)` when the run ends (closes the window, finishes the MP4)."""
     tasks: list = []
+    if flags.vision and camera_source is None:
+        raise ValueError("the vision thread needs a camera_source (sim: LatestFrameSource(simulator.camera))")
     if camera_source is not None and (flags.windows or flags.rec is not None or flags.vision):
         from pilot.vision import SceneMarkerDetector, VisionTask  # noqa: PLC0415
 
