@@ -1,0 +1,158 @@
+"""`cyberpilot policy ...`: check an ONNX policy before it flies; build synthetic test models.
+
+    cyberpilot policy check MODEL.onnx [--ticks 200] [--json]
+        load the model (contract and graph checks), print its contract, fly the guard and the
+        PID beside it on synthetic hover ticks; exit 0 if it would fly, 1 if the guard would
+        hand over, 2 if it does not load (the message says why).
+    cyberpilot policy synth {pilot,mlp,history,cnn,nan,slow} OUT.onnx
+        a small model with a contract, built without torch (needs the onnx package).
+
+Imports nothing heavy at module level (the on-board install has no torch, no sim).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+SYNTH_KINDS = ("pilot", "mlp", "history", "cnn", "nan", "slow")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("policy", help="check an ONNX policy (contract, guard, timing); build synthetic test models")
+    psub = p.add_subparsers(dest="policy_command", required=True)
+    c = psub.add_parser("check", help="load MODEL.onnx, print its contract, run the guard on synthetic ticks")
+    c.add_argument("model", help="ONNX policy exported with its contract (cyberpilot export)")
+    c.add_argument("--ticks", type=int, default=200, help="synthetic control ticks (100 Hz) to run")
+    c.add_argument("--seed", type=int, default=0, help="seed of the synthetic ticks")
+    c.add_argument("--deadline-ms", type=float, default=None, help="inference deadline (default: the guard's, 5 ms)")
+    c.add_argument("--channel-map", default="AETR", help="the drone's stick channel map")
+    c.add_argument("--json", action="store_true", help="one JSON object instead of text")
+    c.set_defaults(func=_cmd_check)
+    s = psub.add_parser("synth", help="write a small synthetic policy with a contract (no torch; needs onnx)")
+    s.add_argument("kind", choices=SYNTH_KINDS, help="pilot: a PD hover controller that flies; mlp/history/cnn: "
+                   "random weights; nan: outputs NaN; slow: a MatMul chain slower than the deadline")
+    s.add_argument("out", help="output .onnx path")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=_cmd_synth)
+
+
+def check_model(model: str, ticks: int = 200, seed: int = 0, deadline_s: float | None = None,
+                channel_map: str = "AETR") -> dict:
+    """Load and exercise a model as `policy check` does. Raises deploy.runtime.PolicyLoadError."""
+    from dataclasses import asdict, replace
+
+    import numpy as np
+
+    from deploy.guard import GuardConfig, GuardedController, Rung
+    from deploy.runtime import OnnxPolicy
+    from pilot.control import CascadeConfig, CascadePid
+    from pilot.shared import Pose, Setpoint, Sticks, high_level_state
+
+    state = high_level_state()
+    policy = OnnxPolicy(model, state=state, channel_map=channel_map)
+    c = policy.contract
+    rng = np.random.default_rng(seed)
+    if c.image is not None:  # a synthetic camera frame
+        state.write("image", rng.integers(0, 256, (c.image.height, c.image.width, 3), dtype=np.uint8), t=0.0)
+    guard = GuardConfig() if deadline_s is None else replace(GuardConfig(), deadline_s=deadline_s)
+    t = [0.0]
+    ctrl = GuardedController(policy, CascadePid(), guard, state=state, clock=lambda: t[0])
+    hover = Sticks(throttle=CascadeConfig().hover_throttle)
+    start = Pose((0.0, 1.0, 0.0))
+    ctrl.engage(hover, start)
+    dt = 0.01
+    infer_us, tick_us, actions = [], [], []
+    for k in range(ticks):
+        t[0] = k * dt
+        # hover with small deterministic wobble: position +-5 cm, velocity +-0.1 m/s
+        pose = Pose(tuple(start.position + rng.normal(0.0, 0.05, 3)), tuple(rng.normal(0.0, 0.1, 3)),
+                    float(rng.normal(0.0, 0.05)), float(rng.normal(0.0, 0.05)))
+        was_policy = ctrl.rung == Rung.POLICY
+        ctrl.compute(pose, Setpoint(start.position), dt)
+        if was_policy:
+            infer_us.append(policy.last_infer_s * 1e6)
+            tick_us.append(ctrl.last_tick_s * 1e6)
+            actions.append(ctrl.last_policy_action.tolist())
+    a = np.array(actions, float).reshape(-1, 4)
+    pct = (lambda v, q: float(np.percentile(v, q)) if len(v) else float("nan"))
+    breach = next((e.reason for e in ctrl.events if e.reason.startswith("breach")), "")
+    return {
+        "model": str(model), "size_bytes": policy.info.size_bytes, "producer": policy.info.producer,
+        "contract": json.loads(c.to_json()), "inputs": policy.info.inputs, "outputs": policy.info.outputs,
+        "ticks": ticks, "policy_ticks": len(actions), "breach": breach,
+        "events": [e.as_dict() for e in ctrl.events],
+        "action_min": a.min(axis=0).tolist() if len(a) else [], "action_max": a.max(axis=0).tolist() if len(a) else [],
+        "infer_p50_us": pct(infer_us, 50), "infer_p99_us": pct(infer_us, 99), "infer_max_us": max(infer_us, default=float("nan")),
+        "tick_p50_us": pct(tick_us, 50), "tick_p99_us": pct(tick_us, 99),
+        "guard": asdict(ctrl.guard.config),
+    }  # fmt: skip
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from deploy.runtime import PolicyLoadError
+
+    if args.ticks < 1:
+        print("cyberpilot policy check: --ticks must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        r = check_model(args.model, args.ticks, args.seed, None if args.deadline_ms is None else args.deadline_ms / 1e3,
+                        args.channel_map)
+    except PolicyLoadError as e:
+        if args.json:
+            print(json.dumps({"model": args.model, "error": str(e)}))
+        print(f"cyberpilot policy check: {e}", file=sys.stderr)
+        print("the drone would fly the PID only", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(r))
+    else:
+        c = r["contract"]
+        out = sys.stdout
+        out.write(f"model: {r['model']} ({r['size_bytes']} bytes{', ' + r['producer'] if r['producer'] else ''})\n")
+        out.write(f"contract: {c['policy_type']} policy, {c['rate_hz']:g} Hz, history {c['history']} frame(s), "
+                  f"channel map {c['channel_map']}, dataset {c['source_dataset'] or '-'}\n")
+        out.write(f"  state    {', '.join(c['state_names'])}\n  setpoint {', '.join(c['setpoint_names'])}\n"
+                  f"  action   {', '.join(c['action_names'])}\n")
+        if c.get("image"):
+            out.write(f"  image    {c['image']['key']} {c['image']['height']} x {c['image']['width']} RGB\n")
+        out.write("graph: " + ", ".join(f"{k} {v}" for k, v in r["inputs"].items()) + " -> "
+                  + ", ".join(f"{k} {v}" for k, v in r["outputs"].items()) + "\n")
+        out.write(f"guard on {r['ticks']} synthetic hover ticks: policy flew {r['policy_ticks']}; inference "
+                  f"p50 {r['infer_p50_us']:.0f} us, p99 {r['infer_p99_us']:.0f} us, max {r['infer_max_us']:.0f} us "
+                  f"(deadline {r['guard']['deadline_s'] * 1e3:g} ms); whole tick p99 {r['tick_p99_us']:.0f} us\n")
+        if r["action_min"]:
+            out.write("  action range: " + ", ".join(f"{n} [{lo:+.3f}, {hi:+.3f}]" for n, lo, hi in
+                      zip(c["action_names"], r["action_min"], r["action_max"])) + "\n")  # fmt: skip
+        out.write(f"result: {'GUARD WOULD HAND OVER: ' + r['breach'] if r['breach'] else 'ok, the guard let it fly'}\n")
+    if r["breach"]:
+        print(f"cyberpilot policy check: the guard handed over to the PID: {r['breach']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    try:
+        from deploy import synthetic as syn
+
+        rng = np.random.default_rng(args.seed)
+        build = {
+            "pilot": lambda: syn.linear_pilot_model(args.out),
+            "mlp": lambda: syn.mlp_model(args.out, rng=rng),
+            "history": lambda: syn.mlp_model(args.out, syn.contract_for("history", history=4), rng=rng),
+            "cnn": lambda: syn.cnn_model(args.out, rng=rng),
+            "nan": lambda: syn.constant_model(np.nan, args.out),
+            "slow": lambda: syn.slow_model(args.out),
+        }[args.kind]
+        build()
+    except ImportError as e:
+        print(f"cyberpilot policy synth: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"cyberpilot policy synth: cannot write {args.out!r}: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out} ({args.kind})", file=sys.stderr)
+    return 0
