@@ -52,6 +52,15 @@ def _cmd_dataset(args) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Adds `convert` and `dataset` (each only if the CLI has not placed it yet: pilot.cli
+    registers the chosen command's module and puts placeholders for the others)."""
+    if "convert" not in sub.choices:
+        _add_convert(sub)
+    if "dataset" not in sub.choices:
+        _add_dataset(sub)
+
+
+def _add_convert(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("convert", help="MCAP recordings -> a LeRobot v3 dataset")
     p.add_argument("recordings", nargs="+", help="RUN.mcap files")
     p.add_argument("--to", required=True, help="dataset folder (e.g. datasets/NAME); must not exist")
@@ -66,6 +75,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_cmd_convert)
 
+
+def _add_dataset(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("dataset", help="describe, validate or plot a LeRobot dataset")
     d.add_argument("action", choices=("info", "check", "plot"))
     d.add_argument("path")

@@ -1,0 +1,130 @@
+"""A synthetic flight in the full SimStack, recorded and converted: the dataset's actions
+are the sticks that were sent, episodes and control sources are right, lerobot loads it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pilot.recorder import read_recording
+from sim.human import SyntheticHuman
+
+FPS = 50
+DURATION = 9.0
+ENGAGE, TAKEBACK = 3.0, 6.0
+
+
+class TappedHuman(SyntheticHuman):
+    """Keeps every stick command it gives the transmitter (t, roll, pitch, throttle, yaw)."""
+
+    def reset(self, rng):
+        super().reset(rng)
+        self.sent = []
+
+    def sticks(self, now, view):
+        s = super().sticks(now, view)
+        self.sent.append((now, s.roll, s.pitch, s.throttle, s.yaw))
+        return s
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    from sim.cli_record import record_episode
+    from train.convert import ConvertConfig, convert
+
+    d = tmp_path_factory.mktemp("roundtrip")
+    human = TappedHuman(skill=0.6)
+    summary = record_episode(d / "ep.mcap", human, "circle", seed=4, duration_s=DURATION, camera=True,
+                             engage_at_s=ENGAGE, takeback_at_s=TAKEBACK)
+    report = convert([d / "ep.mcap"], d / "ds", ConvertConfig(fps=FPS, video=True), progress=lambda m: None)
+    return d, human, summary, report
+
+
+def test_recording_holds_every_stream_at_full_rate(flight):
+    d, human, summary, _ = flight
+    assert not summary["crashed"]
+    rec = read_recording(d / "ep.mcap")
+    n = {k: len(v) for k, v in rec.topics.items()}
+    assert abs(n["/pose/state"] - 200 * DURATION) <= 2  # 200 Hz pose, none missed
+    assert summary["missed"].get("pose", 0) == 0
+    assert abs(n["/rc/rx"] - DURATION / 0.007) <= 3 and n["/rc/fc"] == n["/rc/rx"]
+    assert abs(n["/camera/fpv"] - 30 * DURATION) <= 2
+    kinds = [m["kind"] for _, m in rec.topic("/switch/events")]
+    assert kinds == ["engage", "takeover"]
+    assert rec.config["mission"] == "circle" and rec.clock == "sim"
+
+
+def test_actions_match_the_sticks_sent(flight):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    d, human, _, report = flight
+    ds = LeRobotDataset("local/ds", root=d / "ds")
+    cols = ds.hf_dataset.with_format("numpy")
+    act = np.asarray(cols["action"])
+    src = np.asarray(cols["control_source"]).reshape(-1)
+    t = np.asarray(cols["timestamp"]).reshape(-1)
+    sent = np.array(human.sent)
+    # the episode starts with the first sample of every stream (setpoint at 50 ms)
+    t0 = report.frames and 0.05
+    human_frames = np.nonzero(src == 0)[0]
+    assert len(human_frames) > 0.6 * len(t)
+    # tolerance: the receiver samples the sticks every 7 ms and the frame takes 3 ms on the
+    # wire; the action is the newest frame at the frame time, so it equals what the human
+    # sent at some instant within the last 25 ms, up to SBUS's 11-bit quantization (1.2e-3)
+    worst = 0.0
+    for k in human_frames:
+        tk = t0 + t[k]
+        w = sent[(sent[:, 0] <= tk + 1e-9) & (sent[:, 0] >= tk - 0.025)]
+        err = np.min(np.max(np.abs(w[:, 1:] - act[k]), axis=1))
+        worst = max(worst, err)
+    assert worst <= 2e-3, worst
+
+
+def test_episode_boundaries_and_control_flags(flight):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    d, _, _, report = flight
+    ds = LeRobotDataset("local/ds", root=d / "ds")
+    assert ds.num_episodes == 1 == report.episodes
+    assert abs(ds.num_frames - (DURATION - 0.05) * FPS) <= 2
+    cols = ds.hf_dataset.with_format("numpy")
+    src = np.asarray(cols["control_source"]).reshape(-1)
+    take = np.asarray(cols["takeover"]).reshape(-1)
+    t = 0.05 + np.asarray(cols["timestamp"]).reshape(-1)
+    cyber = t[src == 1]
+    # the PID flies from engage (ch8 high + 200 ms debounce, first frame after) to the takeback
+    assert abs(cyber.min() - (ENGAGE + 0.2)) <= 0.03 and abs(cyber.max() - TAKEBACK) <= 0.03
+    assert np.all(np.diff(np.nonzero(src == 1)[0]) == 1)  # one contiguous span
+    assert take.sum() == 1 and abs(t[take == 1][0] - TAKEBACK) <= 1.0 / FPS + 0.01
+    assert set(np.unique(src)) == {0, 1}
+
+
+def test_lerobot_loads_it_with_stats_and_video(flight):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    d, _, _, _ = flight
+    ds = LeRobotDataset("local/ds", root=d / "ds")
+    for key in ("observation.state", "observation.setpoint", "action", "observation.images.fpv"):
+        assert key in ds.meta.stats and "mean" in ds.meta.stats[key]
+    item = ds[10]
+    assert tuple(item["observation.images.fpv"].shape) == (3, 96, 128)
+    assert float(item["observation.images.fpv"].std()) > 0.01  # a rendered scene, not blank
+    assert tuple(item["action"].shape) == (4,) and item["task"] == "fly the circle mission"
+
+
+
+def test_dataset_cli_info_check_plot(flight, capsys):
+    from pilot.cli import main
+
+    d, _, _, _ = flight
+    assert main(["dataset", "check", str(d / "ds")]) == 0
+    assert "OK" in capsys.readouterr().out
+    assert main(["dataset", "info", str(d / "ds")]) == 0
+    out = capsys.readouterr().out
+    assert "1 episodes" in out and "'pid': 1" in out.replace("'pid': 1", "'pid': 1") and "takeovers: 1" in out
+    png = d / "ep0.png"
+    assert main(["dataset", "plot", str(d / "ds"), "--episode", "0", "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    assert main(["dataset", "plot", str(d / "ds"), "--episode", "5", "--out", str(png)]) == 2
+    assert "no episode 5" in capsys.readouterr().err
+    assert main(["dataset", "check", str(d)]) == 1  # not a dataset: reported as a problem
