@@ -152,36 +152,58 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(duration_s=args.duration, period_s=args.period)
 
 
-# Commands that live with their package; each module's register(sub) adds its parsers and
-# imports nothing heavy at module level (the on-board install has no sim, no torch).
-_COMMAND_MODULES = ("sim.cli_sim", "sim.cli_record", "train.cli_data", "train.cli_policy", "deploy.cli")
+# Commands that live with their package: command -> (module, help). The module is imported
+# only when its command runs (importing `sim` loads MuJoCo; the mid-level must start fast and
+# the on-board install has no sim and no torch); its register(sub) adds the parser(s).
+PACKAGE_COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("sim.cli_sim", "fly the whole stack against the MuJoCo drone (lockstep or real time)"),
+    "record": ("sim.cli_record", "record flights in the sim (joystick, synthetic human, playback) as MCAP"),
+    "convert": ("train.cli_data", "convert MCAP recordings to a LeRobot dataset"),
+    "dataset": ("train.cli_data", "describe, check or plot a LeRobot dataset"),
+    "train": ("train.cli_policy", "train a policy on a LeRobot dataset (CPU)"),
+    "export": ("train.cli_policy", "export a checkpoint to ONNX with its contract"),
+    "eval": ("train.cli_policy", "evaluate a policy in the sim through the whole stack"),
+    "policy": ("deploy.cli", "check an ONNX policy against the drone's contract"),
+}
 
 
-def _register_package_commands(sub: argparse._SubParsersAction) -> None:
+def _chosen_command(argv: list[str]) -> str | None:
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     import importlib
-    import importlib.util
 
-    for name in _COMMAND_MODULES:
-        try:
-            found = importlib.util.find_spec(name) is not None
-        except ModuleNotFoundError:  # the package itself is not installed
-            found = False
-        if found:
-            importlib.import_module(name).register(sub)
-
-
-def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cyberpilot", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_midlevel(sub)
     _add_sbus(sub)
     _add_demo(sub)
-    _register_package_commands(sub)
+    chosen = _chosen_command(sys.argv[1:] if argv is None else argv)
+    done: set[str] = set()
+    for command, (module, help_text) in PACKAGE_COMMANDS.items():
+        if command == chosen and module not in done:
+            try:
+                importlib.import_module(module).register(sub)
+                done.add(module)
+                continue
+            except ModuleNotFoundError as e:
+                help_text = f"(unavailable: {e})"
+        if command not in sub.choices:
+            sub.add_parser(command, help=help_text, add_help=False).set_defaults(func=_unavailable(command, help_text))
     return parser
 
 
+def _unavailable(command: str, why: str):
+    def run(args: argparse.Namespace) -> int:
+        print(f"cyberpilot {command}: {why}; install the extra it needs (see README)", file=sys.stderr)
+        return 2
+
+    return run
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser(argv).parse_args(argv)
     try:
         return args.func(args)
     except BrokenPipeError:  # `cyberpilot sbus decode ... | head`

@@ -10,6 +10,8 @@ Wire format, little-endian, version 1 (90 bytes for a command):
     magic "CP" | version u8 | kind u8 | session u32 | seq u32 | t_ns i64 | <kind body> | crc32 u32
 
     command body: mask u16 (bit i: channel i+1 provided) | 16 x f32 channel values in us
+    hello body:   (none) - "send me your status": the high level's first word, before it
+                  knows the human's sticks and so has no command to send yet
     status body:  authority u8 | flags u8 | last_command_seq u32 | 16 x f32 input channels us
                   | frames_in u32 | frames_out u32 | commands_rejected u32
 
@@ -41,6 +43,7 @@ _STATUS_BODY = struct.Struct("<BBI16fIII")
 
 COMMAND_SIZE = _HEAD.size + _COMMAND_BODY.size + _CRC.size
 STATUS_SIZE = _HEAD.size + _STATUS_BODY.size + _CRC.size
+HELLO_SIZE = _HEAD.size + _CRC.size
 
 # Command values are clamped to full stick travel: the cyber pilot gets the same authority as
 # the human's sticks, never more.
@@ -54,6 +57,7 @@ ALL_MASK = 0xFFFF
 class Kind(enum.IntEnum):
     COMMAND = 1
     STATUS = 2
+    HELLO = 3
 
 
 class Authority(enum.IntEnum):
@@ -141,6 +145,16 @@ def decode_command(data: bytes) -> StickCommand:
         if mask >> i & 1 and not math.isfinite(v):
             raise LinkMessageError(f"channel {i + 1} value {v} is not finite")
     return StickCommand(session, seq, t_ns * 1e-9, mask, tuple(values))
+
+
+def encode_hello(session: int, seq: int, t: float) -> bytes:
+    return _seal(_HEAD.pack(MAGIC, VERSION, Kind.HELLO, session, seq & 0xFFFFFFFF, round(t * 1e9)))
+
+
+def decode_hello(data: bytes) -> tuple[int, int, float]:
+    """(session, seq, t s) of a hello datagram."""
+    session, seq, t_ns, _ = _open(data, Kind.HELLO, HELLO_SIZE)
+    return session, seq, t_ns * 1e-9
 
 
 def encode_status(st: MidLevelStatus) -> bytes:
@@ -248,6 +262,14 @@ class CommandSender:
         except OSError:
             pass  # nobody listening yet (ECONNREFUSED on loopback): the mid-level will see staleness
 
+    def hello(self, t: float) -> None:
+        """Ask the mid-level for its status without commanding anything."""
+        self.seq += 1
+        try:
+            self.sock.sendto(encode_hello(self.session, self.seq, t), self.address)
+        except OSError:
+            pass
+
     def poll_status(self) -> MidLevelStatus | None:
         """The newest status received since the last call (None if none arrived)."""
         newest = None
@@ -301,6 +323,14 @@ class CommandListener:
                 data, peer = self.sock.recvfrom(512)
             except (BlockingIOError, ConnectionRefusedError):
                 return newest
+            if len(data) == HELLO_SIZE:
+                try:
+                    decode_hello(data)
+                except LinkMessageError:
+                    self.gate.stats.malformed += 1
+                    continue
+                self.peer = peer  # status replies go to whoever said hello
+                continue
             cmd = self.gate.offer(data, now)
             if cmd is not None:
                 newest = cmd

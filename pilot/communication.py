@@ -55,8 +55,12 @@ class CommunicationTask:
             if human is not None:
                 values["human_sticks"] = human
             self.state.write_many(values, now)
-        elif self._last_status_t is not None and now - self._last_status_t > self.status_timeout_s:
-            self.state.write("engaged", False, now)  # the mid-level went silent: it is not ours
+        elif self._last_status_t is None or now - self._last_status_t > self.status_timeout_s:
+            if self._last_status_t is not None:
+                self.state.write("engaged", False, now)  # the mid-level went silent: it is not ours
+            hello = getattr(self.link, "hello", None)
+            if hello is not None:
+                hello(now)  # no status (yet): ask for one, we may have nothing to command
         sticks = self.state.read("sticks")
         if sticks is not None and sticks.seq != self._last_sent_seq and sticks.age(now) <= self.max_sticks_age_s:
             self._last_sent_seq = sticks.seq

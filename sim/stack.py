@@ -372,7 +372,7 @@ class _LogTask:
         roll, pitch, _ = euler_from_quat(q[3], q[4], q[5], q[6])
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
         self.rows.append((now, *truth.position, *est.position, truth.yaw, est.yaw, *sp.position, sp.yaw,
-                          *stick_row, int(st.midlevel.switch.authority), st.sim.battery.voltage, tilt))
+                          *stick_row, int(st.authority_source()), st.sim.battery.voltage, tilt))
         cfg = st.config
         if self.crash_t is None and (tilt > cfg.crash_tilt_deg or (now > 0.5 and q[2] < cfg.crash_height_m)):
             self.crash_t = now
@@ -435,6 +435,8 @@ class SimStack:
         self.truth_task = _TruthTask(self, cfg.control_hz)
         self.log_task = _LogTask(self, cfg.control_hz)
         self.extra_tasks: list = []
+        # who has authority, for the flight log (real-time SITL: from the mid-level's status)
+        self.authority_source: Callable[[], int] = lambda: self.midlevel.switch.authority
         self._runner: CompiledLockstep | None = None
         self.armed = self._arm()
 
@@ -520,12 +522,17 @@ class SimStack:
         return Pose(tuple(p.tolist()), tuple(v.tolist()), wrap_angle(yaw_w - ref.yaw0), yaw_rate)
 
     def default_duration(self) -> float:
-        m = self.mission
+        return self.default_duration_for(self.config)
+
+    @staticmethod
+    def default_duration_for(config: StackConfig) -> float:
+        """s: engage + debounce + the mission's length (10 s if open-ended) + settle_s."""
+        m = config.get_mission()
         dur = getattr(m, "duration_s", None)
         if dur is None and hasattr(m, "period_s"):
-            dur = m.period_s * getattr(m, "laps", 1)
-        start = self.config.engage_at_s or 0.0
-        return start + self.config.switch.debounce_s + (dur if dur else 10.0) + self.config.settle_s
+            dur = m.period_s * (getattr(m, "laps", 1) or 1)
+        start = config.engage_at_s or 0.0
+        return start + config.switch.debounce_s + (dur if dur else 10.0) + config.settle_s
 
     def run(self, duration_s: float | None = None, stop_on_crash: bool = True,
             progress: Callable[[float, float], None] | None = None) -> FlightLog:

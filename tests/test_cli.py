@@ -59,3 +59,17 @@ def test_demo_runs_the_relay_end_to_end():
     assert "demo: OK" in out.stdout
     summary = next(line for line in out.stdout.splitlines() if "reached the flight controller" in line)
     assert "malformed 0" in summary and "pass-through violations 0" in summary
+
+
+def test_on_board_commands_load_no_simulator_or_torch():
+    """`cyberpilot midlevel` must start fast and run without the sim or torch installed:
+    package commands are imported only when chosen."""
+    code = ("import sys, json, pilot.cli as c; p = c.build_parser(['midlevel', '--rx', 'a', '--fc', 'b']); "
+            "p.parse_args(['midlevel', '--rx', 'a', '--fc', 'b']); "
+            "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "{'sim', 'train', 'mujoco', 'torch', 'gymnasium', 'lerobot'})))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) == []
+    # and a package command still builds its own parser when chosen
+    code = "import sys, pilot.cli as c; a = c.build_parser(['sim']).parse_args(['sim', '--lockstep']); print(a.lockstep)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "True"

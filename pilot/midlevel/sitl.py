@@ -238,6 +238,18 @@ def _percentile(values: list[float], q: float) -> float:
     return v[min(len(v) - 1, int(q * len(v)))]
 
 
+def _wait_until_bound(port: int, proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
+    """Wait until something (the mid-level) listens on udp `port`, or proc exits."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and proc.poll() is None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return  # taken: the mid-level has it
+        time.sleep(0.05)
+
+
 def run_demo(duration_s: float = 20.0, period_s: float = 7e-3, kill_highlevel_at_s: float | None = None) -> int:
     """The main job until the full pipeline exists. Prints live stats; returns an exit code."""
     kill_at = kill_highlevel_at_s if kill_highlevel_at_s is not None else duration_s * 0.75
@@ -246,7 +258,8 @@ def run_demo(duration_s: float = 20.0, period_s: float = 7e-3, kill_highlevel_at
     with PtyPair() as rx, PtyPair() as fc:
         mid = start_midlevel(rx.slave_path, fc.slave_path, port)
         high = start_highlevel(port)
-        time.sleep(0.5)  # both processes up
+        _wait_until_bound(port, mid)  # the mid-level is up (slow to start on a busy machine)
+        time.sleep(0.3)  # and has opened its serial ports, which it does right after
         if mid.poll() is not None:
             print(f"demo: the mid-level exited at start: {mid.stderr.read()}", file=sys.stderr)
             high.kill()

@@ -1,0 +1,35 @@
+"""Real-time SITL: the real `cyberpilot midlevel` process between the simulated receiver and
+the simulated flight controller (pty pairs), the high level on real threads over UDP."""
+
+import threading
+
+import numpy as np
+
+from pilot.command_link import Authority
+from sim.sitl_stack import RealtimeStack
+from sim.stack import StackConfig
+
+
+def test_realtime_stack_engages_and_survives_a_dead_high_level():
+    rt = RealtimeStack(StackConfig(mission="hover", engage_at_s=0.5))
+    try:
+        rt.start_midlevel()
+        killer = threading.Timer(4.0, rt.kill_high_level)
+        killer.start()
+        rt.run(6.0)
+        killer.join()
+        log = rt.stack.log_task.flight_log([], False)
+    finally:
+        rt.close()
+    assert not log.crashed
+    cyber = log.authority == int(Authority.CYBER)
+    # the cyber pilot flew between engage (+ debounce + a status round trip) and the kill
+    assert cyber[(log.t > 1.2) & (log.t < 3.9)].mean() > 0.95
+    # it held the hover (the FC saw its sticks, not the human's only)
+    err = np.linalg.norm(log.truth_position - log.setpoint_position, axis=1)[(log.t > 1.5) & (log.t < 3.9)]
+    assert err.max() < 0.1
+    # after the kill the mid-level's stale-command rule gave the human the sticks; the
+    # (ideal) human flies on
+    assert not cyber[log.t > 4.5].any()
+    report = rt.scheduler.report()
+    assert {t.name for t in report.tasks} >= {"pose", "planner", "control", "communication"}
