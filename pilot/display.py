@@ -12,6 +12,10 @@
 terminal it redraws in place every step; to a file or pipe it appends a block every
 `print_period_s` (s, on the scheduler's clock), so logs stay readable. The formatting is pure
 (strings from values), the task is the only part that writes.
+
+`build_view_tasks(state, ViewFlags(...), camera_source, scheduler_report)` builds the view
+threads a run asks for (vision, plot, display, window, rec) from the paper's keywords, and
+only those; `close_view_tasks(tasks)` ends them (window closed, MP4 finished).
 """
 
 from __future__ import annotations
@@ -31,47 +35,79 @@ TELEMETRY_VARIABLES = ("pose", "setpoint", "sticks", "authority", "engaged", "ma
 
 
 class LockstepRates:
-    """A SchedulerReport for a pilot.tasks.LockstepScheduler: expected rates from the tasks,
-    achieved rates = steps / sim time over the window since the previous call (the first call:
-    since t = 0). No jitter in lockstep (every step is exactly on time): 0."""
+    """SchedulerReports for a lockstep run: expected rates from the tasks, achieved rates =
+    steps / sim time over the window since the previous report (the first: since t = 0).
+    No jitter in lockstep (every step is on its tick): 0.
 
-    def __init__(self, scheduler: Any):
-        if not (hasattr(scheduler, "steps") and hasattr(scheduler, "tasks") and hasattr(scheduler, "now")):
-            raise TypeError(f"{type(scheduler).__name__} is not a LockstepScheduler (needs steps(), tasks, now)")
-        self.scheduler = scheduler
+    source: a pilot.tasks.LockstepScheduler (its step counts), or anything else with `tasks`
+    (sim.lockstep.CompiledLockstep), a list of tasks, or a function returning one (e.g.
+    `lambda: stack.tasks` for sim.stack.SimStack); for those the step counts are the steps due
+    by then (every task starts at t = 0, as in both lockstep runners). `at(now)` reports at
+    sim time now (s); calling it without now needs a source with a `now`."""
+
+    def __init__(self, source: Any, resolution_s: float = 1e-6):
+        ok = (hasattr(source, "tasks") or callable(source) or isinstance(source, (list, tuple)))
+        if not ok:
+            raise TypeError(f"{type(source).__name__} is not a lockstep scheduler or a list of tasks")
+        self.source, self.resolution_s = source, resolution_s
         self._prev: tuple[float, dict[str, int]] | None = None
 
+    def _tasks(self) -> list:
+        src = self.source
+        if hasattr(src, "tasks"):
+            return list(src.tasks)
+        return list(src() if callable(src) else src)
+
+    def _steps(self, tasks: list, now: float) -> dict[str, int]:
+        if hasattr(self.source, "steps") and callable(self.source.steps):
+            return self.source.steps()
+        tick = round(now / self.resolution_s)
+        return {t.name: tick // round(1.0 / (t.rate_hz * self.resolution_s)) + 1 for t in tasks}
+
     def __call__(self) -> SchedulerReport:
-        now = float(self.scheduler.now)
-        steps = self.scheduler.steps()
+        if not hasattr(self.source, "now"):
+            raise TypeError("this lockstep source has no clock: call at(now) (DisplayTask does)")
+        return self.at(float(self.source.now))
+
+    def at(self, now: float) -> SchedulerReport:
+        tasks = self._tasks()
+        steps = self._steps(tasks, now)
         t0, s0 = self._prev if self._prev is not None else (0.0, {})
         span = now - t0
-        tasks = []
-        for task in self.scheduler.tasks:
+        rows = []
+        for task in tasks:
             n = steps.get(task.name, 0)
             dn = n - s0.get(task.name, 0)
-            achieved = dn / span if span > 0 else 0.0
-            tasks.append(TaskReport(
-                name=task.name, thread="lockstep", expected_hz=float(task.rate_hz), steps=n, achieved_hz=achieved,
-                jitter_p50_s=0.0, jitter_p99_s=0.0, jitter_max_s=0.0, jitter_samples=0, missed=0, errors=0,
-                last_error="", disabled=False, busy_max_s=0.0,
+            rows.append(TaskReport(
+                name=task.name, thread="lockstep", expected_hz=float(task.rate_hz), steps=n,
+                achieved_hz=dn / span if span > 0 else 0.0, jitter_p50_s=0.0, jitter_p99_s=0.0, jitter_max_s=0.0,
+                jitter_samples=0, missed=0, errors=0, last_error="", disabled=False, busy_max_s=0.0,
             ))  # fmt: skip
         if span > 0:
             self._prev = (now, steps)
-        return SchedulerReport(running=True, elapsed_s=now, threads=1, tasks=tuple(tasks))
+        return SchedulerReport(running=True, elapsed_s=now, threads=1, tasks=tuple(rows))
 
 
 def report_source(scheduler: Any) -> ReportFn:
-    """A function returning the SchedulerReport of a ThreadedScheduler (its report()), a
-    LockstepScheduler (LockstepRates) or a callable that already returns one."""
+    """Where a display gets its SchedulerReports: a ThreadedScheduler (its report()), a
+    LockstepScheduler or CompiledLockstep or a list of tasks (LockstepRates), or a function
+    that already returns a SchedulerReport (or a LockstepRates) as is."""
     if hasattr(scheduler, "report") and callable(scheduler.report):
         return scheduler.report
-    if hasattr(scheduler, "steps") and hasattr(scheduler, "tasks"):
+    if isinstance(scheduler, LockstepRates):
+        return scheduler
+    if hasattr(scheduler, "tasks") or isinstance(scheduler, (list, tuple)):
         return LockstepRates(scheduler)
     if callable(scheduler):
         return scheduler
     raise TypeError(f"cannot get a scheduler report from {type(scheduler).__name__}: pass a ThreadedScheduler, "
-                    "a LockstepScheduler or a function returning a SchedulerReport")  # fmt: skip
+                    "a LockstepScheduler, a list of tasks or a function returning a SchedulerReport")  # fmt: skip
+
+
+def report_at(report_fn: Any, now: float) -> SchedulerReport:
+    """report_fn's report at now (s): its at(now) if it has one (lockstep), else report_fn()."""
+    at = getattr(report_fn, "at", None)
+    return at(now) if callable(at) else report_fn()
 
 
 def rates_table(report: SchedulerReport) -> str:
@@ -80,13 +116,13 @@ def rates_table(report: SchedulerReport) -> str:
     lockstep = all(t.thread == "lockstep" for t in report.tasks)
     head = f"{len(report.tasks)} tasks" + ("" if lockstep else f" on {report.threads} threads")
     lines = [f"{head}, {report.elapsed_s:.1f} s" + (" (lockstep, sim time)" if lockstep else "")]
-    cols = f"{'task':<14}{'expected Hz':>12}{'real Hz':>10}{'steps':>9}"
+    cols = f"{'task':<18}{'expected Hz':>12}{'real Hz':>10}{'steps':>9}"
     if not lockstep:
         cols += f"{'p99 us':>9}{'missed':>8}{'errors':>8}"
     lines.append(cols)
     for t in report.tasks:
         slow = t.steps > 1 and t.achieved_hz < 0.9 * t.expected_hz
-        row = f"{t.name:<14}{t.expected_hz:>12.1f}{t.achieved_hz:>10.1f}{t.steps:>9d}"
+        row = f"{t.name:<18}{t.expected_hz:>12.1f}{t.achieved_hz:>10.1f}{t.steps:>9d}"
         if not lockstep:
             row += f"{t.jitter_p99_s * 1e6:>9.0f}{t.missed:>8d}{t.errors:>8d}"
         if slow:
@@ -173,7 +209,7 @@ class DisplayTask:
         """The block shown at now (s)."""
         parts = []
         if self.show_rates:
-            parts.append(rates_table(self.report_fn()))
+            parts.append(rates_table(report_at(self.report_fn, now)))
         if self.show_telemetry:
             parts.append(telemetry_line(self.state.snapshot(*TELEMETRY_VARIABLES), now))
         return "\n".join(parts)
@@ -260,11 +296,15 @@ def build_view_tasks(state: SharedState, flags: ViewFlags, camera_source: Any = 
 
     - "vision" (20 Hz): when a camera_source is given and windows, rec or vision is on;
       algorithm defaults to pilot.vision.SceneMarkerDetector (the sim scene's ArUco markers).
+      With sim.stack.SimStack (which writes "image" itself) pass SharedImageSource(stack.state):
+      the vision task then writes only "markers".
     - "plot" (200 Hz): with --plot.
     - "display" (15 Hz): with --displaySampleTime (rates) and/or telemetry. scheduler_report:
-      a ThreadedScheduler, a LockstepScheduler, or a function returning a SchedulerReport; it
-      is only called when the display steps, so `lambda: sched.report()` may name a scheduler
-      made after this call.
+      anything report_source takes: a ThreadedScheduler, a LockstepScheduler, anything with
+      `tasks` (sim.stack.SimStack itself, sim.lockstep.CompiledLockstep), a list of tasks, or
+      a function returning a SchedulerReport. It is resolved at the display's first step, so
+      it may be a scheduler made after this call (`lambda: sched.report()`), and a SimStack's
+      `tasks` then include these view tasks.
     - "window" (15 Hz; 5 Hz with --ssh): with --windows (plus the live plot with --plot).
     - "rec" (the vision rate): with --rec.
 
@@ -273,9 +313,12 @@ def build_view_tasks(state: SharedState, flags: ViewFlags, camera_source: Any = 
     if flags.vision and camera_source is None:
         raise ValueError("the vision thread needs a camera_source (sim: LatestFrameSource(simulator.camera))")
     if camera_source is not None and (flags.windows or flags.rec is not None or flags.vision):
-        from pilot.vision import SceneMarkerDetector, VisionTask  # noqa: PLC0415
+        from pilot.vision import SceneMarkerDetector, SharedImageSource, VisionTask  # noqa: PLC0415
 
-        tasks.append(VisionTask(state, camera_source, algorithm or SceneMarkerDetector(), rate_hz=vision_rate_hz))
+        # frames read from the shared "image" are not written back to it
+        write_image = not (isinstance(camera_source, SharedImageSource) and camera_source.state is state)
+        tasks.append(VisionTask(state, camera_source, algorithm or SceneMarkerDetector(), rate_hz=vision_rate_hz,
+                                write_image=write_image))  # fmt: skip
     plot = None
     if flags.plot:
         from pilot.plotting import PlotTask  # noqa: PLC0415
@@ -285,15 +328,7 @@ def build_view_tasks(state: SharedState, flags: ViewFlags, camera_source: Any = 
     if flags.display_sample_time or flags.telemetry:
         if flags.display_sample_time and scheduler_report is None:
             raise ValueError("--displaySampleTime needs the scheduler (scheduler_report) to read the rates from")
-        report_fn = None
-        if flags.display_sample_time:
-            source = scheduler_report
-            cache: list[ReportFn] = []
-
-            def report_fn() -> SchedulerReport:  # resolved at the first display step
-                if not cache:
-                    cache.append(report_source(source))
-                return cache[0]()
+        report_fn = _LazyReport(scheduler_report) if flags.display_sample_time else None
 
         tasks.append(DisplayTask(report_fn, state=state, stream=stream, print_period_s=flags.display_period_s,
                                  show_rates=flags.display_sample_time, show_telemetry=flags.telemetry))  # fmt: skip
@@ -306,6 +341,26 @@ def build_view_tasks(state: SharedState, flags: ViewFlags, camera_source: Any = 
 
         tasks.append(RecordTask(state, flags.rec, rate_hz=vision_rate_hz))
     return tasks
+
+
+class _LazyReport:
+    """report_source(source), resolved at the first report (the scheduler may not exist when
+    the tasks are built)."""
+
+    def __init__(self, source: Any):
+        self.source = source
+        self._fn: Any = None
+
+    def _resolve(self) -> Any:
+        if self._fn is None:
+            self._fn = report_source(self.source)
+        return self._fn
+
+    def __call__(self) -> SchedulerReport:
+        return self._resolve()()
+
+    def at(self, now: float) -> SchedulerReport:
+        return report_at(self._resolve(), now)
 
 
 def close_view_tasks(tasks: list) -> None:

@@ -85,8 +85,29 @@ def test_report_source_accepts_schedulers_and_functions():
     assert report_source(fn) is fn
     with pytest.raises(TypeError, match="cannot get a scheduler report from int"):
         report_source(3)
-    with pytest.raises(TypeError, match="not a LockstepScheduler"):
+    with pytest.raises(TypeError, match="not a lockstep scheduler or a list of tasks"):
         LockstepRates(object())
+    with pytest.raises(TypeError, match="call at"):
+        LockstepRates([Counter("a", 10.0)])()
+
+
+def test_lockstep_rates_from_a_task_list_match_the_schedulers_counts():
+    """Runners without step counters (sim.lockstep.CompiledLockstep, sim.stack.SimStack's
+    task list): the steps due by sim time now are the same counts LockstepScheduler keeps."""
+    from sim.lockstep import CompiledLockstep
+
+    tasks = [Counter("pose", 200.0), Counter("gnss", 18.0), Counter("display", 15.0)]
+    runner = CompiledLockstep(tasks)
+    rates = report_source(runner)
+    assert isinstance(rates, LockstepRates)
+    runner.run_until(2.5)
+    r = rates.at(runner.now)
+    assert [t.steps for t in r.tasks] == [t.n for t in tasks]  # 501, 46, 38
+    later = LockstepRates(lambda: tasks)  # a function giving the tasks: resolved at each report
+    runner.run_until(4.0)
+    r = later.at(4.0)
+    assert [t.steps for t in r.tasks] == [t.n for t in tasks]
+    assert r.task("gnss").achieved_hz == pytest.approx(18.0, rel=0.02)
 
 
 def _filled_state(t=1.0):

@@ -280,3 +280,34 @@ def test_vision_task_waits_for_a_camera_and_checks_its_parts():
         VisionTask(state, NoFrames(), object())
     with pytest.raises(TypeError, match=r"\.latest"):
         LatestFrameSource(object())
+
+
+def test_opencv_capture_source_reads_frames_in_rgb_on_its_own_thread(tmp_path):
+    """The on-board source through cv2.VideoCapture, fed a real MP4 file instead of a camera
+    (the same read loop): frames arrive from its thread, newest kept, converted to RGB."""
+    import time
+
+    from pilot.video import VideoRecorder
+    from pilot.vision import OpenCvCaptureSource
+
+    path = tmp_path / "cam.mp4"
+    with VideoRecorder(path, 30.0, (64, 48)) as vr:
+        for _ in range(10):
+            f = np.zeros((48, 64, 3), np.uint8)
+            f[..., 0] = 200  # red in RGB
+            vr.write(f)
+    clock_calls = []
+
+    def clock():
+        clock_calls.append(1)
+        return float(len(clock_calls))
+
+    with OpenCvCaptureSource(str(path), clock=clock) as src:
+        deadline = time.monotonic() + 5.0
+        while src.frames < 10 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        t, img = src.latest()
+    assert src.frames == 10 and t == 10.0  # stamped by the given clock at arrival
+    assert img.shape == (48, 64, 3) and img[..., 0].mean() > 150 and img[..., 2].mean() < 60
+    with pytest.raises(OSError, match="could not open camera"):
+        OpenCvCaptureSource(str(tmp_path / "missing.mp4"))
