@@ -77,7 +77,7 @@ def check_model(model: str, ticks: int = 200, seed: int = 0, deadline_s: float |
             actions.append(ctrl.last_policy_action.tolist())
     a = np.array(actions, float).reshape(-1, 4)
     pct = (lambda v, q: float(np.percentile(v, q)) if len(v) else float("nan"))
-    breach = next((e.reason for e in ctrl.events if e.reason.startswith("breach")), "")
+    breach = next((e.reason.removeprefix("breach: ") for e in ctrl.events if e.reason.startswith("breach")), "")
     return {
         "model": str(model), "size_bytes": policy.info.size_bytes, "producer": policy.info.producer,
         "contract": json.loads(c.to_json()), "inputs": policy.info.inputs, "outputs": policy.info.outputs,
