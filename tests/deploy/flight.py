@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from deploy.cyber_pilot import CyberPilot, CyberPilotConfig, build_cyber_pilot
-from deploy.guard import GuardedController, Rung
+from deploy.guard import GuardConfig, GuardedController, Rung
 from pilot.control import CascadePid
 from pilot.midlevel.relay import FrameRecord
 from pilot.rc.channels import US_MAX, US_MIN
@@ -19,6 +19,20 @@ from sim.stack import FlightLog, SimStack, StackConfig
 
 AUX_INDEX = 8  # channel 9: policy (high) / PID (low)
 CH8 = 7
+# s: the inference deadline in flights that do not test it. This machine's two cores are
+# shared with other jobs, which can preempt a process for more than the on-board 5 ms; the
+# deadline tests set it explicitly (and use a model far slower than it).
+TEST_DEADLINE_S = 0.05
+
+
+def guard(**kw) -> GuardConfig:
+    kw.setdefault("deadline_s", TEST_DEADLINE_S)
+    return GuardConfig(**kw)
+
+
+def pilot_config(**kw) -> CyberPilotConfig:
+    kw.setdefault("guard", guard())
+    return CyberPilotConfig(**kw)
 
 
 class ControlProbe:
@@ -74,7 +88,8 @@ def fly(model_path, *, seed: int = 0, duration_s: float = 6.0, engage_at_s: floa
         takeback_at_s: float | None = 5.0, policy_selected: bool = True, config: CyberPilotConfig | None = None,
         pid=None, wrap_policy=None, kill_at_s: float | None = None, mission: str = "hover") -> Flight:
     state = high_level_state()
-    cp = build_cyber_pilot(None if model_path is None else str(model_path), pid or CascadePid(), state, config)
+    cp = build_cyber_pilot(None if model_path is None else str(model_path), pid or CascadePid(), state,
+                           config or pilot_config())
     if wrap_policy is not None and cp.policy is not None:
         wrap_policy(cp.policy)
     records: list = []

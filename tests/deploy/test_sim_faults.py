@@ -11,11 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from deploy.cyber_pilot import CyberPilotConfig
-from deploy.guard import GuardConfig, Rung
+from deploy.guard import Rung
 from pilot.control import CascadePid
 from tests.deploy.flight import (assert_nothing_bad_reached_the_fc, assert_pid_within_one_tick,
-                                 assert_takeback_on_the_next_frame, fly)  # fmt: skip
+                                 assert_takeback_on_the_next_frame, fly, guard, pilot_config)  # fmt: skip
 
 
 def test_a_good_policy_flies_without_a_breach(models):
@@ -32,7 +31,8 @@ def test_a_good_policy_flies_without_a_breach(models):
 @pytest.mark.parametrize("name, reason", [("nan", "non-finite output"), ("inf", "non-finite output"),
                                           ("huge", "commanded tilt 35.0 deg"), ("slow", "> deadline 5.00 ms")])
 def test_bad_outputs_hand_over_to_the_pid(models, name, reason):
-    f = fly(models[name])
+    # the on-board deadline (5 ms) for the slow model (a MatMul chain of ~20 ms)
+    f = fly(models[name], config=pilot_config(guard=guard(deadline_s=5e-3)) if name == "slow" else None)
     ev = [e for e in f.cp.events if e.reason.startswith("breach")]
     assert len(ev) == 1 and reason in ev[0].reason
     t = assert_pid_within_one_tick(f)
@@ -78,7 +78,7 @@ def test_nan_for_1_and_100_ticks(models, n):
 @pytest.mark.parametrize("n", [1, 100])
 def test_nan_for_1_and_100_ticks_in_shadow(models, n):
     """In shadow mode the NaN ticks are recorded (would-be breaches) and never fly."""
-    f = fly(models["pilot"], config=CyberPilotConfig(shadow=True), wrap_policy=_nan_burst(150, n))
+    f = fly(models["pilot"], config=pilot_config(shadow=True), wrap_policy=_nan_burst(150, n))
     samples = f.cp.shadow.shadow
     bad = [s for s in samples if s.breach]
     assert len(bad) == n and all("non-finite" in s.breach for s in bad)
@@ -89,7 +89,7 @@ def test_nan_for_1_and_100_ticks_in_shadow(models, n):
 
 def test_saturated_throttle_flies_out_of_the_envelope(models):
     # full throttle is inside the stick range: the envelope (distance to setpoint) catches it
-    f = fly(models["full_throttle"], config=CyberPilotConfig(guard=GuardConfig(max_position_error_m=0.5)))
+    f = fly(models["full_throttle"], config=pilot_config(guard=guard(max_position_error_m=0.5)))
     assert any("breach: position error" in r for r in f.reasons())
     assert_pid_within_one_tick(f)
     i = f.log.t >= f.cp.events[1].t
@@ -105,7 +105,7 @@ def test_saturated_outputs_count_as_a_breach(models):
 
     p = models["nan"].parent / "sat_throttle.onnx"
     syn.constant_model([0.0, 0.0, 1e6, 0.0], p)
-    f = fly(p, config=CyberPilotConfig(guard=GuardConfig(max_saturated_ticks=5)))
+    f = fly(p, config=pilot_config(guard=guard(max_saturated_ticks=5)))
     assert any("output saturated for 6 ticks" in r for r in f.reasons())
     assert_pid_within_one_tick(f)
     assert_nothing_bad_reached_the_fc(f)
@@ -118,8 +118,8 @@ def test_geofence(models):
     p = models["nan"].parent / "drift_right.onnx"
     syn.constant_model([0.25, 0.0, -0.12, 0.0], p)  # ~9 deg of roll: drifts right
     # T265 origin: where the sensor started (the hover point), so y = 0 is the start height
-    fence = GuardConfig(geofence_min=(-0.6, -1.0, -2.0), geofence_max=(0.6, 3.0, 2.0), max_position_error_m=5.0)
-    f = fly(p, config=CyberPilotConfig(guard=fence), duration_s=7.0, takeback_at_s=6.0)
+    fence = guard(geofence_min=(-0.6, -1.0, -2.0), geofence_max=(0.6, 3.0, 2.0), max_position_error_m=5.0)
+    f = fly(p, config=pilot_config(guard=fence), duration_s=7.0, takeback_at_s=6.0)
     assert any(r.startswith("breach: geofence: x = 0.6") for r in f.reasons())
     assert_pid_within_one_tick(f)
     # it was flying out at speed: the PID stops it within a metre of the fence and brings it back
@@ -130,7 +130,7 @@ def test_geofence(models):
 
 
 def test_deadline_below_the_models_time(models):
-    f = fly(models["pilot"], config=CyberPilotConfig(guard=GuardConfig(deadline_s=1e-7)))
+    f = fly(models["pilot"], config=pilot_config(guard=guard(deadline_s=1e-7)))
     assert any("> deadline 0.00 ms" in r for r in f.reasons())
     assert_pid_within_one_tick(f)
     assert_nothing_bad_reached_the_fc(f)
@@ -215,7 +215,7 @@ def test_high_level_killed(models):
 
 
 def test_shadow_mode_records_the_policy_while_the_human_and_pid_fly(models):
-    f = fly(models["pilot"], config=CyberPilotConfig(shadow=True))
+    f = fly(models["pilot"], config=pilot_config(shadow=True))
     assert f.controller.ticks[Rung.POLICY] == 0 and "shadow mode" in f.reasons()[0]
     samples = f.cp.shadow.shadow
     flying = {s.flying for s in samples}
