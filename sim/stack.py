@@ -401,6 +401,7 @@ class SimStack:
                  state: SharedState | None = None):
         self.config = cfg = config or StackConfig()
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5717]))
+        self._truth_cache: tuple[float, Pose] | None = None
         sim_cfg = cfg.sim
         qpos = None
         if cfg.randomize:
@@ -507,6 +508,8 @@ class SimStack:
         """The true pose of the T265 (its site), in the T265 frame."""
         sim = self.sim
         d = sim.physics.data
+        if self._truth_cache is not None and self._truth_cache[0] == d.time:
+            return self._truth_cache[1]  # the human, truth and log tasks ask at the same instant
         ref = sim.t265.reference if sim.t265 else None
         if ref is None:
             from sim.frames import T265Reference  # noqa: PLC0415
@@ -519,7 +522,9 @@ class SimStack:
         # a free joint's angular velocity is in the body frame: yaw rate = its world z component
         xmat = d.xmat[sim.physics.body_id]
         yaw_rate = float(xmat[6] * d.qvel[3] + xmat[7] * d.qvel[4] + xmat[8] * d.qvel[5])
-        return Pose(tuple(p.tolist()), tuple(v.tolist()), wrap_angle(yaw_w - ref.yaw0), yaw_rate)
+        pose = Pose(tuple(p.tolist()), tuple(v.tolist()), wrap_angle(yaw_w - ref.yaw0), yaw_rate)
+        self._truth_cache = (d.time, pose)
+        return pose
 
     def default_duration(self) -> float:
         return self.default_duration_for(self.config)
