@@ -21,7 +21,7 @@ from pilot.shared import Pose, Setpoint, Sticks
 from train.features import DEFAULT_FPS, dataset_features
 
 
-def fly_circle(seed: int, seconds: float, noise: float = 0.03, fps: int = DEFAULT_FPS):
+def fly_circle(seed: int, seconds: float, noise: float = 0.01, fps: int = DEFAULT_FPS):
     """One flight: arrays state [N, 8], setpoint [N, 8], action [N, 4] (contract order)."""
     from sim.envs import CircleEnv
 

@@ -1,0 +1,120 @@
+"""`cyberpilot train`, `cyberpilot export`, `cyberpilot eval`: imitation-learning commands.
+Imports nothing heavy at module level (torch and lerobot load inside the commands)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a pilot policy on a LeRobot dataset (behaviour cloning, CPU)")
+    p.add_argument("--dataset", required=True, help="dataset folder (LeRobot v3, e.g. from `cyberpilot convert`)")
+    p.add_argument("--policy", choices=("mlp", "history", "cnn"), default="mlp")
+    p.add_argument("--out", required=True, help="output folder for checkpoints")
+    p.add_argument("--epochs", type=int, default=None, help="max epochs (default: the recipe's)")
+    p.add_argument("--batch-size", type=int, default=None, help="global batch, samples")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate")
+    p.add_argument("--history", type=int, default=None, help="frames of history (history policy)")
+    p.add_argument("--hidden", type=str, default=None, help="hidden widths, e.g. 256,256")
+    p.add_argument("--loss", choices=("mse", "huber"), default=None)
+    p.add_argument("--patience", type=int, default=None, help="early-stopping patience, epochs (0: off)")
+    p.add_argument("--val-fraction", type=float, default=None, help="share of episodes held out")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch threads per process")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop after this much wall time")
+    p.add_argument("--resume", default=None, help="checkpoint folder to resume from (OUT/last)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_train)
+
+    e = sub.add_parser("export", help="export a checkpoint to ONNX with its contract in the metadata")
+    e.add_argument("checkpoint", help="checkpoint folder (model.safetensors + config.json)")
+    e.add_argument("model", help="output .onnx path")
+    e.add_argument("--opset", type=int, default=17)
+    e.set_defaults(func=_cmd_export)
+
+    v = sub.add_parser("eval", help="fly a policy closed loop in the sim beside the PID expert and the demonstrator")
+    v.add_argument("--policy", default=None, help="checkpoint folder or MODEL.onnx (omit: baselines only)")
+    v.add_argument("--mission", default="circle")
+    v.add_argument("--episodes", type=int, default=10)
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--out", default=None, help="folder for report.json, report.md and plots")
+    v.add_argument("--dataset", default=None, help="the demonstrations' dataset (adds their own tracking)")
+    v.add_argument("--bound", type=float, default=0.3, help="m: success bound on the 3-D position error")
+    v.add_argument("--engage-at", type=float, default=2.0, help="s: when channel 8 goes high")
+    v.add_argument("--trim", action="store_true", help="wrap the policy in train.torch_controller.IntegralTrim")
+    v.add_argument("--no-pid", action="store_true")
+    v.add_argument("--no-demonstrator", action="store_true")
+    v.add_argument("--json", action="store_true", help="print the report as JSON instead of Markdown")
+    v.set_defaults(func=_cmd_eval)
+
+
+def _quiet_lerobot() -> None:
+    import logging
+
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    _quiet_lerobot()
+    from train.data import DatasetError
+    from train.trainer import CheckpointError, TrainConfig, train
+
+    if args.policy == "cnn":
+        print("cyberpilot train: the cnn policy is not built yet (needs a video dataset); use mlp or history",
+              file=sys.stderr)
+        return 2
+    kw = {"policy": args.policy, "seed": args.seed}
+    for name in ("epochs", "batch_size", "lr", "history", "loss", "patience", "val_fraction", "threads",
+                 "max_minutes"):  # fmt: skip
+        if getattr(args, name) is not None:
+            kw[name] = getattr(args, name)
+    if args.hidden:
+        kw["hidden"] = tuple(int(h) for h in args.hidden.split(","))
+    try:
+        cfg = TrainConfig(**kw)
+        r = train(args.dataset, args.out, cfg, resume=args.resume, progress=not args.no_progress)
+    except (DatasetError, CheckpointError, ValueError) as e:
+        print(f"cyberpilot train: {e}", file=sys.stderr)
+        return 1
+    print(json.dumps({"checkpoint": str(r.checkpoint), "best_val_loss": r.best_val_loss, "epochs": len(r.epochs),
+                      "samples_per_s": r.samples_per_s, "wall_s": r.wall_s, "stopped_early": r.stopped_early}))
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from train.export import export_onnx
+    from train.trainer import CheckpointError
+
+    try:
+        out = export_onnx(args.checkpoint, args.model, opset=args.opset)
+    except CheckpointError as e:
+        print(f"cyberpilot export: {e}", file=sys.stderr)
+        return 1
+    print(out)
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    _quiet_lerobot()
+    from deploy.contract import ContractError
+    from train.data import DatasetError
+    from train.evaluate import EvalConfig, evaluate, markdown_report
+    from train.trainer import CheckpointError
+
+    try:
+        cfg = EvalConfig(mission=args.mission, episodes=args.episodes, seed=args.seed, bound_m=args.bound,
+                         engage_at_s=args.engage_at, with_pid=not args.no_pid,
+                         with_demonstrator=not args.no_demonstrator, trim=args.trim)  # fmt: skip
+        report = evaluate(args.policy, cfg, out_dir=args.out, dataset=args.dataset)
+    except (CheckpointError, ContractError, DatasetError, ValueError, OSError) as e:
+        print(f"cyberpilot eval: {e}", file=sys.stderr)
+        return 1
+    except Exception as e:  # deploy.runtime.PolicyLoadError and friends
+        if type(e).__name__ == "PolicyLoadError":
+            print(f"cyberpilot eval: {e}", file=sys.stderr)
+            return 1
+        raise
+    print(json.dumps(report["rows"], indent=1) if args.json else markdown_report(report))
+    return 0

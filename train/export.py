@@ -1,0 +1,91 @@
+"""Export a trained checkpoint to ONNX with its contract, so deployment needs nothing else.
+
+    export_onnx("runs/mlp", "runs/mlp/policy.onnx")
+
+The graph is the whole policy (train.policies: features, normalization, network, clamp):
+inputs "state" [B, H, 8] and "setpoint" [B, H, 8] float32 in raw SI units (deploy.contract),
+output "action" [B, 4] normalized sticks; the batch axis is dynamic. The contract
+(deploy.contract.PolicyContract: policy type, rate = the dataset's fps, history, feature names
+and order, channel map, source dataset, stats) is JSON in metadata_props[CONTRACT_KEY].
+`onnx.checker.check_model` must pass before the file is written.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from deploy.contract import CONTRACT_KEY, ContractError, PolicyContract
+from train.trainer import load_checkpoint
+
+OPSET = 17
+
+
+def contract_from_meta(meta: dict) -> PolicyContract:
+    """The PolicyContract of a checkpoint's config.json."""
+    c = meta["contract"]
+    stats = {k: {"mean": v["mean"], "std": v["std"]} for k, v in meta["stats"].items()}
+    return PolicyContract(policy_type=c["policy_type"], rate_hz=float(c["rate_hz"]), history=int(c["history"]),
+                          state_names=tuple(c["state_names"]), setpoint_names=tuple(c["setpoint_names"]),
+                          action_names=tuple(c["action_names"]), channel_map=c["channel_map"],
+                          source_dataset=str(c.get("source_dataset", "")), stats=stats)  # fmt: skip
+
+
+def export_onnx(checkpoint: str | Path, out_path: str | Path, opset: int = OPSET) -> Path:
+    """Write the checkpoint's policy as ONNX at out_path (parent folders created)."""
+    import onnx
+
+    policy, meta = load_checkpoint(checkpoint)
+    contract = contract_from_meta(meta)
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    H = contract.history
+    example = (torch.zeros(2, H, len(contract.state_names)), torch.zeros(2, H, len(contract.setpoint_names)))
+    tmp = out.with_name(out.name + ".tmp")
+    with torch.no_grad():
+        torch.onnx.export(policy, example, str(tmp), input_names=["state", "setpoint"], output_names=["action"],
+                          dynamic_axes={"state": {0: "batch"}, "setpoint": {0: "batch"}, "action": {0: "batch"}},
+                          opset_version=opset, dynamo=False)  # fmt: skip
+    model = onnx.load(str(tmp))
+    tmp.unlink()
+    del model.metadata_props[:]
+    entry = model.metadata_props.add()
+    entry.key, entry.value = CONTRACT_KEY, contract.to_json()
+    model.producer_name = "cyberpilot"
+    model.doc_string = f"cyberpilot {contract.policy_type} policy trained on {contract.source_dataset}"
+    onnx.checker.check_model(model, full_check=True)
+    onnx.save(model, str(out))
+    return out
+
+
+def read_contract(model_path: str | Path) -> PolicyContract:
+    """The contract embedded in an ONNX file (ContractError if there is none)."""
+    import onnx
+
+    model = onnx.load(str(model_path), load_external_data=False)
+    for p in model.metadata_props:
+        if p.key == CONTRACT_KEY:
+            return PolicyContract.from_json(p.value)
+    raise ContractError(f"{model_path}: the ONNX model has no {CONTRACT_KEY!r} metadata (export it with `cyberpilot export`)")
+
+
+def onnx_session(model_path: str | Path, threads: int = 1):
+    """An onnxruntime InferenceSession on CPU with `threads` intra-op threads."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    return ort.InferenceSession(str(model_path), opts, providers=["CPUExecutionProvider"])
+
+
+def compare_with_torch(checkpoint: str | Path, model_path: str | Path, state: np.ndarray,
+                       setpoint: np.ndarray) -> float:
+    """Largest |torch - onnxruntime| over a batch of windows (state, setpoint [B, H, 8])."""
+    policy, _ = load_checkpoint(checkpoint)
+    with torch.no_grad():
+        ref = policy(torch.from_numpy(state), torch.from_numpy(setpoint)).numpy()
+    got = onnx_session(model_path).run(["action"], {"state": state, "setpoint": setpoint})[0]
+    return float(np.max(np.abs(ref - got)))

@@ -1,0 +1,120 @@
+"""A trained torch policy (checkpoint) as a pilot.control.Controller, for evaluation in the sim
+without exporting: `TorchPolicyController(policy, rate_hz)`.
+
+Called by the control task at its own rate (100 Hz), it infers on every call; the policy's
+history is frames 1 / rate_hz apart (the dataset's fps), newest last, picked from the poses
+seen so far (the newest one at or before each frame's time), and padded with the oldest
+frame at the start of an engagement, as training pads with the episode's first frame.
+Pose and setpoint: T265 frame, SI units (deploy.contract); the output: Sticks.
+
+`IntegralTrim(controller)` wraps any Controller (this one, deploy.runtime.OnnxPolicy, ...)
+with integral action on the position error, by moving the setpoint it is given: a
+behaviour-cloned policy is a memoryless map from what it sees to sticks, so it cannot know the
+hover thrust of today's battery (or a steady wind, or a thumb's offset the demonstrator's
+integrator absorbed) and settles with an offset; the trim adds ki * integral(setpoint -
+position) to the setpoint it passes on, the way the PID expert's integrator does, with no
+voltage input and no change to the model. Pure numpy (no torch), so it can fly on board.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import torch
+
+from deploy.contract import SETPOINT_NAMES, STATE_NAMES, action_to_sticks, setpoint_vector, state_vector
+from pilot.shared import Pose, Setpoint, Sticks
+from train.policies import PilotPolicy
+
+
+class IntegralTrim:
+    """Controller wrapper: setpoint' = setpoint + ki * integral(setpoint - position) dt, per T265
+    axis (x, y, z), the integral clamped to +-limit_m, reset on engage/reset.
+
+    ki: 1/s per axis (x right, y up, z back); limit_m: m, the largest setpoint shift."""
+
+    def __init__(self, controller, ki: tuple[float, float, float] = (0.3, 0.6, 0.3), limit_m: float = 0.5):
+        if any(not (math.isfinite(k) and k >= 0) for k in ki) or len(ki) != 3:
+            raise ValueError(f"IntegralTrim ki must be 3 finite gains >= 0 (1/s), got {ki!r}")
+        if not limit_m > 0:
+            raise ValueError(f"IntegralTrim limit_m must be > 0 m, got {limit_m!r}")
+        self.inner, self.ki, self.limit_m = controller, np.asarray(ki, float), float(limit_m)
+        self.shift = np.zeros(3)  # m, T265 frame
+
+    def __getattr__(self, name):  # attach(), events, contract, ... of the wrapped controller
+        return getattr(self.inner, name)
+
+    def reset(self, pose: Pose | None = None) -> None:
+        self.shift[:] = 0.0
+        self.inner.reset(pose)
+
+    def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
+        self.shift[:] = 0.0
+        self.inner.engage(human_sticks, pose)
+
+    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+        err = np.asarray(setpoint.position) - np.asarray(pose.position)
+        self.shift = np.clip(self.shift + self.ki * err * dt, -self.limit_m, self.limit_m)
+        moved = Setpoint(tuple(np.asarray(setpoint.position) + self.shift), setpoint.yaw, setpoint.velocity,
+                         setpoint.yaw_rate)  # fmt: skip
+        return self.inner.compute(pose, moved, dt)
+
+
+class TorchPolicyController:
+    def __init__(self, policy: PilotPolicy, rate_hz: float, threads: int | None = 1):
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be > 0 Hz, got {rate_hz!r}")
+        self.policy = policy.eval()
+        self.rate_hz = float(rate_hz)
+        self.history = policy.history
+        if threads is not None:
+            torch.set_num_threads(threads)
+        self._frames: deque = deque()  # (t s, state [8], setpoint [8]) newest last
+        self._span = (self.history - 1) / self.rate_hz  # s of past the policy looks at
+        self._clock = 0.0
+        self._state_in = torch.zeros(1, self.history, len(STATE_NAMES))
+        self._setpoint_in = torch.zeros(1, self.history, len(SETPOINT_NAMES))
+
+    @classmethod
+    def from_checkpoint(cls, path, threads: int | None = 1) -> "TorchPolicyController":
+        from train.trainer import load_checkpoint
+
+        policy, meta = load_checkpoint(path)
+        return cls(policy, float(meta["contract"]["rate_hz"]), threads)
+
+    def reset(self, pose: Pose | None = None) -> None:
+        self._frames.clear()
+        self._clock = 0.0
+
+    def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
+        self.reset(pose)
+
+    def _push(self, pose: Pose, setpoint: Setpoint, dt: float) -> None:
+        if self._frames:
+            self._clock += dt
+        self._frames.append((self._clock, state_vector(pose), setpoint_vector(setpoint)))
+        # keep one frame older than the span, so the oldest slot always has a frame at or before it
+        while len(self._frames) > 2 and self._frames[1][0] <= self._clock - self._span - 1e-9:
+            self._frames.popleft()
+
+    def _fill(self) -> None:
+        frames = self._frames
+        k = len(frames) - 1
+        for j in range(self.history - 1, -1, -1):  # newest slot first, walking back in time
+            t_j = self._clock - (self.history - 1 - j) / self.rate_hz
+            while k > 0 and frames[k][0] > t_j + 1e-9:
+                k -= 1
+            self._state_in[0, j] = torch.from_numpy(frames[k][1])
+            self._setpoint_in[0, j] = torch.from_numpy(frames[k][2])
+
+    def infer(self, pose: Pose, setpoint: Setpoint, dt: float) -> np.ndarray:
+        """The raw action (4,) for this tick."""
+        self._push(pose, setpoint, dt)
+        self._fill()
+        with torch.no_grad():
+            return self.policy(self._state_in, self._setpoint_in)[0].numpy()
+
+    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+        return action_to_sticks(self.infer(pose, setpoint, dt))
