@@ -35,7 +35,7 @@ def write_flight(path, duration_s: float = 3.0, *, gap: tuple[float, float] | No
     pose sample written twice; swap_every: every n-th pair of pose samples written out of
     order; engage: (t_on, t_off) the cyber pilot flies (fc frames CYBER, takeover at t_off)."""
     rec = Recorder(path, {"mission": "hover", "task": "fly the hover mission", "controller": "pid"}, **rec_kw)
-    events = []
+    todo = []  # (t, order, action): written in time order, as a live recorder gets them
     for k in range(int(duration_s / 0.005) + 1):
         t = k * 0.005
         if gap and gap[0] < t < gap[1]:
@@ -43,13 +43,13 @@ def write_flight(path, duration_s: float = 3.0, *, gap: tuple[float, float] | No
         if "/pose/state" not in skip_topics:
             pose = Pose((0.1 * t, 1.0 + 0.01 * t, -0.05 * t), (0.1, 0.01, -0.05), yaw=3.0 + 0.5 * t, yaw_rate=0.5)
             if swap_every and k % swap_every == 1:
-                rec.log_pose(t + 0.005, Pose((0.1 * (t + 0.005), 1.0, 0.0)))  # the next sample first
-            rec.log_pose(t, pose)
+                nxt = Pose((0.1 * (t + 0.005), 1.0, 0.0))
+                todo.append((t, 0, lambda t=t, p=nxt: rec.log_pose(t + 0.005, p)))  # the next sample first
+            todo.append((t, 1, lambda t=t, p=pose: rec.log_pose(t, p)))
             if duplicate_every and k % duplicate_every == 0:
-                rec.log_pose(t, pose)
+                todo.append((t, 2, lambda t=t, p=pose: rec.log_pose(t, p)))
         if k % 10 == 0 and "/setpoint" not in skip_topics:
-            rec.log_variable("setpoint", t, Setpoint((0.0, 1.0, 0.0), 0.0))
-    events = []
+            todo.append((t, 3, lambda t=t: rec.log_variable("setpoint", t, Setpoint((0.0, 1.0, 0.0), 0.0))))
     k = 0
     while k * 0.007 <= duration_s:
         t = k * 0.007
@@ -59,12 +59,13 @@ def write_flight(path, duration_s: float = 3.0, *, gap: tuple[float, float] | No
         armed = armed_until is None or t < armed_until
         cyber = bool(engage and engage[0] <= t < engage[1])
         s = sticks_at(t)
-        rec.relay_hook(rc_record(t, s, "rx", armed, cyber=False))
         fc = Sticks(roll=-0.5, pitch=0.5, throttle=0.1, yaw=0.0) if cyber else s
-        rec.relay_hook(rc_record(t, fc, "fc", armed, cyber=cyber))
+        todo.append((t, 4, lambda t=t, s=s, a=armed: rec.relay_hook(rc_record(t, s, "rx", a))))
+        todo.append((t, 5, lambda t=t, s=fc, a=armed, c=cyber: rec.relay_hook(rc_record(t, s, "fc", a, cyber=c))))
         if engage and abs(t - engage[1]) < 0.0035:
-            events.append(SwitchEvent(t, EventKind.TAKEOVER, "channel 8 low"))
-            rec.relay_hook(events[-1])
+            todo.append((t, 6, lambda t=t: rec.relay_hook(SwitchEvent(t, EventKind.TAKEOVER, "channel 8 low"))))
+    for _, _, action in sorted(todo, key=lambda x: (x[0], x[1])):
+        action()
     if close:
         rec.close()
     return rec
