@@ -130,20 +130,23 @@ class SyntheticHuman:
             seen = self._views[0]
         dt = 0.01 if self._last_t is None else max(now - self._last_t, 1e-4)
         self._last_t = now
-        if self._expert_t is None:
-            self.pid.engage(Sticks(throttle=m.expert.hover_throttle), seen.pose)
-        e_dt = 0.01 if self._expert_t is None else max(seen.t - self._expert_t, 1e-4)
-        self._expert_t = seen.t
-        pose = self._predict(seen, e_dt)
-        want = self.pid.compute(pose, seen.setpoint or Setpoint.hold(seen.pose), e_dt)
-        target = np.array([want.roll, want.pitch, want.throttle, want.yaw])
-        # gain error around the neutral stick (hover throttle for the throttle stick)
         neutral = np.array([0.0, 0.0, m.expert.hover_throttle, 0.0])
+        if seen.t > now - self.delay_s + 1e-9:
+            target = neutral  # nothing seen long enough ago to have reacted to: hold the sticks
+        else:
+            if self._expert_t is None:
+                self.pid.engage(Sticks(throttle=m.expert.hover_throttle), seen.pose)
+            e_dt = 0.01 if self._expert_t is None else max(seen.t - self._expert_t, 1e-4)
+            self._expert_t = seen.t
+            pose = self._predict(seen, e_dt)
+            want = self.pid.compute(pose, seen.setpoint or Setpoint.hold(seen.pose), e_dt)
+            target = np.array([want.roll, want.pitch, want.throttle, want.yaw])
+        # gain error around the neutral stick (hover throttle for the throttle stick)
         target = neutral + self.gains * (target - neutral) + self.offset
         # command bandwidth: first-order low-pass
         tau = 1.0 / (2.0 * math.pi * m.bandwidth_hz)
         a = dt / (tau + dt)
-        self._lp = target if self._lp is None else self._lp + a * (target - self._lp)
+        self._lp = (neutral if self._lp is None else self._lp) + a * (target - (neutral if self._lp is None else self._lp))
         # tremor: AR(1) noise with a correlation time of one tremor period's quarter, scaled
         # to the wanted std (band-limited, not white: it stays near tremor_hz and below)
         rho = math.exp(-dt * 4.0 * m.tremor_hz)

@@ -176,6 +176,13 @@ def _pygame():
     return pygame
 
 
+def check_events(pg, events, instance_id: int, name: str) -> None:
+    """Raise JoystickError if SDL reported our joystick removed among `events`."""
+    for ev in events:
+        if ev.type == pg.JOYDEVICEREMOVED and getattr(ev, "instance_id", None) == instance_id:
+            raise JoystickError(f"joystick {name!r} was unplugged mid-flight; the recording stops here")
+
+
 class JoystickDevice:
     """The first (or index-th) joystick SDL sees. Raises JoystickError if there is none."""
 
@@ -196,9 +203,7 @@ class JoystickDevice:
 
     def axes(self) -> list[float]:
         pg = self.pg
-        for ev in pg.event.get():
-            if ev.type == pg.JOYDEVICEREMOVED and getattr(ev, "instance_id", None) == self.instance_id:
-                raise JoystickError(f"joystick {self.name!r} was unplugged mid-flight; the recording stops here")
+        check_events(pg, pg.event.get(), self.instance_id, self.name)
         try:
             if not self.js.get_init():
                 raise JoystickError(f"joystick {self.name!r} is no longer available (unplugged?)")
