@@ -161,16 +161,40 @@ def save_plot_png(data: PlotData | PlotTask, path: str | Path, dpi: float = 100.
     return path
 
 
-class LivePlot:
-    """The figure kept and updated in place (line data, limits) instead of rebuilt: cheap
-    enough for a few redraws a second. `render(data)` returns H x W x 3 uint8 RGB."""
+def decimate(data: PlotData, max_points: int) -> PlotData:
+    """Every k-th sample (k = ceil(N / max_points)), always keeping the newest one."""
+    n = len(data)
+    if n <= max_points:
+        return data
+    k = math.ceil(n / max_points)
+    idx = np.arange(n - 1, -1, -k)[::-1]
+    return PlotData(data.t[idx], data.pose[idx], data.setpoint[idx], data.sticks[idx])
 
-    def __init__(self, width_px: int = 640, height_px: int = 480, dpi: float = 80.0):
-        self.width_px, self.height_px, self.dpi = width_px, height_px, dpi
+
+class LivePlot:
+    """The figure kept and updated in place (line data, limits) instead of rebuilt, with the
+    lines decimated to max_points samples: a redraw costs ~50-70 ms of CPU (480x480 px, a
+    loaded 2-core machine; 1 s with 12,000 points a line), all under the GIL, so the window
+    redraws it only a few times a second. `render(data)` returns H x W x 3 uint8 RGB."""
+
+    def __init__(self, width_px: int = 640, height_px: int = 480, dpi: float = 80.0, max_points: int = 300):
+        if max_points < 2:
+            raise ValueError(f"LivePlot max_points must be >= 2, got {max_points}")
+        self.width_px, self.height_px, self.dpi, self.max_points = width_px, height_px, dpi, max_points
         self.fig = None
         self.redraws = 0
 
+    def warm_up(self) -> None:
+        """Import matplotlib, build the figure and draw it once (not counted in redraws): done
+        before the threads start, so the window thread's first redraw is not a 1-3 s stall."""
+        if self.fig is None:
+            empty = np.empty((0, 4))
+            self.fig = plot_figure(PlotData(np.empty(0), empty, empty, empty),
+                                   self.width_px / self.dpi, self.height_px / self.dpi, self.dpi)  # fmt: skip
+            self.fig.canvas.draw()
+
     def render(self, data: PlotData) -> np.ndarray:
+        data = decimate(data, self.max_points)
         if self.fig is None:
             self.fig = plot_figure(data, self.width_px / self.dpi, self.height_px / self.dpi, self.dpi)
         else:

@@ -193,7 +193,11 @@ def _pygame(ssh: bool):
 
 class WindowTask:
     """--windows: a pygame window with the overlaid camera image (scaled by `scale`), and with
-    a PlotTask given (--plot) its live plot to the right, redrawn at plot_hz.
+    a PlotTask given (--plot) its live plot to the right, redrawn at plot_hz (2 Hz; 1 under
+    ssh). Cost on real threads: the image redraw is ~0.5 ms a step; a plot redraw ~50-70 ms
+    of Python under the GIL, which delays other threads by up to the GIL switch interval
+    (SchedulerConfig.switch_interval_s) while it runs: use --plot for looking, not for
+    jitter measurements.
 
     rate_hz: window redraws per second (15, the display rate; 5 under ssh). ssh: see the
     module doc (software rendering, no vsync, scale 1, plot at 1 Hz). The window opens at the
@@ -206,7 +210,7 @@ class WindowTask:
         self.state, self.plot, self.ssh, self.title, self.name = state, plot, ssh, title, name
         self.rate_hz = rate_hz if rate_hz is not None else (5.0 if ssh else 15.0)
         self.scale = scale if scale is not None else (1 if ssh else 2)
-        self.plot_hz = plot_hz if plot_hz is not None else (1.0 if ssh else 4.0)
+        self.plot_hz = plot_hz if plot_hz is not None else (1.0 if ssh else 2.0)
         for what, v in (("rate_hz", self.rate_hz), ("plot_hz", self.plot_hz)):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"WindowTask {what} must be positive, got {v}")
@@ -215,15 +219,21 @@ class WindowTask:
         self.plot_size = plot_size
         self.frames = 0
         self.closed = False
-        self._pg = None
         self._screen = None
         self._video_size: tuple[int, int] | None = None
-        self._live = None
         self._plot_surface = None
         self._t_plot: float | None = None
+        # the slow parts (imports, building the figure) here, before the threads start
+        self._pg = _pygame(ssh)
+        self._live = None
+        if plot is not None:
+            from pilot.plotting import LivePlot  # noqa: PLC0415
+
+            self._live = LivePlot(*plot_size)
+            self._live.warm_up()
 
     def _open(self, video_size: tuple[int, int]) -> None:
-        pg = self._pg = _pygame(self.ssh)
+        pg = self._pg
         pg.display.init()
         self._video_size = video_size
         w = video_size[0] * self.scale + (self.plot_size[0] if self.plot is not None else 0)
@@ -236,10 +246,6 @@ class WindowTask:
             except pg.error:  # drivers without vsync (dummy, some X servers)
                 self._screen = pg.display.set_mode((w, h), pg.DOUBLEBUF)
         pg.display.set_caption(self.title)
-        if self.plot is not None:
-            from pilot.plotting import LivePlot  # noqa: PLC0415
-
-            self._live = LivePlot(*self.plot_size)
 
     def step(self, now: float) -> None:
         if self.closed:
@@ -278,6 +284,6 @@ class WindowTask:
         return self._pg.surfarray.array3d(self._screen).swapaxes(0, 1).copy()
 
     def close(self) -> None:
-        if self._pg is not None and not self.closed:
+        if self._screen is not None and not self.closed:
             self._pg.display.quit()
         self.closed = True

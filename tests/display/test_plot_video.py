@@ -102,7 +102,20 @@ def test_live_plot_redraws_in_place():
     assert live.fig is fig and live.redraws == 2  # same figure, new data
     assert a.shape == b.shape == (300, 400, 3) and a.dtype == np.uint8
     assert not np.array_equal(a, b)
-    assert len(fig.axes[0].get_lines()[0].get_xdata()) == len(plot.data())
+    x = fig.axes[0].get_lines()[0].get_xdata()  # decimated to <= 300 points, newest kept
+    assert len(plot.data()) == 441 and len(x) == 221 and x[-1] == plot.data().t[-1]
+    assert np.allclose(np.diff(x), 0.01)
+
+
+def test_decimate_keeps_the_newest_sample_and_at_most_max_points():
+    from pilot.plotting import PlotData, decimate
+
+    n = 1001
+    d = PlotData(np.arange(n) / 200, np.zeros((n, 4)), np.ones((n, 4)), np.zeros((n, 4)))
+    for m in (2, 10, 300, 1000, 5000):
+        out = decimate(d, m)
+        assert len(out) <= m and out.t[-1] == d.t[-1] and out.setpoint.shape == (len(out), 4)
+    assert decimate(d, 5000) is d
 
 
 # --- overlay and recording ---------------------------------------------------------------
