@@ -138,6 +138,53 @@ def _cmd_sbus_decode(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_fly(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fly", help="on board: the high level on real threads, commanding the mid-level process")
+    p.add_argument("--mission", default="hover", help="mission name or a .json/.toml mission file")
+    p.add_argument("--mission-name", default=None, help="which mission of the file")
+    p.add_argument("--pose", default="realsense", help="pose source: realsense (T265) or udp:PORT (a tracker bridge)")
+    p.add_argument("--command-port", type=int, default=None, help="the mid-level's UDP command port")
+    p.add_argument("--channel-map", default="AETR", help="stick channel order of the radio (AETR, TAER, ...)")
+    p.add_argument("--duration", type=float, default=None, help="s to run (default: until Ctrl-C)")
+    p.add_argument("--displaySampleTime", "--display-sample-time", dest="display_sample_time", action="store_true",
+                   help="print the active threads with their expected and real rates once a second")
+    p.set_defaults(func=_cmd_fly)
+
+
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from pilot.command_link import DEFAULT_COMMAND_PORT
+    from pilot.fly import build_high_level, pose_source_from_spec, run_until_stopped
+    from pilot.planner import load_mission_file, mission_by_name
+    from pilot.rc.channels import ChannelMap
+
+    try:
+        if args.mission.endswith((".json", ".toml")):
+            table = load_mission_file(args.mission)
+            mission = mission_by_name(args.mission_name or next(iter(table)), table)
+        else:
+            mission = mission_by_name(args.mission)
+        channel_map = ChannelMap.from_name(args.channel_map)
+        source = pose_source_from_spec(args.pose)
+    except (KeyError, ValueError, OSError, RuntimeError) as e:
+        print(f"cyberpilot fly: {e}", file=sys.stderr)
+        return 1
+    hl = build_high_level(mission, source, command_port=args.command_port or DEFAULT_COMMAND_PORT,
+                          channel_map=channel_map)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+
+    def on_second(h) -> None:
+        st = h.communication.last_status
+        who = "no mid-level" if st is None else st.authority.name.lower()
+        print(f"fly: authority {who}, commands sent {h.communication.sent}", file=sys.stderr, flush=True)
+        if args.display_sample_time:
+            print(h.scheduler.report().format(), file=sys.stderr, flush=True)
+
+    run_until_stopped(hl, stop, args.duration, on_second)
+    return 0
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the main job: the real mid-level relaying a simulated receiver to a "
                                     "simulated flight controller over pty pairs, with live stats")
@@ -179,6 +226,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     _add_midlevel(sub)
     _add_sbus(sub)
     _add_demo(sub)
+    _add_fly(sub)
     chosen = _chosen_command(sys.argv[1:] if argv is None else argv)
     done: set[str] = set()
     for command, (module, help_text) in PACKAGE_COMMANDS.items():
