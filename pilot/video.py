@@ -152,6 +152,7 @@ class RecordTask:
         self.state, self.path, self.rate_hz, self.name = state, Path(path), rate_hz, name
         if self.path.suffix.lower() != ".mp4":
             raise ValueError(f"--rec writes an MP4 file; {self.path} should end in .mp4")
+        _cv2()  # import now, not in the recording thread's first step
         self.recorder: VideoRecorder | None = None
 
     @property

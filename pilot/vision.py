@@ -348,6 +348,21 @@ def scene_detector(width: int = 320, height: int = 240) -> ArucoMarkerDetector:
     return ArucoMarkerDetector(quad330_intrinsics(width, height), {m.id: m.size_m for m in QUAD330_SCENE_MARKERS.values()})
 
 
+class SceneMarkerDetector:
+    """scene_detector() sized by the first image it gets (the sim's FPV camera at any render
+    size); later images must keep that size."""
+
+    def __init__(self) -> None:
+        require_cv2()  # import now (OpenCV's import is slow), not in the vision thread's first step
+        self.detector: ArucoMarkerDetector | None = None
+
+    def process(self, image: np.ndarray, t: float = 0.0) -> tuple[Marker, ...]:
+        if self.detector is None:
+            _check_image(image)
+            self.detector = scene_detector(image.shape[1], image.shape[0])
+        return self.detector.process(image, t)
+
+
 # --- camera sources ----------------------------------------------------------------------
 
 
@@ -627,31 +642,30 @@ class _MarkerApproach:
         dt = 0.0 if self.t_last is None else max(0.0, t - self.t_last)
         self.t_last = t
         self._update_target(pose)
-        velocity = np.zeros(3)
-        if self.target is None:
+        if self.target is None:  # not seen yet: search by turning in place
             self.yaw = wrap_angle(self.yaw + self.m.search_yaw_rate_rad_s * dt)
             return Setpoint(tuple(float(v) for v in self.carrot), self.yaw, yaw_rate=self.m.search_yaw_rate_rad_s)
-        if self.target is not None:
-            gap = np.asarray(self.target.position) - self.carrot
-            dist = float(np.linalg.norm(gap))
-            step = self.m.speed_m_s * dt
-            if dist > step:
-                velocity = self.m.speed_m_s * gap / dist
-                self.carrot = self.carrot + step * gap / dist
-            else:
-                self.carrot = np.asarray(self.target.position, dtype=float).copy()
-            dyaw = wrap_angle(self.target.yaw - self.yaw)
-            max_dyaw = self.m.yaw_rate_rad_s * dt
-            self.yaw = wrap_angle(self.yaw + max(-max_dyaw, min(max_dyaw, dyaw)))
-            if pose is not None and self.m.settle_s is not None:
-                close = (np.linalg.norm(np.asarray(pose.position) - np.asarray(self.target.position)) <= 0.1
-                         and abs(wrap_angle(pose.yaw - self.target.yaw)) <= math.radians(3.0))  # fmt: skip
-                if not close:
-                    self.t_settled = None
-                elif self.t_settled is None:
-                    self.t_settled = t
-                elif t - self.t_settled >= self.m.settle_s:
-                    self._done = True
+        velocity = np.zeros(3)
+        gap = np.asarray(self.target.position) - self.carrot
+        dist = float(np.linalg.norm(gap))
+        step = self.m.speed_m_s * dt
+        if dist > step:  # slide the setpoint toward the target at speed_m_s
+            velocity = self.m.speed_m_s * gap / dist
+            self.carrot = self.carrot + step * gap / dist
+        else:
+            self.carrot = np.asarray(self.target.position, dtype=float).copy()
+        dyaw = wrap_angle(self.target.yaw - self.yaw)
+        max_dyaw = self.m.yaw_rate_rad_s * dt
+        self.yaw = wrap_angle(self.yaw + max(-max_dyaw, min(max_dyaw, dyaw)))
+        if pose is not None and self.m.settle_s is not None:
+            close = (np.linalg.norm(np.asarray(pose.position) - np.asarray(self.target.position)) <= 0.1
+                     and abs(wrap_angle(pose.yaw - self.target.yaw)) <= math.radians(3.0))  # fmt: skip
+            if not close:
+                self.t_settled = None
+            elif self.t_settled is None:
+                self.t_settled = t
+            elif t - self.t_settled >= self.m.settle_s:
+                self._done = True
         return Setpoint(tuple(float(v) for v in self.carrot), self.yaw, tuple(float(v) for v in velocity))
 
     def done(self, t: float, pose: Pose | None) -> bool:

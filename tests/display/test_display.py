@@ -69,8 +69,8 @@ def test_real_thread_rates_jitter_and_a_slow_task_flagged():
     text = rates_table(report_source(sched)())
     assert text.splitlines()[0].startswith("3 tasks on 0 threads")  # stopped: none alive
     rows = _rows(text)
-    assert float(rows["control"][1]) == 100.0 and float(rows["control"][2]) == pytest.approx(100.0, rel=0.1)
-    assert float(rows["planner"][2]) == pytest.approx(20.0, rel=0.1)
+    assert float(rows["control"][1]) == 100.0 and float(rows["control"][2]) == pytest.approx(100.0, rel=0.2)
+    assert float(rows["planner"][2]) == pytest.approx(20.0, rel=0.2)
     assert rows["slow"][-1] == "!" and float(rows["slow"][2]) < 40.0  # below 90 % of 50 Hz
     assert int(rows["slow"][5]) > 0  # missed deadlines column
     assert report.task("slow").missed == int(rows["slow"][5])

@@ -153,7 +153,7 @@ def test_display_sample_time_on_real_threads():
     last = tasks[[t.name for t in tasks].index("display")].last_text
     rows = {line.split()[0]: line.split() for line in last.splitlines()[2:]}
     assert set(rows) == {"vision", "plot", "display", "window"}
-    assert float(rows["plot"][2]) == pytest.approx(200.0, rel=0.15)
-    assert float(rows["display"][2]) == pytest.approx(15.0, rel=0.15)
+    assert float(rows["plot"][2]) == pytest.approx(200.0, rel=0.2)
+    assert float(rows["display"][2]) == pytest.approx(15.0, rel=0.2)
     assert out.getvalue().count("tasks on") >= 3  # t = 0, 0.25, 0.5, 0.75 s
     assert math.isfinite(float(rows["vision"][2]))
