@@ -7,11 +7,15 @@ with the live plot beside it under `--plot`) and recorded to MP4 (`--rec`).
 - `VideoRecorder(path, fps, size)`: MP4 (mp4v) through cv2.VideoWriter; `RecordTask` writes
   one overlaid frame per step (20 Hz, the vision rate, by default) from the shared "image",
   "markers" and telemetry, so the file plays in real time; it starts at the first image.
-- `WindowTask`: a pygame window showing the overlaid image (and the live plot). `ssh=True`
-  for windows drawn on a remote PC over X forwarding: no GPU/OpenGL path (SDL's software
-  renderer, no framebuffer acceleration, no vsync, no scaling: every pixel crosses the
-  network once), a lower redraw rate (5 Hz) and the plot redrawn once a second.
-  Headless (tests, CI): SDL_VIDEODRIVER=dummy.
+- `WindowTask`: a pygame window showing the overlaid image (and the live plot), 15 Hz, the
+  image scaled x2. `ssh=True` for windows drawn on a remote PC over X forwarding (OpenGL
+  over ssh is indirect GLX: slow or broken): no OpenGL path (SDL hints set before the video
+  subsystem starts, unless already set: SDL_FRAMEBUFFER_ACCELERATION=0, so the window
+  surface is not backed by an OpenGL context; SDL_RENDER_DRIVER=software;
+  SDL_RENDER_VSYNC=0), no scaling (every pixel crosses the network once), a lower redraw
+  rate (5 Hz) and the plot redrawn once a second. Linux/X11 or Wayland: SDL accepts a window
+  owned by the window task's thread there (not on macOS). Headless (tests, CI):
+  SDL_VIDEODRIVER=dummy.
 
 OpenCV and pygame are imported when first needed, with an error naming the package.
 """
@@ -239,13 +243,9 @@ class WindowTask:
         self._video_size = video_size
         w = video_size[0] * self.scale + (self.plot_size[0] if self.plot is not None else 0)
         h = max(video_size[1] * self.scale, self.plot_size[1] if self.plot is not None else 0)
-        if self.ssh:
-            self._screen = pg.display.set_mode((w, h))  # plain software surface, no vsync
-        else:
-            try:
-                self._screen = pg.display.set_mode((w, h), pg.DOUBLEBUF, vsync=1)
-            except pg.error:  # drivers without vsync (dummy, some X servers)
-                self._screen = pg.display.set_mode((w, h), pg.DOUBLEBUF)
+        # ssh: the SDL hints set by _pygame make this a plain software surface; otherwise SDL
+        # may back the window's framebuffer with OpenGL (its default where a GPU driver exists)
+        self._screen = pg.display.set_mode((w, h), 0 if self.ssh else pg.DOUBLEBUF)
         pg.display.set_caption(self.title)
 
     def step(self, now: float) -> None:

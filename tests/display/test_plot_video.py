@@ -237,6 +237,9 @@ def test_window_with_live_plot_and_ssh_settings():
         plot.step(k / 200)
     win = WindowTask(state, plot=plot, ssh=True, plot_size=(400, 300))
     assert (win.rate_hz, win.scale, win.plot_hz) == (5.0, 1, 1.0)  # remote PC: fewer, unscaled redraws
+    import os
+
+    assert os.environ["SDL_FRAMEBUFFER_ACCELERATION"] == "0" and os.environ["SDL_RENDER_DRIVER"] == "software"
     for k in range(6):  # 5 Hz for 1.2 s: the plot is redrawn at 1 Hz
         win.step(k / 5)
     assert win._live.redraws == 2
