@@ -166,7 +166,8 @@ class _Circle:
         r = self.m.radius_m
         p = self.center + r * (math.cos(theta) * self.right + math.sin(theta) * UP)
         v = r * rate * (-math.sin(theta) * self.right + math.cos(theta) * UP)
-        return Setpoint(tuple(p), self.yaw, tuple(v))
+        a = -r * rate * rate * (math.cos(theta) * self.right + math.sin(theta) * UP)  # centripetal
+        return Setpoint(tuple(p), self.yaw, tuple(v), acceleration=tuple(a))
 
     def done(self, t: float, pose: Pose | None) -> bool:
         return t >= self.t_end
@@ -209,7 +210,9 @@ class _FigureEight:
         p = self.start + a * math.sin(w * t) * self.right + b * math.sin(2 * w * t) * UP
         moving = t < self.t_end
         v = (a * w * math.cos(w * t) * self.right + 2 * b * w * math.cos(2 * w * t) * UP) if moving else np.zeros(3)
-        return Setpoint(tuple(p), self.yaw, tuple(v))
+        acc = (-a * w * w * math.sin(w * t) * self.right - 4 * b * w * w * math.sin(2 * w * t) * UP) if moving \
+            else np.zeros(3)
+        return Setpoint(tuple(p), self.yaw, tuple(v), acceleration=tuple(acc))
 
     def done(self, t: float, pose: Pose | None) -> bool:
         return t >= self.t_end
@@ -557,4 +560,5 @@ class PlannerTask:
         t = now - self.t_start
         sp = self.segment.sample(t, pose)
         self.done = self.segment.done(t, pose)
-        self.state.write("setpoint", Setpoint(sp.position, wrap_angle(sp.yaw), sp.velocity, sp.yaw_rate), now)
+        self.state.write("setpoint", Setpoint(sp.position, wrap_angle(sp.yaw), sp.velocity, sp.yaw_rate,
+                                              sp.acceleration), now)

@@ -205,12 +205,26 @@ class Setpoint:
     yaw: float = 0.0
     velocity: Vec3 = (0.0, 0.0, 0.0)
     yaw_rate: float = 0.0
+    # m/s^2: acceleration feed-forward (the trajectory's curvature), T265 frame
+    acceleration: Vec3 = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _vec3(self.position, "Setpoint.position"))
         object.__setattr__(self, "velocity", _vec3(self.velocity, "Setpoint.velocity"))
+        object.__setattr__(self, "acceleration", _vec3(self.acceleration, "Setpoint.acceleration"))
         if not (math.isfinite(self.yaw) and math.isfinite(self.yaw_rate)):
             raise ValueError(f"Setpoint yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
+
+    def ahead(self, dt: float) -> "Setpoint":
+        """The trajectory dt s later, by its feed-forward: the planner samples at 20 Hz, the
+        control task flies at 100 Hz and extrapolates the last sample to its own instant."""
+        if dt == 0.0:
+            return self
+        p, v, a = self.position, self.velocity, self.acceleration
+        h = 0.5 * dt * dt
+        return Setpoint((p[0] + v[0] * dt + a[0] * h, p[1] + v[1] * dt + a[1] * h, p[2] + v[2] * dt + a[2] * h),
+                        self.yaw + self.yaw_rate * dt,
+                        (v[0] + a[0] * dt, v[1] + a[1] * dt, v[2] + a[2] * dt), self.yaw_rate, a)
 
     @property
     def s_hl(self) -> np.ndarray:

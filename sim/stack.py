@@ -361,7 +361,9 @@ class _LogTask:
         pose_s = st.state.read("pose")
         est = pose_s.value if pose_s is not None else truth
         sp_s = st.state.read("setpoint")
-        sp = sp_s.value if sp_s is not None else Setpoint.hold(truth)
+        # the setpoint as the control task flies it: the planner's sample carried to now
+        sp = sp_s.value.ahead(min(max(now - sp_s.t, 0.0), st.control.max_setpoint_lead_s)) if sp_s is not None \
+            else Setpoint.hold(truth)
         f = st.sim.fc.last_frame
         if f is not None:
             sticks = Sticks.from_channels_us(f.channels_us, st.sim.config.flight_controller.channel_map)

@@ -66,6 +66,8 @@ class ControlTask:
         self.sink, self.channel_map = sink, channel_map
         self.max_pose_age_s = max_pose_age_s
         self.assume_engaged = assume_engaged
+        # s: the longest a setpoint is extrapolated (a stalled planner's must not run away)
+        self.max_setpoint_lead_s = 0.2
         # engage seed when the human's sticks are unknown (lockstep without a mid-level)
         self.idle_sticks = idle_sticks or Sticks(throttle=CascadeConfig().hover_throttle)
         self.engaged = False
@@ -96,7 +98,10 @@ class ControlTask:
             self._emit(Sticks(roll=0.0, pitch=0.0, throttle=last.throttle, yaw=0.0), now)
             return
         pose = pose_s.value
-        setpoint = snap["setpoint"].value if snap["setpoint"] is not None else Setpoint.hold(pose)
+        sp_s = snap["setpoint"]
+        # the planner's last sample, carried to this instant along its feed-forward
+        setpoint = sp_s.value.ahead(min(max(now - sp_s.t, 0.0), self.max_setpoint_lead_s)) if sp_s is not None \
+            else Setpoint.hold(pose)
         dt = 1.0 / self.rate_hz if self._last_t is None else min(max(now - self._last_t, 1e-6), 5.0 / self.rate_hz)
         self._last_t = now
         sticks = self.controller.compute(pose, setpoint, dt)

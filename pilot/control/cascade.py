@@ -3,7 +3,8 @@
 Frames and signs (pilot.frames, pilot.shared.Sticks):
 - position and velocity loops run in the T265 frame (x right, y up, z back of the initial
   heading), so their integrators hold world-fixed disturbances (wind, a tilted level);
-- the horizontal velocity loop outputs an acceleration (m/s^2, T265), turned into the
+- the horizontal velocity loop outputs an acceleration (m/s^2, T265), plus the setpoint's
+  acceleration feed-forward, limited as a vector to tan(max_tilt) g, turned into the
   heading frame at the measured yaw: roll right accelerates toward the heading's right, stick
   forward (pitch +, nose down) accelerates forward (toward the heading's -z). A tilt of
   atan(a / g) is asked for; stick = tilt / stick_max_angle (the FC's full-stick angle);
@@ -155,12 +156,15 @@ class CascadePid:
         v_sp[1] = min(c.max_speed_vertical_m_s, max(-c.max_speed_vertical_m_s,
                                                      c.position_kp_vertical * (sp[1] - p[1]) + ff[1]))  # fmt: skip
         # inner loop: velocity -> acceleration (horizontal, m/s^2) and throttle stick
-        ax = self.vel_x.update(v_sp[0], v[0], dt)
-        az = self.vel_z.update(v_sp[2], v[2], dt)
+        acc_ff = setpoint.acceleration
+        ax = self.vel_x.update(v_sp[0], v[0], dt) + acc_ff[0]
+        az = self.vel_z.update(v_sp[2], v[2], dt) + acc_ff[2]
         a_norm = math.hypot(ax, az)
         if a_norm > self._a_max:
             ax, az = ax * self._a_max / a_norm, az * self._a_max / a_norm
         throttle = c.hover_throttle + self.vel_y.update(v_sp[1], v[1], dt)
+        # (no vertical acceleration feed-forward: tried as (1 + a/g) on the learned hover
+        # collective, it made the 1 m/s circle's altitude error worse, 3.7 -> 4.2 cm std)
         a_right, _, a_back = t265_to_heading((ax, 0.0, az), pose.yaw)
         g = c.gravity_m_s2
         roll = min(self._max_tilt, max(-self._max_tilt, math.atan2(a_right, g)))

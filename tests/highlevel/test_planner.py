@@ -214,3 +214,18 @@ def test_planner_task_holds_until_engaged_then_anchors_at_the_pose():
     state.write("engaged", False, t=2.0)
     sched.run_until(2.1)
     assert state.value("setpoint") == Setpoint((1.5, 2.0, 3.0), 0.1)  # back to hold on disengage
+
+
+@pytest.mark.parametrize("mission", [pl.CircleMission(speed_m_s=1.0, laps=None), pl.FigureEightMission(laps=None)])
+def test_feed_forward_is_the_trajectorys_derivatives(mission):
+    """velocity and acceleration feed-forward are the derivatives of the position, so the
+    control task can carry a 20 Hz sample to its own instant (Setpoint.ahead)."""
+    seg = mission.build(Setpoint((0.3, 1.0, -0.2), 0.4))
+    h = 1e-4
+    for t in (1.0, 2.3, 4.7):
+        p0, p1, p2 = (np.array(seg.sample(t + k * h, None).position) for k in (-1, 0, 1))
+        sp = seg.sample(t, None)
+        assert np.allclose(sp.velocity, (p2 - p0) / (2 * h), atol=1e-6)
+        assert np.allclose(sp.acceleration, (p2 - 2 * p1 + p0) / h**2, atol=1e-3)
+        # 50 ms ahead (one planner period) by the feed-forward: within a millimetre at 1 m/s
+        assert np.allclose(sp.ahead(0.05).position, seg.sample(t + 0.05, None).position, atol=1e-3)
