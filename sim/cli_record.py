@@ -45,7 +45,8 @@ def record_episode(out: Path, human, mission: str, seed: int, duration_s: float 
     }
     t0 = time.perf_counter()
     with Recorder(out, metadata, clock="sim", **(recorder_kwargs or {})) as rec:
-        stack = SimStack(cfg, human=human, hook=rec.relay_hook)
+        stack = SimStack(cfg, human=human)
+        stack.hook = rec.relay_hook  # after arming (at t < 0, physics paused): the flight starts at t = 0
         try:
             stack.add_task(rec.task(stack.state, rate_hz=cfg.pose_hz))
             log = stack.run()

@@ -94,6 +94,9 @@ class RecorderStats:
     # between two polls is missed), per variable
     missed: dict[str, int] = field(default_factory=dict)
     dropped_after_close: int = 0
+    # messages stamped before the clock's zero (the sim arms the FC at t < 0 with the physics
+    # paused): MCAP times are unsigned, so they are counted here, not written
+    before_clock_start: int = 0
 
 
 class Recorder:
@@ -198,6 +201,10 @@ class Recorder:
         """Give to MidLevel.hook: logs every FrameRecord (on /rc/rx or /rc/fc) and SwitchEvent."""
         kind = getattr(record, "kind", None)
         t_ns = m.seconds_to_ns(record.t)
+        if t_ns < 0:
+            with self._lock:
+                self.stats.before_clock_start += 1
+            return
         if kind is not None:  # pilot.midlevel.switch.SwitchEvent
             self._write("/switch/events", t_ns, m.switch_event(t_ns, kind.value, record.detail))
             return
@@ -270,6 +277,7 @@ class Recorder:
             self._writer.add_metadata(STATS_METADATA_NAME, {
                 "messages": json.dumps(self.stats.messages, sort_keys=True),
                 "missed_variable_writes": json.dumps(self.stats.missed, sort_keys=True),
+                "before_clock_start": str(self.stats.before_clock_start),
             })
             self._writer.finish()
             self._file.flush()
