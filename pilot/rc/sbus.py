@@ -282,8 +282,14 @@ class SbusParser:
             return False
         if buf[0] != HEADER:
             if self._slots_left and buf[0] in TELEMETRY_SLOT_IDS:
-                if len(buf) < TELEMETRY_SLOT_LEN:
+                # a slot counts only if a header or another slot id follows it; otherwise the
+                # "slot id" was a stray byte and the slot may hide the next header: search
+                if len(buf) <= TELEMETRY_SLOT_LEN:
                     return False
+                nxt = buf[TELEMETRY_SLOT_LEN]
+                if nxt != HEADER and (self._slots_left == 1 or nxt not in TELEMETRY_SLOT_IDS):
+                    self._lose_lock()
+                    return True
                 self._slots_left -= 1
                 self.stats.telemetry_bytes += TELEMETRY_SLOT_LEN
                 self._consume(TELEMETRY_SLOT_LEN)
@@ -369,6 +375,10 @@ class SbusParser:
         self.stats.resyncs += 1
 
     def _on_gap(self) -> None:
+        buf = self._buf
+        if (self._locked and self._slots_left and len(buf) == TELEMETRY_SLOT_LEN and buf[0] in TELEMETRY_SLOT_IDS):
+            self.stats.telemetry_bytes += TELEMETRY_SLOT_LEN  # the last slot: the gap ends it
+            self._consume(TELEMETRY_SLOT_LEN)
         if self._buf:
             if self._locked and self._buf[0] == HEADER:
                 self.stats.dropped += 1  # a frame cut short by the gap

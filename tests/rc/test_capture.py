@@ -41,8 +41,10 @@ def test_capture_with_byte_times(sbus2_capture):
     assert parser.stats.frames == 82
     # The frame missing a byte near 0.060 s and the one cut in two near 1.230 s.
     assert parser.stats.dropped == 2
-    # 21 telemetry slots of 3 bytes (03 C0 2E / 03 C4 00) after the 0x04-footer frames.
-    assert parser.stats.telemetry_bytes == 21 * 3
+    # 21 telemetry slots of 3 bytes (03 C0 2E / 03 C4 00) after the 0x04-footer frames; a slot
+    # counts once a header, another slot id or a line gap follows it, and the capture ends
+    # right after the last one
+    assert parser.stats.telemetry_bytes == 20 * 3
     # Only the partial frame the capture starts with is skipped as noise.
     assert parser.stats.skipped_bytes == 13
 
