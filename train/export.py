@@ -12,6 +12,7 @@ and order, channel map, source dataset, stats) is JSON in metadata_props[CONTRAC
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,17 @@ from deploy.contract import CONTRACT_KEY, ContractError, PolicyContract
 from train.trainer import load_checkpoint
 
 OPSET = 17
+
+
+class _Graph(torch.nn.Module):
+    """The exported signature: (state, setpoint) -> action, nothing else."""
+
+    def __init__(self, policy):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, state: torch.Tensor, setpoint: torch.Tensor) -> torch.Tensor:
+        return self.policy(state, setpoint)
 
 
 def contract_from_meta(meta: dict) -> PolicyContract:
@@ -44,8 +56,12 @@ def export_onnx(checkpoint: str | Path, out_path: str | Path, opset: int = OPSET
     H = contract.history
     example = (torch.zeros(2, H, len(contract.state_names)), torch.zeros(2, H, len(contract.setpoint_names)))
     tmp = out.with_name(out.name + ".tmp")
-    with torch.no_grad():
-        torch.onnx.export(policy, example, str(tmp), input_names=["state", "setpoint"], output_names=["action"],
+    with torch.no_grad(), warnings.catch_warnings():
+        # the TorchScript exporter (dynamo=False) is deprecated but exports this graph as is;
+        # its tracer warns about the shape check, which is constant for a fixed history
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        torch.onnx.export(_Graph(policy), example, str(tmp), input_names=["state", "setpoint"], output_names=["action"],
                           dynamic_axes={"state": {0: "batch"}, "setpoint": {0: "batch"}, "action": {0: "batch"}},
                           opset_version=opset, dynamo=False)  # fmt: skip
     model = onnx.load(str(tmp))

@@ -18,7 +18,7 @@ from deploy.contract import setpoint_vector, state_vector, sticks_to_action
 from pilot.control import CascadePid
 from pilot.frames import world_to_t265_position, world_to_t265_vector, world_to_t265_yaw
 from pilot.shared import Pose, Setpoint, Sticks
-from train.features import DEFAULT_FPS, dataset_features
+from train.features import DEFAULT_FPS, IMAGE_KEY, dataset_features
 
 
 def fly_circle(seed: int, seconds: float, noise: float = 0.01, fps: int = DEFAULT_FPS):
@@ -54,18 +54,32 @@ def fly_circle(seed: int, seconds: float, noise: float = 0.01, fps: int = DEFAUL
     return np.array(states), np.array(sps), np.array(acts)
 
 
+def fake_fpv(state: np.ndarray, shape=(96, 128, 3)) -> np.ndarray:
+    """A small deterministic 'camera' image: a bright square that moves with the position."""
+    img = np.full(shape, 40, np.uint8)
+    h, w = shape[:2]
+    r = int(np.clip(h / 2 - 40 * (state[1] - 1.2), 8, h - 8))
+    c = int(np.clip(w / 2 + 60 * state[0], 8, w - 8))
+    img[r - 8:r + 8, c - 8:c + 8] = (230, 200, 60)
+    return img
+
+
 def write_dataset(root: Path, flights, fps: int = DEFAULT_FPS, repo_id: str = "test/circle",
-                  features: dict | None = None):
-    """A LeRobot v3 dataset at root, one episode per (state, setpoint, action) flight."""
+                  features: dict | None = None, video: bool = False):
+    """A LeRobot v3 dataset at root, one episode per (state, setpoint, action) flight
+    (video: with observation.images.fpv from fake_fpv, encoded by lerobot)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset.create(repo_id, fps, features or dataset_features(with_video=False), root=root,
-                               use_videos=False)
+    ds = LeRobotDataset.create(repo_id, fps, features or dataset_features(with_video=video), root=root,
+                               use_videos=video)
     try:
         for states, sps, acts in flights:
             for s, p, a in zip(states, sps, acts):
-                ds.add_frame({"observation.state": s, "observation.setpoint": p, "action": a,
-                              "control_source": np.array([0]), "takeover": np.array([0]), "task": "circle"})
+                frame = {"observation.state": s, "observation.setpoint": p, "action": a,
+                         "control_source": np.array([0]), "takeover": np.array([0]), "task": "circle"}
+                if video:
+                    frame[IMAGE_KEY] = fake_fpv(s)
+                ds.add_frame(frame)
             ds.save_episode()
     finally:
         ds.finalize()
