@@ -448,6 +448,14 @@ MISSION_TYPES: dict[str, type] = {
 }
 
 
+def _register_marker_mission() -> None:
+    # the marker mission lives with the vision code that feeds it (pilot.vision)
+    from pilot.vision import MarkerApproachMission  # noqa: PLC0415
+
+    MISSION_TYPES["marker"] = MarkerApproachMission
+    BUILTIN_MISSIONS["marker"] = MarkerApproachMission()
+
+
 def mission_from_config(cfg: Mapping[str, Any]) -> Mission:
     """{"type": "circle", "radius_m": 0.5, ...} -> CircleMission(radius_m=0.5, ...).
     A sequence takes {"type": "sequence", "steps": [{...}, {...}]}."""
@@ -517,8 +525,12 @@ BUILTIN_MISSIONS: dict[str, Mission] = {
 }
 
 
+_register_marker_mission()
+
+
 def mission_by_name(name: str, missions: Mapping[str, Mission] | None = None) -> Mission:
-    """A mission from `missions` (or BUILTIN_MISSIONS) by name."""
+    """A mission from `missions` (or BUILTIN_MISSIONS) by name. Missions that read the shared
+    state (the marker mission: vision's detections) are bound by PlannerTask."""
     table = BUILTIN_MISSIONS if missions is None else missions
     if name not in table:
         raise KeyError(f"no mission {name!r}; known: {sorted(table)}")
@@ -537,6 +549,8 @@ class PlannerTask:
 
     def __init__(self, state: SharedState, mission: Mission, rate_hz: float = 20.0, name: str = "planner",
                  wait_for_engage: bool = True):
+        if hasattr(mission, "bind"):
+            mission = mission.bind(state)  # it reads shared variables (marker detections)
         self.state, self.mission, self.rate_hz, self.name = state, mission, rate_hz, name
         self.wait_for_engage = wait_for_engage
         self.segment: Segment | None = None

@@ -73,7 +73,20 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fly the mission N times (seeds seed..seed+N-1) and write the paper's table (lockstep)")
     p.add_argument("--out", default=None, help="folder for results (JSON, Markdown, PNG)")
     p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG figures")
+    add_view_arguments(p)
     p.set_defaults(func=cmd_sim)
+
+
+def add_view_arguments(p: argparse.ArgumentParser) -> None:
+    """The paper's command-line keywords (camelCase as in the paper, kebab-case aliases)."""
+    p.add_argument("--displaySampleTime", "--display-sample-time", dest="display_sample_time", action="store_true",
+                   help="print the active threads with their expected and real rates")
+    p.add_argument("--windows", action="store_true", help="show the vision images in a window")
+    p.add_argument("--plot", action="store_true", help="live plots of pose, setpoint and sticks (needs --windows)")
+    p.add_argument("--rec", default=None, metavar="FILE.mp4", help="record the processed video with telemetry overlaid")
+    p.add_argument("--ssh", action="store_true",
+                   help="windows rendered on a remote PC: no OpenGL-backed surface, lower redraw rate")
+    p.add_argument("--camera", action="store_true", help="render the FPV camera and run the vision thread")
 
 
 def _progress(msg: str) -> None:
@@ -102,22 +115,63 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return run_realtime(cfg, args)
 
 
+def needs_camera(args, mission) -> bool:
+    """The FPV camera and the vision thread run only when something uses them."""
+    return bool(args.camera or args.windows or args.rec or type(mission).__name__ == "MarkerApproachMission")
+
+
+def with_camera(cfg):
+    from dataclasses import replace  # noqa: PLC0415
+
+    from sim.camera import CameraConfig  # noqa: PLC0415
+
+    return cfg if cfg.sim.camera is not None else replace(cfg, sim=replace(cfg.sim, camera=CameraConfig()))
+
+
+def view_tasks(state, args, camera: bool, report):
+    """The display / window / plot / video / vision tasks the keywords ask for (no others)."""
+    from pilot.display import ViewFlags, build_view_tasks  # noqa: PLC0415
+    from pilot.vision import SharedImageSource  # noqa: PLC0415
+
+    flags = ViewFlags.from_args(args)
+    if camera:
+        from dataclasses import replace  # noqa: PLC0415
+
+        flags = replace(flags, vision=True)
+    return build_view_tasks(state, flags, camera_source=SharedImageSource(state) if camera else None,
+                            scheduler_report=report)
+
+
 def _run_lockstep(cfg, args) -> int:
     import time  # noqa: PLC0415
 
+    from pilot.display import close_view_tasks  # noqa: PLC0415
     from sim.stack import SimStack  # noqa: PLC0415
 
+    camera = needs_camera(args, cfg.get_mission())
+    if camera:
+        cfg = with_camera(cfg)
     stack = SimStack(cfg)
     if not stack.armed:
         print("cyberpilot sim: the flight controller did not arm", file=sys.stderr)
         return 1
+    try:
+        views = view_tasks(stack.state, args, camera, stack)
+    except (ValueError, RuntimeError) as e:
+        print(f"cyberpilot sim: {e}", file=sys.stderr)
+        return 2
+    for t in views:
+        stack.add_task(t)
     w0 = time.perf_counter()
-    log = stack.run(progress=lambda t, end: _progress(f"t = {t:5.1f} / {end:.1f} s") if int(t) % 5 == 0 else None)
+    try:
+        log = stack.run(progress=lambda t, end: _progress(f"t = {t:5.1f} / {end:.1f} s") if int(t) % 5 == 0 else None)
+    finally:
+        close_view_tasks(views)
     wall = time.perf_counter() - w0
     stack.close()
     s = log.summary(skip_s=2.0)
     s.update(sim_s=float(log.t[-1]), wall_s=wall, realtime_factor=float(log.t[-1]) / wall if wall > 0 else None,
-             events=[(round(e.t, 3), e.kind.value) for e in log.events])
+             events=[(round(e.t, 3), e.kind.value) for e in log.events], threads=[t.name for t in stack.tasks])
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

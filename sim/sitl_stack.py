@@ -51,7 +51,7 @@ class RealtimeStack:
     """Builds the SimStack's parts and runs them on real threads around a real mid-level."""
 
     def __init__(self, config: StackConfig, controller=None, human=None, midlevel_args: list[str] | None = None,
-                 scheduler_config: SchedulerConfig | None = None):
+                 scheduler_config: SchedulerConfig | None = None, high_level_tasks=None):
         # arm through the in-process core (the physics paused), then switch the wires over
         self.stack = st = SimStack(config, controller=controller, human=human)
         self.rx_pty, self.fc_pty = PtyPair(), PtyPair()
@@ -66,7 +66,7 @@ class RealtimeStack:
         self.proc = None
         self.scheduler = ThreadedScheduler(
             [t for t in (st.pose_task, st.inertial_task, st.gnss_task, st.camera_task, st.planner, st.control,
-                         st.communication) if t is not None],
+                         st.communication, *(high_level_tasks(st) if high_level_tasks else ())) if t is not None],
             scheduler_config or SchedulerConfig(stagger_s=0.0005))  # fmt: skip
         st.authority_source = self._authority_at_fc
         self.rx_to_pty = _RxToPty(st.sim.link, self.rx_pty.master)
@@ -158,8 +158,24 @@ def run_realtime(cfg: StackConfig, args) -> int:
     """`cyberpilot sim` without --lockstep."""
     import json  # noqa: PLC0415
 
+    from pilot.display import close_view_tasks  # noqa: PLC0415
+    from sim.cli_sim import needs_camera, view_tasks, with_camera  # noqa: PLC0415
+
     duration = cfg.duration_s or min(SimStack.default_duration_for(cfg), 60.0)
-    rt = RealtimeStack(cfg)
+    camera = needs_camera(args, cfg.get_mission())
+    if camera:
+        cfg = with_camera(cfg)
+    views: list = []
+
+    def make_views(stack):
+        views.extend(view_tasks(stack.state, args, camera, lambda: rt.scheduler.report()))
+        return views
+
+    try:
+        rt = RealtimeStack(cfg, high_level_tasks=make_views)
+    except (ValueError, RuntimeError) as e:
+        print(f"cyberpilot sim: {e}", file=sys.stderr)
+        return 2
     try:
         rt.start_midlevel()
         print(f"sim: real time, mid-level pid {rt.proc.pid} relaying {rt.rx_pty.slave_path} -> {rt.fc_pty.slave_path}, "
@@ -185,4 +201,5 @@ def run_realtime(cfg: StackConfig, args) -> int:
         print(f"cyberpilot sim: {e}", file=sys.stderr)
         return 1
     finally:
+        close_view_tasks(views)
         rt.close()
