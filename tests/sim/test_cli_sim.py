@@ -1,0 +1,49 @@
+"""`cyberpilot sim`: keywords start the threads they need and no others; files are written."""
+
+import json
+
+from pilot.cli import main
+
+
+def run(capsys, *argv):
+    rc = main(["sim", *argv])
+    out = capsys.readouterr()
+    return rc, out
+
+
+def test_lockstep_run_writes_its_files_and_starts_no_view_threads(tmp_path, capsys):
+    rc, out = run(capsys, "--mission", "hover", "--lockstep", "--duration", "3", "--out", str(tmp_path))
+    assert rc == 0
+    s = json.loads(out.out)
+    assert {"pose", "planner", "control", "communication", "midlevel"} <= set(s["threads"])
+    assert not {"camera", "vision", "display", "plot", "window", "rec"} & set(s["threads"])
+    assert {p.name for p in tmp_path.iterdir()} == {"summary.json", "flight.npz", "tracking.png", "errors.png", "sticks.png"}
+
+
+def test_display_sample_time_adds_the_display_thread_and_prints_rates(capsys):
+    rc, out = run(capsys, "--mission", "hover", "--lockstep", "--duration", "1.5", "--displaySampleTime")
+    assert rc == 0
+    assert "display" in json.loads(out.out)["threads"]
+    assert "expected Hz" in out.err and "control" in out.err
+
+
+def test_repeat_writes_the_papers_table(tmp_path, capsys):
+    rc, out = run(capsys, "--mission", "circle", "--laps", "0.25", "--lockstep", "--repeat", "2", "--out", str(tmp_path))
+    assert rc == 0
+    res = json.loads((tmp_path / "experiment.json").read_text())
+    assert res["repeat"] == 2 and len(res["runs"]) == 2 and res["table"]["crashed"] == 0
+    assert [r["seed"] for r in res["runs"]] == [0, 1]
+    assert res["runs"][0]["std_x_estimate_cm"] != res["runs"][1]["std_x_estimate_cm"]  # different seeds
+    assert "| yaw |" in (tmp_path / "experiment.md").read_text() and "| yaw |" in out.out
+    assert {"seed0_tracking.png", "seed0_errors.png", "seed0_sticks.png"} <= {p.name for p in tmp_path.iterdir()}
+
+
+def test_bad_options_are_clear_errors(capsys):
+    rc, out = run(capsys, "--mission", "nowhere", "--lockstep")
+    assert rc == 2 and "no mission 'nowhere'" in out.err
+    rc, out = run(capsys, "--mission", "hover", "--speed", "2", "--lockstep")
+    assert rc == 2 and "has no speed_m_s" in out.err
+    rc, out = run(capsys, "--mission", "hover", "--repeat", "2")
+    assert rc == 2 and "--lockstep" in out.err
+    rc, out = run(capsys, "--mission", "hover", "--lockstep", "--plot")
+    assert rc == 2 and "--windows" in out.err
