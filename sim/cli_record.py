@@ -52,6 +52,10 @@ def record_episode(out: Path, human, mission: str, seed: int, duration_s: float 
             log = stack.run()
         finally:
             stack.close()
+    ml = stack.midlevel.stats
+    if ml.hook_errors:  # the relay swallows recorder errors (it must keep flying): say so here
+        raise RuntimeError(f"{out}: the recorder failed on {ml.hook_errors} mid-level record(s); last: "
+                           f"{ml.last_hook_error}")
     return {"file": str(out), "sim_s": float(log.t[-1]) if len(log.t) else 0.0, "crashed": log.crashed,
             "wall_s": time.perf_counter() - t0, "bytes": out.stat().st_size,
             "messages": dict(rec.stats.messages), "missed": dict(rec.stats.missed),

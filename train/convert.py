@@ -44,6 +44,8 @@ from pilot.recorder import Recording, RecordingError, read_recording
 from train.features import CONTROL_SOURCES, DEFAULT_FPS, IMAGE_KEY, dataset_features
 
 ARM_ON_US = 1500.0  # the arm switch counts as on above this (us)
+# the recording's topics the dataset is made of (the others are for Foxglove and analysis)
+CONVERTED_TOPICS = ("/pose/state", "/setpoint", "/rc/fc", "/rc/rx", "/switch/events", "/camera/fpv", "/camera/fpv/raw")
 
 
 class ConversionError(ValueError):
@@ -204,7 +206,7 @@ def flight_streams(rec: Recording, report: ConversionReport, need_images: bool) 
     if need_images and not rec.topic("/camera/fpv") and not rec.topic("/camera/fpv/raw"):
         missing.append("/camera/fpv (convert with --no-video for flights without a camera)")
     if missing:
-        raise ConversionError(f"{name}: missing channel(s) {missing}; present: {sorted(rec.topics)}")
+        raise ConversionError(f"{name}: missing channel(s) {missing}; present: {sorted({c.topic for c in rec.scan.channels.values()})}")
     cfg = rec.config
     try:
         cmap = ChannelMap.from_name(cfg.get("channel_map", "AETR"))
@@ -331,7 +333,7 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
     flights = []
     for p in paths:
         try:
-            rec = read_recording(p, allow_unfinished=cfg.allow_unfinished)
+            rec = read_recording(p, allow_unfinished=cfg.allow_unfinished, topics=CONVERTED_TOPICS)
         except RecordingError as e:
             raise ConversionError(str(e)) from None
         if not rec.scan.finished:

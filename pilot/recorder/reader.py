@@ -19,6 +19,7 @@ import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterable
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -239,9 +240,12 @@ class Recording:
         return self.topics.get(name, [])
 
 
-def read_recording(path: str | os.PathLike, allow_unfinished: bool = False) -> Recording:
-    """Decode every message. Unfinished files raise RecordingError (file and offset) unless
-    allow_unfinished; then the readable part is returned and `.scan` says what was lost."""
+def read_recording(path: str | os.PathLike, allow_unfinished: bool = False,
+                   topics: Iterable[str] | None = None) -> Recording:
+    """Decode every message (or only those on `topics`). Unfinished files raise
+    RecordingError (file and offset) unless allow_unfinished; then the readable part is
+    returned and `.scan` says what was lost."""
+    wanted = None if topics is None else set(topics)
     res = scan(path)
     if not res.finished and not allow_unfinished:
         raise RecordingError(f"{res.path}: recording was never finished: {res.reason} at offset "
@@ -252,7 +256,7 @@ def read_recording(path: str | os.PathLike, allow_unfinished: bool = False) -> R
         ch = res.channels.get(msg.channel_id)
         if ch is None:
             raise RecordingError(f"{res.path}: message on unknown channel {msg.channel_id} at t={msg.log_time} ns")
-        if ch.message_encoding != "json":
+        if ch.message_encoding != "json" or (wanted is not None and ch.topic not in wanted):
             continue
         try:
             value = json.loads(msg.data)
