@@ -66,6 +66,11 @@ def test_highlevel_unit_is_separate_and_follows_the_midlevel():
     assert "cyberpilot-midlevel.service" in cp["Unit"]["After"].split()
     assert "cyberpilot-midlevel.service" in cp["Unit"]["Wants"].split()
     assert cp["Service"]["Restart"] in ("on-failure", "always")
+    # real-time, but below the mid-level: the relay always wins
+    mid = unit(MIDLEVEL)["Service"]
+    assert cp["Service"]["CPUSchedulingPolicy"] == "fifo"
+    assert int(cp["Service"]["CPUSchedulingPriority"]) < int(mid["CPUSchedulingPriority"])
+    assert "3" not in cp["Service"]["CPUAffinity"].split() and mid["CPUAffinity"] == "3"
     args = exec_args(cp)
     assert args[0] == "fly" and "--policy" in args and "--shadow" in args  # first flights in shadow mode
 
