@@ -57,6 +57,9 @@ def test_midlevel_execstart_is_a_valid_cyberpilot_command():
     args = exec_args(unit(MIDLEVEL))
     ns = build_parser().parse_args(args)  # argparse exits (SystemExit) on a bad option
     assert ns.command == "midlevel" and ns.engage_channel == 8 and ns.realtime is not None
+    # the high level sends to the port the mid-level listens on
+    hl = exec_args(unit(HIGHLEVEL))
+    assert hl[hl.index("--command-port") + 1] == str(ns.command_port)
     # the ports are the udev rules' names
     assert {ns.rx, ns.fc} == {"/dev/" + n for n in udev_symlinks().values()}
 
@@ -75,11 +78,26 @@ def test_highlevel_unit_is_separate_and_follows_the_midlevel():
     assert args[0] == "fly" and "--policy" in args and "--shadow" in args  # first flights in shadow mode
 
 
-@pytest.mark.xfail("fly" not in subcommands(), strict=True,
-                   reason="`cyberpilot fly` (the lead's, with --policy/--shadow) is not registered yet")
+def fly_takes_a_policy() -> bool:
+    """`cyberpilot fly --policy M --shadow` parses (the lead adds these options to fly)."""
+    import contextlib
+    import io
+
+    if "fly" not in subcommands():
+        return False
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            build_parser().parse_args(["fly", "--policy", "m.onnx", "--shadow"])
+    except SystemExit:
+        return False
+    return True
+
+
+@pytest.mark.xfail(not fly_takes_a_policy(), strict=True,
+                   reason="`cyberpilot fly --policy M --shadow` (the lead's) is not there yet")
 def test_highlevel_execstart_is_a_valid_cyberpilot_command():
     ns = build_parser().parse_args(exec_args(unit(HIGHLEVEL)))
-    assert ns.command == "fly"
+    assert ns.command == "fly" and ns.command_port == 14650
 
 
 def udev_symlinks() -> dict[str, str]:
