@@ -54,10 +54,14 @@ class CyberPilotConfig:
     engage_low_below_us: float = CH8_LOW_US
     # the policy runs and is recorded but never flies
     shadow: bool = False
-    # the drone's channel map (the model's contract must match)
-    channel_map: str = "AETR"
+    # the drone's channel map (the model's contract must match): a name or a pilot.rc.channels.ChannelMap
+    channel_map: object = "AETR"
     # Hz: rate of CyberPilotTask (the control task's)
     rate_hz: float = 100.0
+
+    @property
+    def channel_map_name(self) -> str:
+        return getattr(self.channel_map, "name", self.channel_map)
 
     def __post_init__(self) -> None:
         if self.aux_channel is not None and not 1 <= self.aux_channel <= NUM_CHANNELS:
@@ -231,7 +235,7 @@ def build_cyber_pilot(model_path: str | None, pid: Controller, state: SharedStat
     policy, error = None, None
     if model_path is not None:
         try:
-            policy = OnnxPolicy(model_path, state=state, channel_map=config.channel_map)
+            policy = OnnxPolicy(model_path, state=state, channel_map=config.channel_map_name)
         except PolicyLoadError as e:
             error = str(e)
     controller = GuardedController(policy, pid, config.guard, state=state, selector=PilotSelector(state, config),

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import enum
 import math
+import threading
 import time
 from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
@@ -281,6 +282,9 @@ class GuardedController:
         self.ticks = {r: 0 for r in Rung}
         self._tsum = 0.0
         self._human = Sticks()
+        # the control thread calls compute/engage; CyberPilotTask (maybe another thread) calls
+        # disengaged/note_ch8_low: one lock keeps the rung and the events consistent
+        self._lock = threading.RLock()
 
     def attach(self, state: SharedState) -> None:
         self.state = state
@@ -307,14 +311,16 @@ class GuardedController:
 
     def disengaged(self, reason: str = "ch8 low") -> None:
         """The cyber pilot lost authority (channel 8 low, or the mid-level took it): record it."""
-        if self.engaged:
-            self.engaged = False
-            if self.rung != Rung.HUMAN:
-                self._to(Rung.HUMAN, reason)
+        with self._lock:
+            if self.engaged:
+                self.engaged = False
+                if self.rung != Rung.HUMAN:
+                    self._to(Rung.HUMAN, reason)
 
     def note_ch8_low(self) -> None:
         """Channel 8 read low (the human cycled the switch): a PID fault is forgiven."""
-        self.ch8_low_seen = True
+        with self._lock:
+            self.ch8_low_seen = True
 
     # -- Controller --
 
@@ -326,6 +332,10 @@ class GuardedController:
 
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
         """Channel 8 went high: a new engagement (a breach of the last one is forgiven)."""
+        with self._lock:
+            self._engage(human_sticks, pose)
+
+    def _engage(self, human_sticks: Sticks, pose: Pose | None) -> None:
         self.engaged = True
         self._human = human_sticks
         self.pid.engage(human_sticks, pose)  # seeded: bumpless if it flies
@@ -362,6 +372,11 @@ class GuardedController:
         self.guard.start(sticks)
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks | None:
+        """The sticks of this tick, or None: send nothing (the human rung)."""
+        with self._lock:
+            return self._compute(pose, setpoint, dt)
+
+    def _compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks | None:
         t0 = time.perf_counter()
         self._tsum += dt
         self.guard.observe(pose, dt)

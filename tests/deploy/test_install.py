@@ -33,7 +33,7 @@ def seconds(span: str) -> float:
 
 
 def subcommands() -> set[str]:
-    parser = build_parser()
+    parser = build_parser(["--help"])
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     return set(sub.choices)
 
@@ -55,7 +55,7 @@ def test_midlevel_unit_restarts_by_itself_under_fifo():
 
 def test_midlevel_execstart_is_a_valid_cyberpilot_command():
     args = exec_args(unit(MIDLEVEL))
-    ns = build_parser().parse_args(args)  # argparse exits (SystemExit) on a bad option
+    ns = build_parser(args).parse_args(args)  # argparse exits (SystemExit) on a bad option
     assert ns.command == "midlevel" and ns.engage_channel == 8 and ns.realtime is not None
     # the high level sends to the port the mid-level listens on
     hl = exec_args(unit(HIGHLEVEL))
@@ -87,7 +87,8 @@ def fly_takes_a_policy() -> bool:
         return False
     try:
         with contextlib.redirect_stderr(io.StringIO()):
-            build_parser().parse_args(["fly", "--policy", "m.onnx", "--shadow"])
+            argv = ["fly", "--policy", "m.onnx", "--shadow"]
+            build_parser(argv).parse_args(argv)
     except SystemExit:
         return False
     return True
@@ -96,7 +97,8 @@ def fly_takes_a_policy() -> bool:
 @pytest.mark.xfail(not fly_takes_a_policy(), strict=True,
                    reason="`cyberpilot fly --policy M --shadow` (the lead's) is not there yet")
 def test_highlevel_execstart_is_a_valid_cyberpilot_command():
-    ns = build_parser().parse_args(exec_args(unit(HIGHLEVEL)))
+    argv = exec_args(unit(HIGHLEVEL))
+    ns = build_parser(argv).parse_args(argv)
     assert ns.command == "fly" and ns.command_port == 14650
 
 
