@@ -92,6 +92,8 @@ class ConversionReport:
     duration_s: float = 0.0
     frames_by_source: dict[str, int] = field(default_factory=dict)
     takeovers: int = 0
+    # (file, start s, end s) of each episode written, on the recording's clock
+    spans: list[tuple[str, float, float]] = field(default_factory=list)
     skipped_short: list[str] = field(default_factory=list)
     recovered: list[str] = field(default_factory=list)  # unfinished files and what they lost
     duplicates: dict[str, int] = field(default_factory=dict)  # per stream, dropped
@@ -361,6 +363,7 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
                 report.frames += n
                 report.duration_s += n / cfg.fps
                 report.takeovers += int(fr["takeover"].sum())
+                report.spans.append((str(fs.path), float(fr["t"][0]), float(fr["t"][-1])))
                 for k, name in enumerate(CONTROL_SOURCES):
                     c = int(np.sum(fr["control_source"] == k))
                     if c:

@@ -3,8 +3,6 @@ calibration and channel map, its errors (no joystick, unplugged), and playback."
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 

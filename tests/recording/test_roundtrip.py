@@ -64,8 +64,9 @@ def test_actions_match_the_sticks_sent(flight):
     src = np.asarray(cols["control_source"]).reshape(-1)
     t = np.asarray(cols["timestamp"]).reshape(-1)
     sent = np.array(human.sent)
-    # the episode starts with the first sample of every stream (setpoint at 50 ms)
-    t0 = report.frames and 0.05
+    # the episode starts with the first sample of every stream (dataset timestamps count from it)
+    (_, t0, _), = report.spans
+    assert 0.0 <= t0 < 0.1
     human_frames = np.nonzero(src == 0)[0]
     assert len(human_frames) > 0.6 * len(t)
     # tolerance: the receiver samples the sticks every 7 ms and the frame takes 3 ms on the
@@ -86,11 +87,12 @@ def test_episode_boundaries_and_control_flags(flight):
     d, _, _, report = flight
     ds = LeRobotDataset("local/ds", root=d / "ds")
     assert ds.num_episodes == 1 == report.episodes
-    assert abs(ds.num_frames - (DURATION - 0.05) * FPS) <= 2
+    (_, t0, t1), = report.spans
+    assert abs(t1 - DURATION) <= 1.0 / FPS and ds.num_frames == round((t1 - t0) * FPS) + 1
     cols = ds.hf_dataset.with_format("numpy")
     src = np.asarray(cols["control_source"]).reshape(-1)
     take = np.asarray(cols["takeover"]).reshape(-1)
-    t = 0.05 + np.asarray(cols["timestamp"]).reshape(-1)
+    t = t0 + np.asarray(cols["timestamp"]).reshape(-1)
     cyber = t[src == 1]
     # the PID flies from engage (ch8 high + 200 ms debounce, first frame after) to the takeback
     assert abs(cyber.min() - (ENGAGE + 0.2)) <= 0.03 and abs(cyber.max() - TAKEBACK) <= 0.03
@@ -121,7 +123,9 @@ def test_dataset_cli_info_check_plot(flight, capsys):
     assert "OK" in capsys.readouterr().out
     assert main(["dataset", "info", str(d / "ds")]) == 0
     out = capsys.readouterr().out
-    assert "1 episodes" in out and "'pid': 1" in out.replace("'pid': 1", "'pid': 1") and "takeovers: 1" in out
+    assert "1 episodes" in out and "takeovers: 1" in out
+    pid_frames = int(out.split("'pid': ")[1].split(",")[0])
+    assert abs(pid_frames - (TAKEBACK - ENGAGE - 0.2) * FPS) <= 3
     png = d / "ep0.png"
     assert main(["dataset", "plot", str(d / "ds"), "--episode", "0", "--out", str(png)]) == 0
     assert png.stat().st_size > 10_000
