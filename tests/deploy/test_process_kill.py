@@ -1,0 +1,95 @@
+"""The high-level process killed, with real processes: the real mid-level (`cyberpilot
+midlevel`) relays a simulated receiver to a simulated FC port over two pty pairs; the on-board
+high level (pilot.fly on real threads, torch unimportable) flies the guarded ONNX policy and
+sends its commands over UDP. SIGKILL the high level: the FC gets the human's frames once the
+commands go stale (100 ms), the relay never stops."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+from pilot.midlevel.sitl import (FcPortSim, PtyPair, ReceiverSim, ScriptedHuman, _wait_until_bound, classify,
+                                 free_udp_port, passthrough_ok, start_midlevel)  # fmt: skip
+from tests.deploy.test_onboard import BLOCKER
+
+HIGH_LEVEL = BLOCKER + '''
+import threading
+from deploy.cyber_pilot import CyberPilotConfig, build_cyber_pilot
+from deploy.guard import GuardConfig
+from pilot.control import CascadePid
+from pilot.fly import build_high_level, run_until_stopped
+from pilot.planner import mission_by_name
+from pilot.shared import Pose, high_level_state
+
+
+class Still:
+    """A pose source: the drone hovering 1 m up (no T265 here)."""
+
+    def read(self):
+        return Pose((0.0, 1.0, 0.0))
+
+
+port, model = int(sys.argv[1]), sys.argv[2]
+state = high_level_state()
+cp = build_cyber_pilot(model, CascadePid(), state, CyberPilotConfig(guard=GuardConfig(deadline_s=0.05)))
+assert cp.error is None, cp.error
+hl = build_high_level(mission_by_name("hover"), Still(), controller=cp.controller, command_port=port,
+                      extra_tasks=cp.tasks, state=state)
+print("ready", flush=True)
+run_until_stopped(hl, threading.Event(), 60.0)
+'''
+
+
+class PolicyHuman(ScriptedHuman):
+    """The scripted human with channel 9 high: the policy is selected."""
+
+    def channels_us(self, t, seq):
+        ch = super().channels_us(t, seq)
+        ch[8] = 2000.0
+        return ch
+
+
+def test_kill_the_high_level_process(models):
+    port = free_udp_port()
+    human = PolicyHuman(engage_windows=((0.5, 1e9),))
+    duration, kill_at = 4.5, 2.5
+    with PtyPair() as rx, PtyPair() as fc:
+        mid = start_midlevel(rx.slave_path, fc.slave_path, port)
+        high = subprocess.Popen([sys.executable, "-c", HIGH_LEVEL, str(port), str(models["pilot"])],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert high.stdout.readline().strip() == "ready", high.stderr.read()
+            _wait_until_bound(port, mid)
+            time.sleep(0.3)  # the mid-level opens its ports right after binding
+            assert mid.poll() is None, mid.stderr.read()
+            t0 = time.monotonic()
+            receiver = ReceiverSim(rx.master, human, 7e-3, t0, duration)
+            reader = FcPortSim(fc.master, receiver)
+            reader.start()
+            receiver.start()
+            time.sleep(kill_at)
+            high.send_signal(signal.SIGKILL)
+            t_kill = time.monotonic()
+            high.wait(5)
+            receiver.join()
+            time.sleep(0.1)
+            reader.stop.set()
+            reader.join()
+            assert mid.poll() is None, "the mid-level died with the high level"
+        finally:
+            high.kill()
+            mid.terminate()
+            mid.wait(5)
+    obs = reader.observed
+    assert len(obs) > 0.8 * duration / 7e-3  # the relay kept relaying
+    assert all(passthrough_ok(o) for o in obs)  # aux channels bit-exact, no malformed frame
+    engaged = [classify(o) for o in obs if t0 + 1.2 < o.t < t_kill - 0.05]
+    assert engaged and engaged.count("cyber") > 0.9 * len(engaged), "the policy never had the sticks"
+    # the policy flew: at the still hover pose its sticks are level, hover throttle (-0.2 -> 1397.6 us)
+    cyber = [o.frame.channels_us for o in obs if t0 + 1.2 < o.t < t_kill - 0.05 and classify(o) == "cyber"]
+    assert all(abs(c[2] - 1397.6) < 2.0 and abs(c[0] - 1500.0) < 2.0 for c in cyber)
+    after = [classify(o) for o in obs if o.t > t_kill + 0.1 + 0.03]  # stale limit + a frame + a read
+    assert after and set(after) == {"human"}
