@@ -17,7 +17,12 @@ flush_interval_s of recording. The time check runs when a message arrives (a sil
 recorder has nothing to lose). `pilot.recorder.recover` makes such a file readable.
 
 Thread safety: one lock around the writer, so the relay hook and the task may run on
-different threads (pilot.scheduler.ThreadedScheduler).
+different threads (pilot.scheduler.ThreadedScheduler). On board, `background=True` moves
+the JSON encoding, JPEG encoding, compression, file writes and fsyncs to a writer thread:
+the callers (the relay's hook, the log task) only build a small dict and queue it, so a
+slow SD card never holds up the relay; the thread also writes out a chunk on time when no
+message arrives. An error in that thread (disk full) stops the recorder; later calls raise
+RuntimeError naming it (the relay counts hook errors and flies on).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+import queue
 import threading
 import time
 from dataclasses import dataclass, field
@@ -40,6 +46,7 @@ from pilot.recorder.schemas import TOPICS, schema_bytes, schema_name
 from pilot.shared import SharedState
 
 FORMAT_VERSION = "1"
+_STOP = object()  # tells the writer thread to finish
 METADATA_NAME = "cyberpilot"  # MCAP metadata record: clock, wall-clock start, configuration
 STATS_METADATA_NAME = "cyberpilot.stats"  # written at close: message counts, misses, errors
 
@@ -110,11 +117,12 @@ class Recorder:
     compression: "zstd", "lz4" or "none" (falls back to lz4, then none, if not installed).
     jpeg_quality: 1..100 for FPV frames (JPEG needs opencv; without it frames are raw).
     fsync: also fsync after each write-out (survives a power cut, not only a SIGKILL).
+    background: encode and write on a writer thread (see the module doc).
     """
 
     def __init__(self, path: str | os.PathLike, metadata: Mapping[str, Any] | None = None, *, clock: str = "sim",
                  chunk_size: int = 128 * 1024, flush_interval_s: float = 0.5, compression: str = "zstd",
-                 jpeg_quality: int = 85, fsync: bool = True, jpeg: bool = True):
+                 jpeg_quality: int = 85, fsync: bool = True, jpeg: bool = True, background: bool = False):
         if clock not in ("sim", "monotonic"):
             raise ValueError(f"clock must be 'sim' or 'monotonic', got {clock!r}")
         if not 4096 <= chunk_size <= 64 * 1024 * 1024:
@@ -144,6 +152,7 @@ class Recorder:
         self._writer.start(profile="", library="cyberpilot-recorder")
         self._channels: dict[str, int] = {}
         self._closed = False
+        self._closing = False
         self._last_flush = time.monotonic()
         self._jpeg = _jpeg_encoder(jpeg_quality) if jpeg else None
         wall = time.time_ns()
@@ -155,6 +164,14 @@ class Recorder:
             "config": config_json,
         })
         self._flush_locked()
+        self._pending = 0  # messages since the last write-out
+        self.error: str | None = None  # set when the writer thread failed
+        self._queue: queue.SimpleQueue | None = None
+        self._thread: threading.Thread | None = None
+        if background:
+            self._queue = queue.SimpleQueue()
+            self._thread = threading.Thread(target=self._drain, name=f"recorder:{self.path.name}", daemon=True)
+            self._thread.start()
 
     # -- writing --
 
@@ -162,7 +179,41 @@ class Recorder:
         """Log a prepared message (a dict of pilot.recorder.messages) on topic at t (s)."""
         self._write(topic, m.seconds_to_ns(t), message)
 
-    def _write(self, topic: str, t_ns: int, message: dict) -> None:
+    def _write(self, topic: str, t_ns: int, message) -> None:
+        """message: a dict, or a function returning one (run on the writer thread)."""
+        if self._queue is None:
+            self._store(topic, t_ns, message)
+            return
+        if self.error is not None:
+            raise RuntimeError(f"recorder {self.path} stopped: {self.error}")
+        if topic not in TOPICS:
+            raise KeyError(f"unknown recording topic {topic!r}; known: {sorted(TOPICS)}")
+        if self._closing:
+            self.stats.dropped_after_close += 1
+            return
+        self._queue.put((topic, t_ns, message))
+
+    def _drain(self) -> None:
+        q = self._queue
+        while True:
+            try:
+                item = q.get(timeout=self.flush_interval_s)
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                return
+            try:
+                if item is not None:
+                    self._store(*item)
+                elif self._pending:
+                    self.flush()
+            except Exception as e:  # noqa: BLE001 - reported to every later caller and at close
+                self.error = f"{type(e).__name__}: {e}"
+                return
+
+    def _store(self, topic: str, t_ns: int, message) -> None:
+        if callable(message):
+            message = message()
         data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
         with self._lock:
             if self._closed:
@@ -177,6 +228,7 @@ class Recorder:
             n = self.stats.messages.get(topic, 0)
             self.stats.messages[topic] = n + 1
             self._writer.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=n)
+            self._pending += 1
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
                 self._flush_locked()
 
@@ -194,6 +246,7 @@ class Recorder:
         self.stats.chunks_flushed += 1
         self.stats.bytes_written = self._file.tell()
         self._last_flush = time.monotonic()
+        self._pending = 0
 
     # -- the stack's records --
 
@@ -229,10 +282,11 @@ class Recorder:
     def log_image(self, t: float, image: np.ndarray) -> None:
         """image: H x W x 3 uint8 RGB -> /camera/fpv (JPEG) or /camera/fpv/raw (no opencv)."""
         t_ns = m.seconds_to_ns(t)
-        if self._jpeg is not None:
-            self._write("/camera/fpv", t_ns, m.compressed_image(t_ns, self._jpeg(image)))
+        jpeg = self._jpeg
+        if jpeg is not None:  # encoded where the message is stored (the writer thread, if any)
+            self._write("/camera/fpv", t_ns, lambda: m.compressed_image(t_ns, jpeg(image)))
         else:
-            self._write("/camera/fpv/raw", t_ns, m.raw_image(t_ns, image))
+            self._write("/camera/fpv/raw", t_ns, lambda: m.raw_image(t_ns, image))
 
     def log_variable(self, name: str, t: float, value) -> None:
         """One shared variable (HIGH_LEVEL_SCHEMA name) written at t (s)."""
@@ -269,7 +323,12 @@ class Recorder:
     # -- lifecycle --
 
     def close(self) -> RecorderStats:
-        """Finish the file (summary, indexes, footer). Idempotent."""
+        """Finish the file (summary, indexes, footer). Idempotent. With background=True,
+        waits for the queued messages first; a writer-thread error is raised here."""
+        self._closing = True
+        if self._thread is not None and self._thread.is_alive():
+            self._queue.put(_STOP)
+            self._thread.join()
         with self._lock:
             if self._closed:
                 return self.stats
@@ -285,6 +344,8 @@ class Recorder:
                 os.fsync(self._file.fileno())
             self.stats.bytes_written = self._file.tell()
             self._file.close()
+        if self.error is not None:
+            raise RuntimeError(f"recorder {self.path}: the writer thread failed: {self.error}")
         return self.stats
 
     def __enter__(self) -> "Recorder":

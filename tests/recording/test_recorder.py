@@ -146,7 +146,8 @@ import sys, time, numpy as np
 from pilot.recorder import Recorder
 from pilot.shared import Pose, Sticks, Inertial
 from tests.recording.synth import rc_record
-rec = Recorder(sys.argv[1], {"test": "sigkill"}, clock="monotonic", chunk_size=256 * 1024, flush_interval_s=0.5)
+rec = Recorder(sys.argv[1], {"test": "sigkill"}, clock="monotonic", chunk_size=256 * 1024, flush_interval_s=0.5,
+               background=sys.argv[2] == "bg")
 img = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
 print("ready", flush=True)
 k = 0
@@ -169,7 +170,8 @@ def test_sigkill_at_random_points_loses_at_most_about_a_second(tmp_path):
     losses = []
     for i in range(10):
         path = tmp_path / f"killed_{i}.mcap"
-        child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, env=env, cwd=REPO)
+        mode = "bg" if i % 2 else "fg"  # half the runs with the background writer thread
+        child = subprocess.Popen([sys.executable, "-c", CHILD, str(path), mode], stdout=subprocess.PIPE, env=env, cwd=REPO)
         assert child.stdout.readline().strip() == b"ready"
         time.sleep(float(rng.uniform(0.8, 2.5)))
         t_kill = time.monotonic()
@@ -185,4 +187,42 @@ def test_sigkill_at_random_points_loses_at_most_about_a_second(tmp_path):
         with open(rep.out, "rb") as f:
             assert sum(1 for _ in make_reader(f).iter_messages()) == rep.messages
     # flush every 0.5 s: the open chunk is all a kill can take (plus scheduling slack on a busy machine)
+    print(f"SIGKILL losses (s): {np.round(losses, 3).tolist()}")
     assert max(losses) <= 1.0, losses
+
+
+def test_background_writer_gives_the_same_file_content(tmp_path):
+    def fill(rec):
+        state = high_level_state()
+        task = rec.task(state)
+        img = np.full((24, 32, 3), 77, np.uint8)
+        for k in range(300):
+            t = k / 200
+            state.write("pose", Pose((t, 1.0, 0.0)), t)
+            if k % 7 == 0:
+                state.write("image", img, t)
+            task.step(t)
+
+    with Recorder(tmp_path / "fg.mcap") as rec:
+        fill(rec)
+    with Recorder(tmp_path / "bg.mcap", background=True, flush_interval_s=0.05) as rec:
+        fill(rec)
+        time.sleep(0.2)  # idle: the writer thread writes the open chunk out on time
+        assert rec.stats.chunks_flushed >= 2 and scan(tmp_path / "bg.mcap").messages
+    a, b = read_recording(tmp_path / "fg.mcap"), read_recording(tmp_path / "bg.mcap")
+    assert a.topics == b.topics and len(b.topic("/camera/fpv")) == 43
+    rec.log_pose(1.0, Pose((0, 0, 0)))  # after close: counted, not written
+    assert rec.stats.dropped_after_close == 2
+
+
+def test_background_writer_error_is_reported(tmp_path):
+    rec = Recorder(tmp_path / "e.mcap", background=True)
+    rec.write("/pose/state", 0.0, {"bad": float("nan")})  # not JSON: fails on the writer thread
+    deadline = time.monotonic() + 5
+    while rec.error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert "ValueError" in rec.error
+    with pytest.raises(RuntimeError, match="e.mcap stopped: ValueError"):
+        rec.log_pose(0.1, Pose((0, 0, 0)))
+    with pytest.raises(RuntimeError, match="writer thread failed"):
+        rec.close()
