@@ -62,7 +62,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _add_convert(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("convert", help="MCAP recordings -> a LeRobot v3 dataset")
-    p.add_argument("recordings", nargs="+", help="RUN.mcap files")
+    p.add_argument("recordings", nargs="+",
+                   help="RUN.mcap files; A.mcap+B.mcap = one flight from several recorders on one clock")
     p.add_argument("--to", required=True, help="dataset folder (e.g. datasets/NAME); must not exist")
     p.add_argument("--fps", type=int, default=50)
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True, help="FPV video feature")

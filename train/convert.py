@@ -310,6 +310,44 @@ def resample(fs: FlightStreams, start: float, end: float, fps: int) -> dict[str,
     return out
 
 
+def flight_files(flight) -> list[Path]:
+    """One flight's files: a path, a list of paths, or "A.mcap+B.mcap" (several recorders of
+    one flight on one clock, e.g. the mid-level process's RC frames and the high level's pose
+    on board: both stamp time.monotonic, which is system-wide)."""
+    if isinstance(flight, (list, tuple)):
+        return [Path(p) for p in flight]
+    p = Path(flight)
+    if p.exists() or "+" not in str(flight):
+        return [p]
+    parts = [Path(x) for x in str(flight).split("+")]
+    missing = [str(x) for x in parts if not x.exists()]
+    if missing:
+        raise ConversionError(f"{flight}: no such recording(s) {missing}")
+    return parts
+
+
+def merge_recordings(recs: list[Recording]) -> Recording:
+    """Several recordings of one flight as one: messages merged per topic in time order;
+    config and metadata from the first file that has them. Their clocks must be the same."""
+    if len(recs) == 1:
+        return recs[0]
+    clocks = {r.clock for r in recs}
+    if len(clocks) > 1:
+        raise ConversionError(f"{[str(r.path) for r in recs]}: recordings of one flight must share a clock, "
+                              f"got {sorted(clocks)}")
+    topics: dict[str, list] = {}
+    for r in recs:
+        for name, msgs in r.topics.items():
+            topics.setdefault(name, []).extend(msgs)
+    for msgs in topics.values():
+        msgs.sort(key=lambda x: x[0])
+    metadata: dict = {}
+    for r in recs:
+        for k, v in r.metadata.items():
+            metadata.setdefault(k, v)
+    return Recording(recs[0].path, metadata, topics, recs[0].scan)
+
+
 # --- the LeRobot edge --------------------------------------------------------------------------
 
 
@@ -333,16 +371,21 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
     report = ConversionReport()
     # read and check everything first, so a bad file fails before anything is written
     flights = []
-    for p in paths:
-        try:
-            rec = read_recording(p, allow_unfinished=cfg.allow_unfinished, topics=CONVERTED_TOPICS)
-        except RecordingError as e:
-            raise ConversionError(str(e)) from None
-        if not rec.scan.finished:
-            s = rec.scan
-            report.recovered.append(f"{p}: unfinished at offset {s.truncated_at} ({s.reason}); lost {s.lost_bytes} "
-                                    f"bytes, {s.lost_chunks} chunk(s); kept {len(s.messages)} messages up to "
-                                    f"{(s.last_time_ns or 0) / 1e9:.3f} s")
+    for flight in paths:
+        parts = flight_files(flight)
+        recs = []
+        for p in parts:
+            try:
+                rec = read_recording(p, allow_unfinished=cfg.allow_unfinished, topics=CONVERTED_TOPICS)
+            except RecordingError as e:
+                raise ConversionError(str(e)) from None
+            if not rec.scan.finished:
+                s = rec.scan
+                report.recovered.append(f"{p}: unfinished at offset {s.truncated_at} ({s.reason}); lost "
+                                        f"{s.lost_bytes} bytes, {s.lost_chunks} chunk(s); kept {len(s.messages)} "
+                                        f"messages up to {(s.last_time_ns or 0) / 1e9:.3f} s")
+            recs.append(rec)
+        rec = merge_recordings(recs)
         fs = flight_streams(rec, report, cfg.video)
         flights.append((fs, episodes_of(fs, cfg, report)))
         report.files += 1

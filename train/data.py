@@ -185,3 +185,17 @@ def window_indices(episode_index: np.ndarray, history: int, rows: np.ndarray | N
 def rows_of(data: PolicyData, episodes) -> np.ndarray:
     """Row indices of the given episodes."""
     return np.flatnonzero(np.isin(data.episode_index, np.asarray(list(episodes), dtype=np.int64)))
+
+
+def shifted_rows(episode_index: np.ndarray, rows: np.ndarray, shift: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows kept, label rows): each row paired with the row `shift` frames later in the same
+    episode; rows whose partner would fall past their episode's end are dropped."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if shift == 0:
+        return rows, rows
+    if shift < 0:
+        raise ValueError(f"shift must be >= 0 frames, got {shift}")
+    later = rows + shift
+    ok = later < len(episode_index)
+    ok[ok] = episode_index[later[ok]] == episode_index[rows[ok]]
+    return rows[ok], later[ok]

@@ -8,12 +8,11 @@ frame at the start of an engagement, as training pads with the episode's first f
 Pose and setpoint: T265 frame, SI units (deploy.contract); the output: Sticks.
 
 `IntegralTrim(controller)` wraps any Controller (this one, deploy.runtime.OnnxPolicy, ...)
-with integral action on the position error, by moving the setpoint it is given: a
-behaviour-cloned policy is a memoryless map from what it sees to sticks, so it cannot know the
-hover thrust of today's battery (or a steady wind, or a thumb's offset the demonstrator's
-integrator absorbed) and settles with an offset; the trim adds ki * integral(setpoint -
-position) to the setpoint it passes on, the way the PID expert's integrator does, with no
-voltage input and no change to the model. Pure numpy (no torch), so it can fly on board.
+with integral action on the position error: a behaviour-cloned policy is a map from what it
+sees (state and setpoint, no voltage, no past sticks) to sticks, so it cannot know the hover
+thrust of today's battery, which the demonstrator's integrator absorbed, and settles with an
+altitude offset. The trim adds ki * integral(y_d - y) to the throttle, as the PID expert's
+vertical integrator does; no voltage input, no change to the model or its contract.
 """
 
 from __future__ import annotations
@@ -30,36 +29,66 @@ from train.policies import PilotPolicy
 
 
 class IntegralTrim:
-    """Controller wrapper: setpoint' = setpoint + ki * integral(setpoint - position) dt, per T265
-    axis (x, y, z), the integral clamped to +-limit_m, reset on engage/reset.
+    """Controller wrapper adding the integral action a behaviour-cloned policy lacks.
 
-    ki: 1/s per axis (x right, y up, z back); limit_m: m, the largest setpoint shift."""
+    - throttle: + throttle_ki * integral(y_d - y) dt (stick units), the way the PID expert's
+      vertical integrator holds the hover thrust of the day's battery;
+    - horizontal: the setpoint handed to the policy moves by setpoint_ki * integral(setpoint -
+      position) dt per T265 axis (x right, z back), for steady wind or trim.
+    Both integrals are clamped (throttle_limit stick, setpoint_limit_m m) and reset on engage;
+    with seed_from_human the throttle integral starts so that the first throttle equals the
+    human's at engage (bumpless, as the PID seeds its integrator: the human's throttle is the
+    best guess of today's hover thrust). throttle_ki: stick / (m s); setpoint_ki: 1/s per axis (x, z)."""
 
-    def __init__(self, controller, ki: tuple[float, float, float] = (0.3, 0.6, 0.3), limit_m: float = 0.5):
-        if any(not (math.isfinite(k) and k >= 0) for k in ki) or len(ki) != 3:
-            raise ValueError(f"IntegralTrim ki must be 3 finite gains >= 0 (1/s), got {ki!r}")
-        if not limit_m > 0:
-            raise ValueError(f"IntegralTrim limit_m must be > 0 m, got {limit_m!r}")
-        self.inner, self.ki, self.limit_m = controller, np.asarray(ki, float), float(limit_m)
+    def __init__(self, controller, throttle_ki: float = 0.25, throttle_limit: float = 0.4,
+                 setpoint_ki: tuple[float, float] = (0.0, 0.0), setpoint_limit_m: float = 0.3,
+                 seed_from_human: bool = True):
+        if not (math.isfinite(throttle_ki) and throttle_ki >= 0 and throttle_limit > 0):
+            raise ValueError(f"IntegralTrim throttle_ki must be >= 0 stick/(m s) and throttle_limit > 0, "
+                             f"got {throttle_ki!r}, {throttle_limit!r}")
+        if len(setpoint_ki) != 2 or any(not (math.isfinite(k) and k >= 0) for k in setpoint_ki) or setpoint_limit_m <= 0:
+            raise ValueError(f"IntegralTrim setpoint_ki must be 2 gains >= 0 (1/s) and setpoint_limit_m > 0, "
+                             f"got {setpoint_ki!r}, {setpoint_limit_m!r}")
+        self.inner = controller
+        self.throttle_ki, self.throttle_limit = float(throttle_ki), float(throttle_limit)
+        self.setpoint_ki = np.array([setpoint_ki[0], 0.0, setpoint_ki[1]])
+        self.setpoint_limit_m = float(setpoint_limit_m)
+        self.seed_from_human = seed_from_human
+        self.throttle_trim = 0.0  # stick
         self.shift = np.zeros(3)  # m, T265 frame
+        self._seed_throttle: float | None = None  # the human's throttle at engage, until the first tick
 
     def __getattr__(self, name):  # attach(), events, contract, ... of the wrapped controller
         return getattr(self.inner, name)
 
-    def reset(self, pose: Pose | None = None) -> None:
+    def _clear(self) -> None:
+        self.throttle_trim = 0.0
         self.shift[:] = 0.0
+        self._seed_throttle = None
+
+    def reset(self, pose: Pose | None = None) -> None:
+        self._clear()
         self.inner.reset(pose)
 
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
-        self.shift[:] = 0.0
+        self._clear()
+        if self.seed_from_human:
+            self._seed_throttle = human_sticks.throttle
         self.inner.engage(human_sticks, pose)
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
         err = np.asarray(setpoint.position) - np.asarray(pose.position)
-        self.shift = np.clip(self.shift + self.ki * err * dt, -self.limit_m, self.limit_m)
-        moved = Setpoint(tuple(np.asarray(setpoint.position) + self.shift), setpoint.yaw, setpoint.velocity,
-                         setpoint.yaw_rate)  # fmt: skip
-        return self.inner.compute(pose, moved, dt)
+        lim = self.throttle_limit
+        self.throttle_trim = min(lim, max(-lim, self.throttle_trim + self.throttle_ki * float(err[1]) * dt))
+        if self.setpoint_ki.any():
+            self.shift = np.clip(self.shift + self.setpoint_ki * err * dt, -self.setpoint_limit_m, self.setpoint_limit_m)
+            setpoint = Setpoint(tuple(np.asarray(setpoint.position) + self.shift), setpoint.yaw, setpoint.velocity,
+                                setpoint.yaw_rate)  # fmt: skip
+        s = self.inner.compute(pose, setpoint, dt)
+        if self._seed_throttle is not None:
+            self.throttle_trim = min(lim, max(-lim, self._seed_throttle - s.throttle))
+            self._seed_throttle = None
+        return Sticks(roll=s.roll, pitch=s.pitch, throttle=s.throttle + self.throttle_trim, yaw=s.yaw)
 
 
 class TorchPolicyController:

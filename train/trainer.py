@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
-from train.data import PolicyData, load_dataset, rows_of, split_episodes, window_indices
+from train.data import PolicyData, load_dataset, rows_of, shifted_rows, split_episodes, window_indices
 from train.policies import (DEFAULT_HISTORY, FEATURE_NAMES, POLICIES, PilotPolicy, build_policy,
                             observation_features)
 
@@ -82,7 +82,13 @@ class TrainConfig:
     # the validation loss must drop by this fraction to count as better
     min_improvement: float = 1e-3
     seed: int = 0
-    # torch intra-op threads per process (None: the CPU count / number of processes)
+    # s: the demonstrator's reaction delay to undo: the state at t is paired with the action at
+    # t + delay (a human acts ~0.2 s after seeing; the policy should act at once). None:
+    # estimated from the training episodes (estimate_action_delay); 0: no shift
+    action_delay_s: float | None = None
+    # s: the longest delay the estimate considers
+    max_action_delay_s: float = 0.4
+    # torch intra-op threads per process (None: 1, the fastest on a shared 2-core machine)
     threads: int | None = None
     # minutes of wall time after which training stops at the end of an epoch (None: no limit)
     max_minutes: float | None = None
@@ -166,15 +172,37 @@ def _stats(x: np.ndarray) -> dict:
     return {"mean": x.mean(axis=0).astype(float).tolist(), "std": x.std(axis=0).astype(float).tolist()}
 
 
-def dataset_stats(data: PolicyData, rows: np.ndarray) -> dict:
-    """Mean and std of the raw features, the policy's observation features and the actions
-    over the given rows (the training episodes)."""
+def dataset_stats(data: PolicyData, rows: np.ndarray, label_rows: np.ndarray | None = None) -> dict:
+    """Mean and std of the raw features, the policy's observation features (over `rows`, the
+    training frames) and the actions (over label_rows, default rows)."""
+    label_rows = rows if label_rows is None else label_rows
     with torch.no_grad():
         feats = observation_features(torch.from_numpy(data.state[rows]), torch.from_numpy(data.setpoint[rows])).numpy()
     return {"observation.state": {**_stats(data.state[rows]), "names": list(STATE_NAMES)},
             "observation.setpoint": {**_stats(data.setpoint[rows]), "names": list(SETPOINT_NAMES)},
-            "action": {**_stats(data.action[rows]), "names": list(ACTION_NAMES)},
+            "action": {**_stats(data.action[label_rows]), "names": list(ACTION_NAMES)},
             "features": {**_stats(feats), "names": list(FEATURE_NAMES)}}  # fmt: skip
+
+
+def estimate_action_delay(data: PolicyData, rows: np.ndarray, max_s: float = 0.4) -> tuple[int, dict]:
+    """The demonstrator's reaction delay, in frames: the shift k (0 .. max_s * fps) for which a
+    linear least-squares map from the observation features at t to the roll, pitch and
+    throttle sticks at t + k fits best (mean R^2). Returns (k, {k: mean R^2})."""
+    with torch.no_grad():
+        feats = observation_features(torch.from_numpy(data.state), torch.from_numpy(data.setpoint)).double().numpy()
+    fit: dict = {}
+    for k in range(0, int(round(max_s * data.fps)) + 1, max(1, int(round(0.02 * data.fps)))):
+        x_rows, y_rows = shifted_rows(data.episode_index, rows, k)
+        if len(x_rows) < 50:
+            break
+        X = np.c_[feats[x_rows], np.ones(len(x_rows))]
+        Y = data.action[y_rows][:, :3].astype(np.float64)
+        coef, *_ = np.linalg.lstsq(X, Y, rcond=None)
+        var = Y.var(axis=0)
+        r2 = 1.0 - (Y - X @ coef).var(axis=0) / np.where(var > 0, var, 1.0)
+        fit[k] = float(r2.mean())
+    best = max(fit, key=fit.get) if fit else 0
+    return int(best), {str(k): round(v, 4) for k, v in fit.items()}
 
 
 def apply_stats(policy: PilotPolicy, stats: dict) -> None:
@@ -276,7 +304,7 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
     resume: a checkpoint folder written by an earlier run (out_dir/last) to continue from."""
     cfg = config or TrainConfig()
     dist = _init_distributed()
-    threads = cfg.threads or max(1, (os.cpu_count() or 1) // dist.world)
+    threads = cfg.threads or 1
     torch.set_num_threads(threads)
     data = dataset if isinstance(dataset, PolicyData) else load_dataset(dataset)
     out = Path(out_dir)
@@ -284,7 +312,13 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
 
     train_eps, val_eps = split_episodes(data.episodes, cfg.val_fraction, cfg.seed)
     train_rows, val_rows = rows_of(data, train_eps), rows_of(data, val_eps)
-    stats = dataset_stats(data, train_rows)
+    if cfg.action_delay_s is None:
+        shift, delay_fit = estimate_action_delay(data, train_rows, cfg.max_action_delay_s)
+    else:
+        shift, delay_fit = int(round(cfg.action_delay_s * data.fps)), {}
+    train_rows, train_lbl = shifted_rows(data.episode_index, train_rows, shift)
+    val_rows, val_lbl = shifted_rows(data.episode_index, val_rows, shift)
+    stats = dataset_stats(data, train_rows, train_lbl)
     torch.manual_seed(cfg.seed)
     policy = build_policy(cfg.policy, history=H, hidden=cfg.hidden)
     apply_stats(policy, stats)
@@ -301,8 +335,8 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
     action_t = torch.from_numpy(data.action).to(dev)
     train_win = torch.from_numpy(window_indices(data.episode_index, H, train_rows)).to(dev)
     val_win = torch.from_numpy(window_indices(data.episode_index, H, val_rows)).to(dev)
-    train_tgt_rows = torch.from_numpy(train_rows).to(dev)
-    val_tgt_rows = torch.from_numpy(val_rows).to(dev)
+    train_tgt_rows = torch.from_numpy(train_lbl).to(dev)
+    val_tgt_rows = torch.from_numpy(val_lbl).to(dev)
 
     policy.to(dev)
     model: nn.Module = policy
@@ -322,6 +356,7 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
             "stats": stats,
             "dataset": {"repo_id": data.repo_id, "root": data.root, "fps": data.fps, "frames": len(data),
                         "train_episodes": train_eps.tolist(), "val_episodes": val_eps.tolist()},
+            "action_delay": {"frames": shift, "s": shift / data.fps, "fit_r2_by_frames": delay_fit},
             "contract": {"policy_type": cfg.policy, "rate_hz": data.fps, "history": H, "channel_map": "AETR",
                          "state_names": list(STATE_NAMES), "setpoint_names": list(SETPOINT_NAMES),
                          "action_names": list(ACTION_NAMES), "source_dataset": data.repo_id}}  # fmt: skip

@@ -107,3 +107,28 @@ def test_pure_helpers():
     pose = Stream(t, np.array([[0, 0, 0, 0, 0, 0, np.pi - 0.1, 0], [1, 0, 0, 0, 0, 0, -np.pi + 0.1, 0]], float))
     out = interp_pose(pose, np.array([0.5]))
     assert out[0, 0] == 0.5 and abs(abs(out[0, 6]) - np.pi) < 1e-9  # through pi, not through 0
+
+
+def test_one_flight_from_two_recorders_on_one_clock(tmp_path):
+    """On board the mid-level process records the RC frames and the high level the pose:
+    "A.mcap+B.mcap" converts them as one flight."""
+    from pilot.recorder import Recorder, read_recording
+
+    write_flight(tmp_path / "all.mcap", 2.0, clock="monotonic")
+    full = read_recording(tmp_path / "all.mcap")
+    with Recorder(tmp_path / "rc.mcap", clock="monotonic") as a, Recorder(tmp_path / "hl.mcap", full.config,
+                                                                          clock="monotonic") as b:
+        for topic, msgs in full.topics.items():
+            for t_ns, msg in msgs:
+                (a if topic.startswith("/rc") else b).write(topic, t_ns / 1e9, msg)
+    rep = convert([f"{tmp_path / 'hl.mcap'}+{tmp_path / 'rc.mcap'}"], tmp_path / "ds", NOVIDEO, progress=_quiet)
+    ref = convert([tmp_path / "all.mcap"], tmp_path / "ref", NOVIDEO, progress=_quiet)
+    assert rep.frames == ref.frames and rep.spans[0][1:] == ref.spans[0][1:]
+    _, c1 = _load(tmp_path / "ds")
+    _, c2 = _load(tmp_path / "ref")
+    assert np.array_equal(np.asarray(c1["action"]), np.asarray(c2["action"]))
+    with pytest.raises(ConversionError, match="no such recording"):
+        convert([f"{tmp_path / 'hl.mcap'}+{tmp_path / 'nope.mcap'}"], tmp_path / "x", NOVIDEO, progress=_quiet)
+    write_flight(tmp_path / "sim.mcap", 2.0)  # clock "sim"
+    with pytest.raises(ConversionError, match="must share a clock"):
+        convert([[tmp_path / "hl.mcap", tmp_path / "sim.mcap"]], tmp_path / "y", NOVIDEO, progress=_quiet)
