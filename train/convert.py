@@ -45,7 +45,8 @@ from train.features import CONTROL_SOURCES, DEFAULT_FPS, IMAGE_KEY, dataset_feat
 
 ARM_ON_US = 1500.0  # the arm switch counts as on above this (us)
 # the recording's topics the dataset is made of (the others are for Foxglove and analysis)
-CONVERTED_TOPICS = ("/pose/state", "/setpoint", "/rc/fc", "/rc/rx", "/switch/events", "/camera/fpv", "/camera/fpv/raw")
+CONVERTED_TOPICS = ("/pose/state", "/setpoint", "/rc/fc", "/rc/rx", "/switch/events", "/camera/fpv", "/camera/fpv/raw",
+                    "/sticks/human", "/sticks/command", "/authority")  # the last three: fallback without RC frames
 
 
 class ConversionError(ValueError):
@@ -203,8 +204,9 @@ class FlightStreams:
 def flight_streams(rec: Recording, report: ConversionReport, need_images: bool) -> FlightStreams:
     name = str(rec.path)
     missing = [t for t in ("/pose/state", "/setpoint") if not rec.topic(t)]
-    if not rec.topic("/rc/fc") and not rec.topic("/rc/rx"):
-        missing.append("/rc/fc (or /rc/rx)")
+    high_level_only = not rec.topic("/rc/fc") and not rec.topic("/rc/rx")
+    if high_level_only and not (rec.topic("/sticks/human") and rec.topic("/authority")):
+        missing.append("/rc/fc (or /rc/rx, or /sticks/human with /authority)")
     if need_images and not rec.topic("/camera/fpv") and not rec.topic("/camera/fpv/raw"):
         missing.append("/camera/fpv (convert with --no-video for flights without a camera)")
     if missing:
@@ -222,6 +224,8 @@ def flight_streams(rec: Recording, report: ConversionReport, need_images: bool) 
     msgs = rec.topic("/setpoint")
     setpoint = clean_stream(np.array([t for t, _ in msgs]), np.array(
         [[*_xyz(m["position"]), m["yaw"], *_xyz(m["velocity"]), m["yaw_rate"]] for _, m in msgs]), "setpoint", report)
+    if high_level_only:
+        return _high_level_streams(rec, report, pose, setpoint, need_images)
     fc_topic = "/rc/fc" if rec.topic("/rc/fc") else "/rc/rx"
     if fc_topic == "/rc/rx":
         report.warnings.append(f"{name}: no /rc/fc frames; actions come from the receiver frames")
@@ -241,10 +245,56 @@ def flight_streams(rec: Recording, report: ConversionReport, need_images: bool) 
     takeovers = np.array([t / 1e9 for t, m in rec.topic("/switch/events") if m["kind"] == "takeover"])
     images = [(t / 1e9, m) for t, m in (rec.topic("/camera/fpv") or rec.topic("/camera/fpv/raw"))] if need_images else []
     images.sort(key=lambda x: x[0])
+    task, cyber = _flight_meta(rec)
+    return FlightStreams(rec.path, pose, sticks, authority, armed, setpoint, takeovers, images, task, cyber)
+
+
+def _flight_meta(rec: Recording) -> tuple[str, int]:
+    cfg = rec.config
     controller = str(cfg.get("controller", "pid"))
     cyber = CONTROL_SOURCES.index(controller) if controller in CONTROL_SOURCES else 1
     task = cfg.get("task") or (f"fly the {cfg['mission']} mission" if cfg.get("mission") else "fly the drone")
-    return FlightStreams(rec.path, pose, sticks, authority, armed, setpoint, takeovers, images, task, cyber)
+    return task, cyber
+
+
+def _high_level_streams(rec: Recording, report: ConversionReport, pose: Stream, setpoint: Stream,
+                        need_images: bool) -> FlightStreams:
+    """No RC frames (a high-level recorder alone, the mid-level in another process): the
+    action is the human's sticks from the mid-level's status (/sticks/human, 100 Hz) while
+    the human flew, and the control task's output (/sticks/command) while the cyber pilot
+    did (/authority). Arming is not known: the flight is one episode, cut at gaps."""
+    name = str(rec.path)
+    report.warnings.append(f"{name}: no RC frames; actions from /sticks/human and /sticks/command (mid-level "
+                           "status, 100 Hz), arming unknown")
+
+    def sticks_stream(topic: str, label: str) -> Stream:
+        msgs = rec.topic(topic)
+        return clean_stream(np.array([t for t, _ in msgs], np.int64).reshape(-1),
+                            np.array([[m["roll"], m["pitch"], m["throttle"], m["yaw"]] for _, m in msgs]).reshape(-1, 4),
+                            label, report)
+
+    human = sticks_stream("/sticks/human", "sticks")
+    command = sticks_stream("/sticks/command", "command") if rec.topic("/sticks/command") else None
+    auth_msgs = [(t, m) for t, m in rec.topic("/authority") if m.get("authority")]
+    auth = clean_stream(np.array([t for t, _ in auth_msgs], np.int64), np.array([m["authority"] == "cyber"
+                        for _, m in auth_msgs]), "authority", report)  # fmt: skip
+    ia = hold_index(auth.t, human.t)
+    cyber = np.where(ia >= 0, auth.values[np.maximum(ia, 0)], False)
+    values = human.values.copy()
+    if cyber.any():
+        if command is None:
+            raise ConversionError(f"{name}: the cyber pilot flew but /sticks/command was not recorded")
+        ic = hold_index(command.t, human.t)
+        ok = cyber & (ic >= 0)
+        values[ok] = command.values[ic[ok]]
+    takeovers = np.array([t / 1e9 for t, m in rec.topic("/switch/events") if m["kind"] == "takeover"])
+    if not len(takeovers) and len(cyber) > 1:  # from the authority: cyber -> human
+        takeovers = human.t[1:][cyber[:-1] & ~cyber[1:]]
+    images = [(t / 1e9, m) for t, m in (rec.topic("/camera/fpv") or rec.topic("/camera/fpv/raw"))] if need_images else []
+    images.sort(key=lambda x: x[0])
+    task, cyber_source = _flight_meta(rec)
+    return FlightStreams(rec.path, pose, Stream(human.t, values), Stream(human.t, cyber),
+                         Stream(human.t, np.ones(len(human.t), bool)), setpoint, takeovers, images, task, cyber_source)
 
 
 def _bool_segments(s: Stream) -> list[tuple[float, float]]:

@@ -132,3 +132,30 @@ def test_dataset_cli_info_check_plot(flight, capsys):
     assert main(["dataset", "plot", str(d / "ds"), "--episode", "5", "--out", str(png)]) == 2
     assert "no episode 5" in capsys.readouterr().err
     assert main(["dataset", "check", str(d)]) == 1  # not a dataset: reported as a problem
+
+
+def test_high_level_recording_alone_converts_close_to_the_full_one(flight, tmp_path):
+    """Without RC frames (on board the mid-level is another process) the actions come from
+    the mid-level's status and the control task: the same flight within a frame."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from pilot.recorder import Recorder
+    from train.convert import ConvertConfig, convert
+
+    d, _, _, _ = flight
+    full = read_recording(d / "ep.mcap")
+    with Recorder(tmp_path / "hl.mcap", full.config) as rec:
+        for topic, msgs in full.topics.items():
+            if not topic.startswith("/rc/") and topic != "/camera/fpv":
+                for t_ns, msg in msgs:
+                    rec.write(topic, t_ns / 1e9, msg)
+    rep = convert([tmp_path / "hl.mcap"], tmp_path / "ds", ConvertConfig(video=False), progress=lambda m: None)
+    assert any("no RC frames" in w for w in rep.warnings) and rep.takeovers == 1
+    a = LeRobotDataset("local/ds", root=tmp_path / "ds").hf_dataset.with_format("numpy")
+    b = LeRobotDataset("local/ds", root=d / "ds").hf_dataset.with_format("numpy")
+    n = min(len(a), len(b))
+    src_a, src_b = (np.asarray(x["control_source"]).reshape(-1)[:n] for x in (a, b))
+    assert np.mean(src_a == src_b) > 0.98  # the flags differ at most around the switch
+    human = (src_a == 0) & (src_b == 0)
+    diff = np.max(np.abs(np.asarray(a["action"])[:n] - np.asarray(b["action"])[:n]), axis=1)
+    assert np.median(diff[human]) < 2e-3 and np.quantile(diff[human], 0.95) < 0.03
