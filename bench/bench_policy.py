@@ -7,7 +7,7 @@ limit). The torch baseline runs the very same nn.Module the ONNX file was export
 (train.policies' MLP and history policies; a small CNN on a 96 x 128 RGB image defined here),
 on the same buffers (torch.from_numpy, no copy), under inference_mode, one intra-op and one
 inter-op thread, with the same guard: only the inference differs. They run in alternating
-blocks of 50 ticks, so they share whatever else the machine is doing.
+blocks of 500 ticks, so they share whatever else the machine is doing.
 
 Memory: resident set (VmRSS after the run, VmHWM peak) of a fresh process that flies 2000
 guarded ticks with the PID beside the policy: the on-board one (pilot + deploy +
@@ -39,7 +39,7 @@ import numpy as np
 from bench.common import Row, write_result
 
 P99_GOAL_US = 150.0
-BLOCK = 50  # ticks per backend before switching
+BLOCK = 500  # ticks per backend before switching
 SPEEDUP_GOAL = 2.0
 
 

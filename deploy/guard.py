@@ -132,6 +132,17 @@ class GuardConfig:
             object.__setattr__(self, "geofence_max", hi)
 
 
+def _sticks(v: list[float]) -> Sticks:
+    """Sticks from values already finite and within [-1, 1] (each lies between the previous
+    flown stick and a clamped target), without Sticks' per-field validation: ~3 us a tick."""
+    s = object.__new__(Sticks)
+    object.__setattr__(s, "roll", v[0])
+    object.__setattr__(s, "pitch", v[1])
+    object.__setattr__(s, "throttle", v[2])
+    object.__setattr__(s, "yaw", v[3])
+    return s
+
+
 class TiltEstimator:
     """Tilt (rad) of a multirotor from its velocity: the specific force a - g lies along the
     thrust axis, so tilt = angle between (a_x, a_y + g, a_z) and up (T265 y). a is the
@@ -216,7 +227,7 @@ class Guard:
             step = rate[i] * dt
             out[i] = prev[i] + min(step, max(-step, clamped[i] - prev[i]))
         self.prev = out
-        return Sticks(roll=out[0], pitch=out[1], throttle=out[2], yaw=out[3]), ""
+        return _sticks(out), ""
 
     def envelope(self, pose: Pose, setpoint: Setpoint) -> str:
         """"" inside the envelope, else what was left (tilt, distance to setpoint, geofence)."""
