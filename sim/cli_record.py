@@ -23,9 +23,13 @@ from pathlib import Path
 
 def record_episode(out: Path, human, mission: str, seed: int, duration_s: float | None, camera: bool,
                    engage_at_s: float | None = None, takeback_at_s: float | None = None,
-                   extra_metadata: dict | None = None, recorder_kwargs: dict | None = None) -> dict:
+                   extra_metadata: dict | None = None, recorder_kwargs: dict | None = None,
+                   live: bool = False) -> dict:
     """Fly one episode with `human` (a sim.stack.HumanPilot) and record it to `out`.
-    Returns a summary (duration, crash, messages per topic, file size)."""
+    live: a person flies: the sim keeps to the wall clock and shows the FPV camera
+    (sim.joystick.LiveView; needs camera=True). Returns a summary (duration, crash,
+    messages per topic, file size). A JoystickError mid-flight propagates after the file is
+    finished (it holds the flight up to that moment)."""
     from pilot.recorder import Recorder
     from sim.camera import CameraConfig
     from sim.simulator import SimConfig
@@ -49,6 +53,10 @@ def record_episode(out: Path, human, mission: str, seed: int, duration_s: float 
         stack.hook = rec.relay_hook  # after arming (at t < 0, physics paused): the flight starts at t = 0
         try:
             stack.add_task(rec.task(stack.state, rate_hz=cfg.pose_hz))
+            if live:
+                from sim.joystick import LiveView
+
+                stack.add_task(LiveView(stack.state))
             log = stack.run()
         finally:
             stack.close()
@@ -105,8 +113,11 @@ def _cmd_record(args) -> int:
             human = _make_human(args, k)
             if args.pilot == "playback" and duration is None:
                 duration = human.duration_s
+            live = args.pilot == "joystick"
+            if live and not args.camera:
+                say("--no-camera: flying blind (no FPV window); the sim still runs at real time")
             r = record_episode(path, human, args.mission, seed, duration, args.camera, engage, takeback,
-                               extra_metadata={"episode": k})
+                               extra_metadata={"episode": k}, live=live)
             results.append(r)
             say(f"episode {k + 1}/{args.episodes} seed {seed}: {r['sim_s']:.1f} s flown "
                 f"({'CRASHED' if r['crashed'] else 'ok'}) in {r['wall_s']:.1f} s, "
@@ -116,7 +127,7 @@ def _cmd_record(args) -> int:
         say(f"done: {len(results)} episodes in {out}" + (f", {crashed} crashed" if crashed else ""))
         return 0
     except JoystickError as e:
-        say(f"error: {e}")
+        say(f"error: {e}" + (" (the episode's file holds the flight up to here)" if args._device else ""))
         return 2
     finally:
         if args._device is not None:

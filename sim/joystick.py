@@ -5,6 +5,8 @@ Three parts, pure cores first:
   scale), saved as JSON; `normalize(raw)` maps them to -1..0..+1 with a small dead band.
 - `ChannelMap`: which joystick axis is roll / pitch / throttle / yaw and which are inverted.
 - `JoystickPilot` (sim.stack.HumanPilot): reads the axes through pygame (SDL2) at 100 Hz.
+- `LiveView` (a Task): holds the lockstep sim to the wall clock, so a person can fly it,
+  and shows the FPV camera in a window.
   No joystick: `JoystickError` at open; unplugged mid-flight: `JoystickError` from
   sticks() (the flight stops with a message rather than fly on frozen sticks).
 
@@ -181,6 +183,8 @@ def check_events(pg, events, instance_id: int, name: str) -> None:
     for ev in events:
         if ev.type == pg.JOYDEVICEREMOVED and getattr(ev, "instance_id", None) == instance_id:
             raise JoystickError(f"joystick {name!r} was unplugged mid-flight; the recording stops here")
+        if ev.type == pg.QUIT:
+            raise JoystickError("the sim window was closed; the recording stops here")
 
 
 class JoystickDevice:
@@ -251,3 +255,54 @@ class JoystickPilot:
 
     def close(self) -> None:
         self.device.close()
+
+
+class LiveView:
+    """Task for a person in the loop: sleeps so that sim time keeps pace with the wall clock
+    (`speed` x real time) and shows the newest FPV frame (shared "image", H x W x 3 RGB)
+    scaled `scale` times in a pygame window. `late_s`: the most the sim fell behind (s of
+    wall time; the CPU could not keep up)."""
+
+    name = "live_view"
+
+    def __init__(self, state, rate_hz: float = 50.0, scale: int = 4, speed: float = 1.0, window: bool = True,
+                 clock: Callable[[], float] | None = None, sleep: Callable[[float], None] | None = None):
+        import time
+
+        if not speed > 0:
+            raise ValueError(f"LiveView speed must be > 0, got {speed!r}")
+        self.state, self.rate_hz, self.scale, self.speed, self.window = state, rate_hz, scale, speed, window
+        self.clock, self.sleep = clock or time.monotonic, sleep or time.sleep
+        self.late_s = 0.0
+        self.frames_shown = 0
+        self._t0: float | None = None
+        self._last = None
+        self._screen = None
+
+    def step(self, now: float) -> None:
+        if self._t0 is None:
+            self._t0 = self.clock() - now / self.speed
+        ahead = self._t0 + now / self.speed - self.clock()
+        if ahead > 0:
+            self.sleep(ahead)
+        else:
+            self.late_s = max(self.late_s, -ahead)
+        if self.window:
+            self._show()
+
+    def _show(self) -> None:
+        img = self.state.value("image")
+        if img is None or img is self._last:
+            return
+        self._last = img
+        pg = _pygame()
+        h, w = img.shape[:2]
+        size = (w * self.scale, h * self.scale)
+        if self._screen is None:
+            pg.display.init()
+            self._screen = pg.display.set_mode(size)
+            pg.display.set_caption("cyberpilot: FPV (close the window to stop)")
+        surf = pg.surfarray.make_surface(img.swapaxes(0, 1))
+        self._screen.blit(pg.transform.scale(surf, size), (0, 0))
+        pg.display.flip()
+        self.frames_shown += 1

@@ -133,3 +133,22 @@ def test_playback_replays_the_recorded_sticks(tmp_path):
         want, got = sticks_at(held), p.sticks(t, None)
         assert abs(got.roll - want.roll) < 2e-3 and abs(got.yaw - want.yaw) < 2e-3
     assert p.duration_s == pytest.approx(285 * 0.007)
+
+
+def test_live_view_keeps_real_time_and_shows_the_fpv(sdl_dummy):
+    import time
+
+    from sim.camera import CameraConfig
+    from sim.joystick import LiveView
+    from sim.simulator import SimConfig
+
+    cfg = StackConfig(mission="hover", seed=0, duration_s=0.4, engage_at_s=None,
+                      sim=SimConfig(camera=CameraConfig(width=64, height=48, rate_hz=30.0)))
+    with SimStack(cfg) as st:
+        view = LiveView(st.state, speed=2.0)
+        st.add_task(view)
+        t0 = time.monotonic()
+        st.run()
+        wall = time.monotonic() - t0
+    assert wall >= 0.4 / 2.0 - 0.02  # never faster than `speed` x real time
+    assert view.frames_shown >= 10 and view._screen.get_size() == (256, 192)
