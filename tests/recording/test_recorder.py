@@ -72,6 +72,21 @@ def test_file_is_valid_for_the_official_reader_and_doctor(tmp_path):
         md = {r.name: r.metadata for r in reader.iter_metadata()}
     assert md["cyberpilot"]["clock"] == "sim" and int(md["cyberpilot"]["wall_clock_start_unix_ns"]) > 0
     assert json.loads(md["cyberpilot"]["config"]) == {"mission": "circle", "nested": {"a": [1, 2]}}
+    # what `mcap doctor` also checks: every record parses, chunk and data-section CRCs hold,
+    # the chunk indexes point at chunks whose time ranges cover their messages
+    from mcap.records import Chunk, ChunkIndex
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    records = list(StreamReader(str(path), validate_crcs=True, emit_chunks=True).records)
+    chunks = [r for r in records if isinstance(r, Chunk)]
+    indexes = [r for r in records if isinstance(r, ChunkIndex)]
+    assert len(chunks) == len(indexes) == summary.statistics.chunk_count >= 2
+    data = path.read_bytes()
+    for ix, chunk in zip(indexes, chunks):
+        assert data[ix.chunk_start_offset] == 0x06  # a Chunk record's opcode
+        times = [r.log_time for r in breakup_chunk(chunk, validate_crc=True) if hasattr(r, "log_time")]
+        assert (ix.message_start_time, ix.message_end_time) == (min(times), max(times))
+    list(StreamReader(str(path), validate_crcs=True).records)  # inner records, uncompressed CRCs checked
     rec = read_recording(path)
     assert len(rec.topic("/pose/state")) == 400  # every 200 Hz pose, none missed
     assert len(rec.topic("/authority")) == 1  # unchanged values are logged once
