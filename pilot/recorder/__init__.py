@@ -1,6 +1,17 @@
 """Flight recording: MCAP files of RC frames, switch events and the shared variables, on one
-clock, crash-safe (`Recorder`), and their recovery and reading (`recover`, `read_recording`).
-Pure pilot code: numpy and mcap only (opencv optional, for JPEG frames)."""
+clock, crash-safe, and their recovery and reading. Pure pilot code: numpy and mcap only
+(opencv optional, for JPEG frames; without it frames are stored raw).
+
+    rec = Recorder(path, metadata={...}, clock="sim" | "monotonic", background=False)
+    midlevel.hook = rec.relay_hook          # FrameRecord (rx/fc) and SwitchEvent -> /rc/*, /switch/events
+    scheduler.add(rec.task(state))          # 200 Hz: pose, setpoint, sticks, authority, IMU, GNSS, image, truth
+    rec.close()                             # or `with Recorder(...) as rec:`
+
+    recover(path) -> RecoveryReport         # an unfinished file -> NAME.recovered.mcap + what was lost
+    read_recording(path) -> Recording       # decoded messages by topic (unfinished: RecordingError)
+
+Topics and schemas: pilot.recorder.schemas.TOPICS.
+"""
 
 from pilot.recorder.reader import (Recording, RecordingError, RecoveryReport, read_recording, recover,
                                    scan)
