@@ -22,7 +22,7 @@ CH8 = 7
 # s: the inference deadline in flights that do not test it. This machine's two cores are
 # shared with other jobs, which can preempt a process for more than the on-board 5 ms; the
 # deadline tests set it explicitly (and use a model far slower than it).
-TEST_DEADLINE_S = 0.05
+TEST_DEADLINE_S = 0.25
 
 
 def guard(**kw) -> GuardConfig:

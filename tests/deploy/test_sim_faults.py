@@ -80,8 +80,9 @@ def test_nan_for_1_and_100_ticks_in_shadow(models, n):
     """In shadow mode the NaN ticks are recorded (would-be breaches) and never fly."""
     f = fly(models["pilot"], config=pilot_config(shadow=True), wrap_policy=_nan_burst(150, n))
     samples = f.cp.shadow.shadow
-    bad = [s for s in samples if s.breach]
-    assert len(bad) == n and all("non-finite" in s.breach for s in bad)
+    bad = [s for s in samples if "non-finite" in s.breach]
+    assert len(bad) == n and all(math.isnan(s.would_be[0]) for s in bad)
+    assert all(s.breach == "" or "non-finite" in s.breach or "deadline" in s.breach for s in samples)
     assert f.controller.ticks[Rung.POLICY] == 0
     assert_nothing_bad_reached_the_fc(f)
     assert_takeback_on_the_next_frame(f)
