@@ -17,6 +17,8 @@ from pilot.shared import Pose, Setpoint, Sticks, high_level_state
 HOVER = Pose((0.0, 1.0, 0.0))
 SP = Setpoint((0.0, 1.0, 0.0))
 HUMAN = Sticks(0.05, -0.02, -0.15, 0.0)
+# where a policy must keep flying: a deadline a loaded shared machine cannot miss by accident
+RELAXED = GuardConfig(deadline_s=0.25)
 
 
 def check(guard: Guard, action, infer_s=1e-4, pose=HOVER, sp=SP, dt=0.01):
@@ -126,6 +128,7 @@ def test_envelope_tilt_position_error_geofence():
 
 
 def _engaged(models, name, **kw) -> GuardedController:
+    kw.setdefault("config", RELAXED if name == "pilot" else None)
     c = GuardedController(OnnxPolicy(models[name]), CascadePid(), **kw)
     c.engage(HUMAN, HOVER)
     return c
@@ -177,7 +180,7 @@ def test_one_bad_tick_then_pid_for_the_engagement(models):
         return a
 
     pol.infer = infer
-    c = GuardedController(pol, CascadePid())
+    c = GuardedController(pol, CascadePid(), RELAXED)
     c.engage(HUMAN, HOVER)
     rungs = []
     for _ in range(30):
@@ -208,7 +211,8 @@ def test_aux_selects_pid_or_policy(models):
         aux[8] = us
         state.write("aux_us", tuple(aux), t=0.0)
 
-    c = GuardedController(OnnxPolicy(models["pilot"]), CascadePid(), state=state, selector=PilotSelector(state, cfg))
+    c = GuardedController(OnnxPolicy(models["pilot"]), CascadePid(), RELAXED, state=state,
+                          selector=PilotSelector(state, cfg))
     set_aux(1000.0)
     c.engage(HUMAN, HOVER)
     assert c.rung == Rung.PID and c.events[-1].reason == "engage: PID selected"
