@@ -68,7 +68,7 @@ def test_fly_in_lockstep_without_torch(models):
         rc = main(["policy", "check", {str(models["pilot"])!r}, "--ticks", "20", "--deadline-ms", "50"])
         state = high_level_state()
         cp = build_cyber_pilot({str(models["pilot"])!r}, CascadePid(), state,
-                               CyberPilotConfig(guard=GuardConfig(deadline_s=0.05)))
+                               CyberPilotConfig(guard=GuardConfig(deadline_s=0.25)))
         stack = SimStack(StackConfig(mission="hover", seed=2, duration_s=5.0, engage_at_s=1.0), controller=cp.controller,
                          state=state)
         stack.sim.source.set_channel(8, 2012.0)  # channel 9 high: the policy

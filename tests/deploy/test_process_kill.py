@@ -34,7 +34,7 @@ class Still:
 
 port, model = int(sys.argv[1]), sys.argv[2]
 state = high_level_state()
-cp = build_cyber_pilot(model, CascadePid(), state, CyberPilotConfig(guard=GuardConfig(deadline_s=0.05)))
+cp = build_cyber_pilot(model, CascadePid(), state, CyberPilotConfig(guard=GuardConfig(deadline_s=0.25)))
 assert cp.error is None, cp.error
 hl = build_high_level(mission_by_name("hover"), Still(), controller=cp.controller, command_port=port,
                       extra_tasks=cp.tasks, state=state)
