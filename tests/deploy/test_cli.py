@@ -14,7 +14,7 @@ def cyberpilot(*args, timeout=120):
 
 
 def test_check_a_good_model_prints_its_contract(models):
-    out = cyberpilot("policy", "check", str(models["pilot_history"]), "--ticks", "50")
+    out = cyberpilot("policy", "check", str(models["pilot_history"]), "--ticks", "50", "--deadline-ms", "250")
     assert out.returncode == 0, out.stderr
     assert "contract: history policy, 50 Hz, history 4 frame(s), channel map AETR" in out.stdout
     assert "x_m, y_m, z_m" in out.stdout and "roll, pitch, throttle, yaw" in out.stdout
@@ -54,4 +54,4 @@ def test_synth_then_check(tmp_path):
     p = tmp_path / "pilot.onnx"
     out = cyberpilot("policy", "synth", "pilot", str(p))
     assert out.returncode == 0, out.stderr
-    assert cyberpilot("policy", "check", str(p), "--ticks", "10").returncode == 0
+    assert cyberpilot("policy", "check", str(p), "--ticks", "10", "--deadline-ms", "250").returncode == 0
