@@ -9,8 +9,8 @@ whose message says what was wrong; the caller then flies the PID alone (deploy.p
 Per tick (`infer`): the pose and setpoint go into preallocated float32 buffers (raw SI units,
 T265 frame: normalization is in the graph), the history (contract.history frames,
 1 / contract.rate_hz apart, newest last) is picked from a ring of recent frames, the FPV image
-(cnn policies) is read from the shared variable "image" (H x W x 3 uint8 RGB) and scaled to
-0..1 CHW in place. onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
+(cnn policies) is read from the shared variable "image" (H x W x 3 uint8 RGB; older than
+max_image_age_s behind the newest pose is an input error) and scaled to 0..1 CHW in place. onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
 a 100 Hz control thread owns one core and nothing spins. `infer` returns the raw action (may
 be non-finite: the guard, deploy.guard, decides); `compute` is the plain Controller call.
 """
@@ -190,7 +190,7 @@ class OnnxPolicy:
     """
 
     def __init__(self, path: str | os.PathLike, state: SharedState | None = None, channel_map: str = "AETR",
-                 intra_op_threads: int = 1):
+                 intra_op_threads: int = 1, max_image_age_s: float = 0.5):
         self.session, self.info = load_session(path, channel_map, intra_op_threads)
         self.contract = c = self.info.contract
         self.state = state
@@ -210,6 +210,9 @@ class OnnxPolicy:
         self._inv255 = np.float32(1.0 / 255.0)
         self.last_infer_s = math.nan  # s, wall time of the last session.run
         self.last_image_seq = -1
+        # s: an image older than this (than the newest pose) is an input error: a dead camera
+        # must not leave a cnn policy flying on a frozen frame
+        self.max_image_age_s = max_image_age_s
 
     def attach(self, state: SharedState) -> None:
         self.state = state
@@ -256,9 +259,13 @@ class OnnxPolicy:
         spec = self.contract.image
         if self.state is None:
             raise PolicyInputError("cnn policy has no shared state to read the 'image' variable from (attach(state))")
-        s = self.state.read("image")
+        snap = self.state.snapshot("image", "pose")
+        s, pose_s = snap["image"], snap["pose"]
         if s is None:
             raise PolicyInputError("cnn policy: no camera image yet (shared variable 'image' never written)")
+        if pose_s is not None and pose_s.t - s.t > self.max_image_age_s:
+            raise PolicyInputError(f"cnn policy: the camera image is {pose_s.t - s.t:.2f} s older than the pose "
+                                   f"(limit {self.max_image_age_s:g} s)")
         img = s.value
         if img.shape != (spec.height, spec.width, 3) or img.dtype != np.uint8:
             raise PolicyInputError(f"cnn policy needs a {spec.height} x {spec.width} x 3 uint8 RGB image, "

@@ -312,3 +312,13 @@ def test_build_never_raises_for_a_bad_model(models, name, words):
 def test_build_without_a_model_is_pid_only():
     cp = build_cyber_pilot(None, CascadePid(), high_level_state())
     assert cp.error is None and cp.policy is None and cp.events == []
+
+
+def test_a_policy_input_error_is_a_breach(models):
+    # a cnn policy without a camera image: PID from that tick
+    state = high_level_state()
+    c = GuardedController(OnnxPolicy(models["cnn"], state=state), CascadePid(), RELAXED, state=state)
+    c.engage(HUMAN, HOVER)
+    s = c.compute(HOVER, SP, 0.01)
+    assert isinstance(s, Sticks) and c.rung == Rung.PID
+    assert "policy raised PolicyInputError: cnn policy: no camera image yet" in c.events[-1].reason

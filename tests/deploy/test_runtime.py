@@ -208,6 +208,17 @@ def test_cnn_reads_the_shared_image(models):
         pol.infer(POSE, SP, 0.01)
 
 
+def test_cnn_rejects_a_frozen_camera(models):
+    state = high_level_state()
+    pol = OnnxPolicy(models["cnn"], state=state, max_image_age_s=0.5)
+    state.write("image", np.zeros((96, 128, 3), np.uint8), t=1.0)
+    state.write("pose", POSE, t=1.4)
+    assert np.all(np.isfinite(pol.infer(POSE, SP, 0.01)))
+    state.write("pose", POSE, t=1.6)
+    with pytest.raises(PolicyInputError, match="0.60 s older than the pose"):
+        pol.infer(POSE, SP, 0.01)
+
+
 def test_cnn_without_state_is_an_input_error(models):
     with pytest.raises(PolicyInputError, match="attach"):
         OnnxPolicy(models["cnn"]).infer(POSE, SP, 0.01)
