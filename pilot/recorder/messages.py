@@ -43,6 +43,17 @@ def pose_in_frame(t_ns: int, pose: Pose, frame_id: str = "t265") -> dict:
                      "orientation": {"x": 0.0, "y": math.sin(h), "z": 0.0, "w": math.cos(h)}}}  # fmt: skip
 
 
+# world (x forward, y left, z up: what Foxglove's 3D panel expects) <- T265 (x right, y up,
+# z back): T265 x -> world -y, y -> z, z -> -x
+T265_IN_WORLD = {"x": 0.5, "y": -0.5, "z": -0.5, "w": 0.5}
+
+
+def world_to_t265(t_ns: int) -> dict:
+    """foxglove.FrameTransform placing the T265 frame in a z-up "world" frame."""
+    return {"timestamp": stamp(t_ns), "parent_frame_id": "world", "child_frame_id": "t265",
+            "translation": {"x": 0.0, "y": 0.0, "z": 0.0}, "rotation": dict(T265_IN_WORLD)}
+
+
 def pose_state(t_ns: int, pose: Pose) -> dict:
     return {"timestamp": stamp(t_ns), "position": _v(pose.position), "velocity": _v(pose.velocity),
             "yaw": pose.yaw, "yaw_rate": pose.yaw_rate}  # fmt: skip

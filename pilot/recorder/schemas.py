@@ -48,6 +48,12 @@ RAW_IMAGE = _obj("foxglove.RawImage", "A raw image", {
     "height": {"type": "integer", "minimum": 0}, "encoding": {"type": "string"},
     "step": {"type": "integer", "minimum": 0}, "data": _B64})  # fmt: skip
 
+FRAME_TRANSFORM = _obj("foxglove.FrameTransform", "A transform between two reference frames in 3D space", {
+    "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
+    "translation": _vec3("m", "foxglove.Vector3"),
+    "rotation": {"title": "foxglove.Quaternion", "type": "object",
+                 "properties": {k: {"type": "number"} for k in ("x", "y", "z", "w")}}})  # fmt: skip
+
 POSE_STATE = _obj("cyberpilot.PoseState", "Pose with rates, T265 frame (x right, y up, z back)", {
     "position": _vec3("m"), "velocity": _vec3("m/s"),
     "yaw": _num("rad about +y, + = nose left"), "yaw_rate": _num("rad/s, same sign")})
@@ -78,6 +84,7 @@ GNSS = _obj("cyberpilot.GnssFix", "GNSS fix, WGS84", {
 
 # topic -> (schema name, schema); the recorder registers a channel when it first writes one
 TOPICS: dict[str, dict] = {
+    "/tf": FRAME_TRANSFORM,  # "world" (z up, x forward) -> "t265", once a second, for Foxglove's 3D panel
     "/rc/rx": RC_FRAME,  # receiver -> mid-level, every frame
     "/rc/fc": RC_FRAME,  # mid-level -> flight controller, every frame
     "/switch/events": SWITCH_EVENT,

@@ -365,13 +365,18 @@ class RecorderTask:
         self._seen: dict[str, int] = {v: 0 for v in variables}
         self._last_value: dict[str, object] = {}
         self._authority_t: float | None = None
+        self._next_tf = -float("inf")
 
     # rewritten every tick with the same value by their writers: logged on change only
     ON_CHANGE = ("authority", "engaged")
 
     def step(self, now: float) -> None:
-        snap = self.state.snapshot(*self.variables)
         rec = self.recorder
+        if now >= self._next_tf:  # the frame transform, repeated so a seek in Foxglove finds one
+            self._next_tf = now + 1.0
+            if now >= 0:
+                rec.write("/tf", now, m.world_to_t265(m.seconds_to_ns(now)))
+        snap = self.state.snapshot(*self.variables)
         for var, stamped in snap.items():
             if stamped is None or stamped.seq == self._seen[var]:
                 continue

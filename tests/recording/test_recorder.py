@@ -241,3 +241,23 @@ def test_background_writer_error_is_reported(tmp_path):
         rec.log_pose(0.1, Pose((0, 0, 0)))
     with pytest.raises(RuntimeError, match="writer thread failed"):
         rec.close()
+
+
+def test_frame_transform_puts_t265_in_a_z_up_world(tmp_path):
+    from pilot.recorder.messages import T265_IN_WORLD
+
+    x, y, z, w = (T265_IN_WORLD[k] for k in "xyzw")
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+    # T265 up (+y) is world up (+z); T265 back (+z) is world -x (x forward); T265 right is world -y (y left)
+    assert np.allclose(r @ [0, 1, 0], [0, 0, 1]) and np.allclose(r @ [0, 0, 1], [-1, 0, 0])
+    assert np.allclose(r @ [1, 0, 0], [0, -1, 0])
+    state = high_level_state()
+    with Recorder(tmp_path / "tf.mcap") as rec:
+        task = rec.task(state)
+        for k in range(500):
+            task.step(k / 200)
+    tf = read_recording(tmp_path / "tf.mcap").topic("/tf")
+    assert [t for t, _ in tf] == [0, 1_000_000_000, 2_000_000_000]
+    assert tf[0][1]["child_frame_id"] == "t265" and tf[0][1]["parent_frame_id"] == "world"
