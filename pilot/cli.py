@@ -25,6 +25,8 @@ def _add_midlevel(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stale-after", type=float, default=0.1, help="s after which a command is stale")
     p.add_argument("--command-port", type=int, default=None, help="UDP port for high-level commands (loopback)")
     p.add_argument("--stats", action="store_true", help="print live stats once a second (stderr)")
+    p.add_argument("--log", default=None, metavar="FILE.mcap",
+                   help="record every frame in and out (raw and decoded), who had authority and the switch events")
     p.add_argument("--realtime", type=int, nargs="?", const=50, default=None, metavar="PRIORITY",
                    help="run under SCHED_FIFO at this priority (default 50; needs root or CAP_SYS_NICE)")
     p.set_defaults(func=_cmd_midlevel)
@@ -48,7 +50,17 @@ def _cmd_midlevel(args: argparse.Namespace) -> int:
         except (PermissionError, OSError) as e:
             print(f"cyberpilot midlevel: cannot use SCHED_FIFO priority {args.realtime} ({e}); "
                   "running at normal priority", file=sys.stderr)
-    core = MidLevel(MidLevelSwitch(config), args.rx_protocol, args.fc_protocol)
+    recorder = None
+    if args.log:
+        from pilot.recorder import Recorder
+
+        # background: encoding and writes off the relay's thread, so recording never delays a frame
+        recorder = Recorder(args.log, metadata={"command": "cyberpilot midlevel", "rx": args.rx, "fc": args.fc,
+                                                "rx_protocol": args.rx_protocol, "fc_protocol": args.fc_protocol,
+                                                "replace": args.replace, "engage_channel": args.engage_channel},
+                            clock="monotonic", background=True)
+    core = MidLevel(MidLevelSwitch(config), args.rx_protocol, args.fc_protocol,
+                    hook=recorder.relay_hook if recorder is not None else None)
     try:
         listener = CommandListener(CommandGate(max_age_s=config.stale_after_s),
                                    port=args.command_port or DEFAULT_COMMAND_PORT)
@@ -73,6 +85,8 @@ def _cmd_midlevel(args: argparse.Namespace) -> int:
         relay.run(stop, tick)
     finally:
         relay.close()
+        if recorder is not None:
+            recorder.close()
     return 0
 
 
@@ -148,6 +162,8 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="s to run (default: until Ctrl-C)")
     p.add_argument("--displaySampleTime", "--display-sample-time", dest="display_sample_time", action="store_true",
                    help="print the active threads with their expected and real rates once a second")
+    p.add_argument("--log", default=None, metavar="FILE.mcap", help="record all shared variables to an MCAP file "
+                   "(run the mid-level with --log too: it records the RC frames)")
     p.set_defaults(func=_cmd_fly)
 
 
@@ -168,8 +184,19 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     except (KeyError, ValueError, OSError, RuntimeError) as e:
         print(f"cyberpilot fly: {e}", file=sys.stderr)
         return 1
+    recorder, extra = None, []
+    if args.log:
+        from pilot.recorder import Recorder
+        from pilot.shared import high_level_state
+
+        state = high_level_state()
+        recorder = Recorder(args.log, metadata={"command": "cyberpilot fly", "mission": repr(mission), "pose": args.pose},
+                            clock="monotonic", background=True)
+        extra = [recorder.task(state)]
+    else:
+        state = None
     hl = build_high_level(mission, source, command_port=args.command_port or DEFAULT_COMMAND_PORT,
-                          channel_map=channel_map)
+                          channel_map=channel_map, extra_tasks=extra, state=state)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -181,7 +208,11 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         if args.display_sample_time:
             print(h.scheduler.report().format(), file=sys.stderr, flush=True)
 
-    run_until_stopped(hl, stop, args.duration, on_second)
+    try:
+        run_until_stopped(hl, stop, args.duration, on_second)
+    finally:
+        if recorder is not None:
+            recorder.close()
     return 0
 
 

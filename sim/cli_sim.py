@@ -87,6 +87,8 @@ def add_view_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ssh", action="store_true",
                    help="windows rendered on a remote PC: no OpenGL-backed surface, lower redraw rate")
     p.add_argument("--camera", action="store_true", help="render the FPV camera and run the vision thread")
+    p.add_argument("--log", default=None, metavar="FILE.mcap",
+                   help="record all shared variables, RC frames in/out and switch events to an MCAP file")
 
 
 def _progress(msg: str) -> None:
@@ -113,6 +115,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from sim.sitl_stack import run_realtime  # noqa: PLC0415
 
     return run_realtime(cfg, args)
+
+
+def run_metadata(cfg, args) -> dict:
+    """What a recording says about the run that made it (MCAP metadata)."""
+    return {"command": "cyberpilot sim", "mission": repr(cfg.mission), "seed": cfg.seed, "randomize": cfg.randomize,
+            "engage_at_s": cfg.engage_at_s, "takeback_at_s": cfg.takeback_at_s,
+            "lockstep": bool(getattr(args, "lockstep", False))}
 
 
 def needs_camera(args, mission) -> bool:
@@ -160,6 +169,13 @@ def _run_lockstep(cfg, args) -> int:
     except (ValueError, RuntimeError) as e:
         print(f"cyberpilot sim: {e}", file=sys.stderr)
         return 2
+    recorder = None
+    if args.log:
+        from pilot.recorder import Recorder  # noqa: PLC0415
+
+        recorder = Recorder(args.log, metadata=run_metadata(cfg, args), clock="sim")
+        stack.hook = recorder.relay_hook
+        stack.add_task(recorder.task(stack.state))
     for t in views:
         stack.add_task(t)
     w0 = time.perf_counter()
@@ -167,6 +183,9 @@ def _run_lockstep(cfg, args) -> int:
         log = stack.run(progress=lambda t, end: _progress(f"t = {t:5.1f} / {end:.1f} s") if int(t) % 5 == 0 else None)
     finally:
         close_view_tasks(views)
+        if recorder is not None:
+            recorder.close()
+            _progress(f"recorded {args.log}")
     wall = time.perf_counter() - w0
     stack.close()
     s = log.summary(skip_s=2.0)

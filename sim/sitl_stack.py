@@ -167,12 +167,21 @@ def run_realtime(cfg: StackConfig, args) -> int:
         cfg = with_camera(cfg)
     views: list = []
 
+    recorder = None
+    if getattr(args, "log", None):
+        from pilot.recorder import Recorder  # noqa: PLC0415
+        from sim.cli_sim import run_metadata  # noqa: PLC0415
+
+        # the high level's variables; the mid-level process records the RC frames itself
+        recorder = Recorder(args.log, metadata=run_metadata(cfg, args), clock="monotonic", background=True)
+
     def make_views(stack):
         views.extend(view_tasks(stack.state, args, camera, lambda: rt.scheduler.report()))
-        return views
+        return views + ([recorder.task(stack.state)] if recorder is not None else [])
 
+    midlevel_args = ["--log", str(args.log).removesuffix(".mcap") + ".midlevel.mcap"] if recorder is not None else []
     try:
-        rt = RealtimeStack(cfg, high_level_tasks=make_views)
+        rt = RealtimeStack(cfg, high_level_tasks=make_views, midlevel_args=midlevel_args)
     except (ValueError, RuntimeError) as e:
         print(f"cyberpilot sim: {e}", file=sys.stderr)
         return 2
@@ -203,3 +212,5 @@ def run_realtime(cfg: StackConfig, args) -> int:
     finally:
         close_view_tasks(views)
         rt.close()
+        if recorder is not None:
+            recorder.close()

@@ -47,3 +47,17 @@ def test_bad_options_are_clear_errors(capsys):
     assert rc == 2 and "--lockstep" in out.err
     rc, out = run(capsys, "--mission", "hover", "--lockstep", "--plot")
     assert rc == 2 and "--windows" in out.err
+
+
+def test_log_records_the_frames_and_the_shared_variables(tmp_path, capsys):
+    from pilot.recorder import read_recording
+
+    path = tmp_path / "run.mcap"
+    rc, out = run(capsys, "--mission", "hover", "--lockstep", "--duration", "2", "--log", str(path))
+    assert rc == 0 and "log" in json.loads(out.out)["threads"]
+    rec = read_recording(path)
+    assert rec.finished
+    n = {k: len(v) for k, v in rec.topics.items()}
+    assert n["/rc/rx"] == n["/rc/fc"] > 250  # every frame in and out, 7 ms apart
+    assert n["/pose"] >= 390  # 200 Hz
+    assert "/switch/events" in n and json.loads(rec.metadata["cyberpilot"]["config"])["command"] == "cyberpilot sim"
