@@ -9,9 +9,20 @@ import sys
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Adds `train`, `export` and `eval`, each only if the CLI has not placed it yet (pilot.cli
+    registers the chosen command's module and puts placeholders for the others)."""
+    if "train" not in sub.choices:
+        _add_train(sub)
+    if "export" not in sub.choices:
+        _add_export(sub)
+    if "eval" not in sub.choices:
+        _add_eval(sub)
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a pilot policy on a LeRobot dataset (behaviour cloning, CPU)")
     p.add_argument("--dataset", required=True, help="dataset folder (LeRobot v3, e.g. from `cyberpilot convert`)")
-    p.add_argument("--policy", choices=("mlp", "history", "cnn"), default="mlp")
+    p.add_argument("--policy", choices=("mlp", "history", "cnn"), default="history")
     p.add_argument("--out", required=True, help="output folder for checkpoints")
     p.add_argument("--epochs", type=int, default=None, help="max epochs (default: the recipe's)")
     p.add_argument("--batch-size", type=int, default=None, help="global batch, samples")
@@ -28,12 +39,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
 
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("export", help="export a checkpoint to ONNX with its contract in the metadata")
     e.add_argument("checkpoint", help="checkpoint folder (model.safetensors + config.json)")
     e.add_argument("model", help="output .onnx path")
     e.add_argument("--opset", type=int, default=17)
     e.set_defaults(func=_cmd_export)
 
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
     v = sub.add_parser("eval", help="fly a policy closed loop in the sim beside the PID expert and the demonstrator")
     v.add_argument("--policy", default=None, help="checkpoint folder or MODEL.onnx (omit: baselines only)")
     v.add_argument("--mission", default="circle")
@@ -43,7 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--dataset", default=None, help="the demonstrations' dataset (adds their own tracking)")
     v.add_argument("--bound", type=float, default=0.3, help="m: success bound on the 3-D position error")
     v.add_argument("--engage-at", type=float, default=2.0, help="s: when channel 8 goes high")
-    v.add_argument("--trim", action="store_true", help="wrap the policy in train.torch_controller.IntegralTrim")
+    v.add_argument("--duration", type=float, default=None, help="s of sim time per episode (default: the mission's)")
+    v.add_argument("--no-trim", action="store_true",
+                   help="fly the bare policy, without train.torch_controller.IntegralTrim's throttle integral")
     v.add_argument("--no-pid", action="store_true")
     v.add_argument("--no-demonstrator", action="store_true")
     v.add_argument("--json", action="store_true", help="print the report as JSON instead of Markdown")
@@ -105,8 +122,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     try:
         cfg = EvalConfig(mission=args.mission, episodes=args.episodes, seed=args.seed, bound_m=args.bound,
-                         engage_at_s=args.engage_at, with_pid=not args.no_pid,
-                         with_demonstrator=not args.no_demonstrator, trim=args.trim)  # fmt: skip
+                         engage_at_s=args.engage_at, duration_s=args.duration, with_pid=not args.no_pid,
+                         with_demonstrator=not args.no_demonstrator, trim=not args.no_trim)  # fmt: skip
         report = evaluate(args.policy, cfg, out_dir=args.out, dataset=args.dataset)
     except (CheckpointError, ContractError, DatasetError, ValueError, OSError) as e:
         print(f"cyberpilot eval: {e}", file=sys.stderr)

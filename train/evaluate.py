@@ -65,8 +65,9 @@ class EvalConfig:
     demonstrator_skill: float = 0.7
     # episodes to plot (trajectory and error over time), per controller
     plot_episodes: int = 1
-    # wrap the policy in train.torch_controller.IntegralTrim (integral action on the setpoint)
-    trim: bool = False
+    # wrap the policy in train.torch_controller.IntegralTrim (throttle integral seeded from the
+    # human's throttle at engage: holds altitude as the battery sags)
+    trim: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.episodes, int) and self.episodes >= 1):

@@ -23,8 +23,9 @@ the normalized action; `forward` de-normalizes and clamps it to the stick range.
 
 Policies (`POLICIES`):
     mlp      the newest frame only (history 1)
-    history  a stack of the last H frames (default 10 = 0.2 s at 50 Hz), flattened into an MLP:
-             it sees velocities change, so it can anticipate and damp like the PID's D-ish terms
+    history  a stack of the last H frames (default 5 = 0.08 s at 50 Hz), flattened into an MLP:
+             it sees velocities change, so it damps better (measured: bench/bench_train.py;
+             10 frames fitted the demonstrator's delayed reactions and flew worse)
 """
 
 from __future__ import annotations
@@ -156,7 +157,7 @@ class HistoryPolicy(PilotPolicy):
 
 
 POLICIES: dict[str, type[PilotPolicy]] = {"mlp": MlpPolicy, "history": HistoryPolicy}
-DEFAULT_HISTORY = {"mlp": 1, "history": 10}
+DEFAULT_HISTORY = {"mlp": 1, "history": 5}
 
 
 def build_policy(policy_type: str, **config) -> PilotPolicy:

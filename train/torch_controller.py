@@ -21,11 +21,9 @@ import math
 from collections import deque
 
 import numpy as np
-import torch
 
 from deploy.contract import SETPOINT_NAMES, STATE_NAMES, action_to_sticks, setpoint_vector, state_vector
 from pilot.shared import Pose, Setpoint, Sticks
-from train.policies import PilotPolicy
 
 
 class IntegralTrim:
@@ -92,7 +90,11 @@ class IntegralTrim:
 
 
 class TorchPolicyController:
-    def __init__(self, policy: PilotPolicy, rate_hz: float, threads: int | None = 1):
+    """policy: a train.policies.PilotPolicy; rate_hz: its dataset's fps (Hz)."""
+
+    def __init__(self, policy, rate_hz: float, threads: int | None = 1):
+        import torch  # here, so IntegralTrim above imports without torch (on board)
+
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be > 0 Hz, got {rate_hz!r}")
         self.policy = policy.eval()
@@ -103,6 +105,7 @@ class TorchPolicyController:
         self._frames: deque = deque()  # (t s, state [8], setpoint [8]) newest last
         self._span = (self.history - 1) / self.rate_hz  # s of past the policy looks at
         self._clock = 0.0
+        self._torch = torch
         self._state_in = torch.zeros(1, self.history, len(STATE_NAMES))
         self._setpoint_in = torch.zeros(1, self.history, len(SETPOINT_NAMES))
 
@@ -135,14 +138,14 @@ class TorchPolicyController:
             t_j = self._clock - (self.history - 1 - j) / self.rate_hz
             while k > 0 and frames[k][0] > t_j + 1e-9:
                 k -= 1
-            self._state_in[0, j] = torch.from_numpy(frames[k][1])
-            self._setpoint_in[0, j] = torch.from_numpy(frames[k][2])
+            self._state_in[0, j] = self._torch.from_numpy(frames[k][1])
+            self._setpoint_in[0, j] = self._torch.from_numpy(frames[k][2])
 
     def infer(self, pose: Pose, setpoint: Setpoint, dt: float) -> np.ndarray:
         """The raw action (4,) for this tick."""
         self._push(pose, setpoint, dt)
         self._fill()
-        with torch.no_grad():
+        with self._torch.no_grad():
             return self.policy(self._state_in, self._setpoint_in)[0].numpy()
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:

@@ -53,8 +53,8 @@ class CheckpointError(ValueError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    # policy type (train.policies.POLICIES)
-    policy: str = "mlp"
+    # policy type (train.policies.POLICIES); history flew best (bench/bench_train.py)
+    policy: str = "history"
     # frames of history (None: the type's default, train.policies.DEFAULT_HISTORY)
     history: int | None = None
     # hidden layer widths

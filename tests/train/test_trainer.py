@@ -13,6 +13,7 @@ from train.trainer import CheckpointError, TrainConfig, load_checkpoint, train
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = dict(hidden=(32, 32), batch_size=256, threads=1)
+MLP = dict(policy="mlp", **TINY)
 
 
 def _weights(folder):
@@ -23,7 +24,7 @@ def _weights(folder):
 def test_training_learns_the_experts_sticks(data, tmp_path):
     """Trained on the PID expert's (noisy) sticks, the policy explains most of the roll and
     throttle variance on held-out episodes, far better than an untrained one."""
-    r = train(data, tmp_path, TrainConfig(epochs=15, **TINY), progress=False)
+    r = train(data, tmp_path, TrainConfig(epochs=15, **MLP), progress=False)
     assert r.best_val_loss < 0.7 * r.epochs[0]["val_loss"]
     assert r.samples_per_s > 0 and all(math.isfinite(e["train_loss"]) for e in r.epochs)
     pol, meta = load_checkpoint(r.checkpoint, expect_type="mlp")
@@ -39,10 +40,10 @@ def test_training_learns_the_experts_sticks(data, tmp_path):
 
 
 def test_same_seed_same_weights_other_seed_differs(data, tmp_path):
-    cfg = TrainConfig(epochs=2, **TINY)
+    cfg = TrainConfig(epochs=2, **MLP)
     train(data, tmp_path / "a", cfg, progress=False)
     train(data, tmp_path / "b", cfg, progress=False)
-    train(data, tmp_path / "c", TrainConfig(epochs=2, seed=1, **TINY), progress=False)
+    train(data, tmp_path / "c", TrainConfig(epochs=2, seed=1, **MLP), progress=False)
     wa, wb, wc = _weights(tmp_path / "a"), _weights(tmp_path / "b"), _weights(tmp_path / "c")
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     assert not torch.equal(wa["net.0.weight"], wc["net.0.weight"])
@@ -73,7 +74,7 @@ def test_checkpoint_of_another_type_is_a_clear_error(checkpoints, data, tmp_path
 
 def test_early_stopping(data, tmp_path):
     # lr 0 never improves: patience 2 stops after 3 epochs
-    r = train(data, tmp_path, TrainConfig(epochs=20, patience=2, lr=1e-12, **TINY), progress=False)
+    r = train(data, tmp_path, TrainConfig(epochs=20, patience=2, lr=1e-12, **MLP), progress=False)
     assert r.stopped_early and len(r.epochs) == 3
 
 
@@ -82,7 +83,7 @@ def test_ddp_two_processes_equal_one(dataset_dir, data, tmp_path):
     weights as one process."""
     args = ["--dataset", str(dataset_dir), "--policy", "mlp", "--epochs", "2", "--batch-size", "256",
             "--hidden", "32,32", "--threads", "1", "--no-progress", "--patience", "0"]
-    train(data, tmp_path / "one", TrainConfig(epochs=2, patience=0, **TINY), progress=False)
+    train(data, tmp_path / "one", TrainConfig(epochs=2, patience=0, **MLP), progress=False)
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     torchrun = Path(sys.executable).with_name("torchrun")
     proc = subprocess.run([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "pilot.cli", "train", *args,
