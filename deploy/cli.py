@@ -7,6 +7,9 @@
     cyberpilot policy synth {pilot,mlp,history,cnn,nan,slow} OUT.onnx
         a small model with a contract, built without torch (needs the onnx package).
 
+For `cyberpilot sim` and `cyberpilot fly`: add_policy_arguments(parser) and
+cyber_pilot_from_args(args, pid, state, channel_map) -> deploy.cyber_pilot.CyberPilot.
+
 Imports nothing heavy at module level (the on-board install has no torch, no sim).
 """
 
@@ -36,6 +39,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("out", help="output .onnx path")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=_cmd_synth)
+
+
+def add_policy_arguments(p: argparse.ArgumentParser) -> None:
+    """--policy, --shadow, --aux-channel, --deadline-ms for `cyberpilot sim` and `cyberpilot fly`."""
+    g = p.add_argument_group("cyber pilot (deploy)")
+    g.add_argument("--policy", metavar="MODEL.onnx", default=None,
+                   help="fly this ONNX policy under its guard, the PID as fallback (a bad model: PID only)")
+    g.add_argument("--shadow", action="store_true",
+                   help="the policy runs and is recorded (would-be sticks, difference) but never flies")
+    g.add_argument("--aux-channel", type=int, default=9, metavar="N",
+                   help="1-based channel choosing policy (high) or PID (low) while channel 8 is high; 0: always the policy")
+    g.add_argument("--deadline-ms", type=float, default=5.0, help="inference deadline of the guard")
+
+
+def cyber_pilot_from_args(args: argparse.Namespace, pid, state, channel_map="AETR", **kw):
+    """build_cyber_pilot from add_policy_arguments' options. Raises ValueError for bad options
+    (a bad model file is not an error here: it comes back in .error and the PID flies)."""
+    from dataclasses import replace
+
+    from deploy.cyber_pilot import CyberPilotConfig, build_cyber_pilot
+    from deploy.guard import GuardConfig
+
+    config = CyberPilotConfig(guard=replace(GuardConfig(), deadline_s=args.deadline_ms / 1e3),
+                              aux_channel=args.aux_channel or None, shadow=args.shadow, channel_map=channel_map)
+    return build_cyber_pilot(args.policy, pid, state, config, **kw)
 
 
 def check_model(model: str, ticks: int = 200, seed: int = 0, deadline_s: float | None = None,

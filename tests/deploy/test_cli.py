@@ -55,3 +55,27 @@ def test_synth_then_check(tmp_path):
     out = cyberpilot("policy", "synth", "pilot", str(p))
     assert out.returncode == 0, out.stderr
     assert cyberpilot("policy", "check", str(p), "--ticks", "10", "--deadline-ms", "250").returncode == 0
+
+
+def test_policy_arguments_for_sim_and_fly(models):
+    import argparse
+
+    from deploy.cli import add_policy_arguments, cyber_pilot_from_args
+    from deploy.guard import Rung
+    from pilot.control import CascadePid
+    from pilot.shared import high_level_state
+
+    p = argparse.ArgumentParser()
+    add_policy_arguments(p)
+    args = p.parse_args(["--policy", str(models["pilot"]), "--shadow", "--aux-channel", "10", "--deadline-ms", "3"])
+    cp = cyber_pilot_from_args(args, CascadePid(), high_level_state(), channel_map="AETR")
+    assert cp.error is None and cp.shadow is not None and cp.controller.shadow
+    assert cp.controller.guard.config.deadline_s == 0.003 and cp.controller.selector.config.aux_channel == 10
+    cp = cyber_pilot_from_args(p.parse_args(["--policy", str(models["missing"])]), CascadePid(), high_level_state())
+    assert "does not exist" in cp.error and cp.controller.policy is None
+    cp = cyber_pilot_from_args(p.parse_args([]), CascadePid(), high_level_state())
+    assert cp.error is None and cp.policy is None
+    cp.controller.engage(cp.controller._human, None)
+    assert cp.controller.rung == Rung.PID
+    with pytest.raises(ValueError, match="aux_channel 2 is a stick channel"):
+        cyber_pilot_from_args(p.parse_args(["--aux-channel", "2"]), CascadePid(), high_level_state())
