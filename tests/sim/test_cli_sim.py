@@ -55,8 +55,7 @@ def test_log_records_the_frames_and_the_shared_variables(tmp_path, capsys):
     path = tmp_path / "run.mcap"
     rc, out = run(capsys, "--mission", "hover", "--lockstep", "--duration", "2", "--log", str(path))
     assert rc == 0 and "log" in json.loads(out.out)["threads"]
-    rec = read_recording(path)
-    assert rec.finished
+    rec = read_recording(path)  # raises on an unfinished file
     n = {k: len(v) for k, v in rec.topics.items()}
     assert n["/rc/rx"] == n["/rc/fc"] > 250  # every frame in and out, 7 ms apart
     assert n["/pose"] >= 390  # 200 Hz
