@@ -263,7 +263,7 @@ class GuardedController:
     policy: a deploy.runtime.OnnxPolicy (or None: PID only, e.g. after a load error).
     pid: the fallback Controller (pilot.control.CascadePid).
     selector: who the human selected (default: the policy whenever there is one).
-    shadow: the policy never flies (deploy.cyber_pilot.ShadowTask records it instead).
+    shadow: the policy never flies (deploy.cyber_pilot.CyberPilotTask records it instead).
     state: shared variables ("human_sticks" for the human rung; "pose" stamps for event times).
     clock: () -> s for event times (default: the stamp of the latest "pose", else the sum of dt).
     """
