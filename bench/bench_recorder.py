@@ -47,6 +47,9 @@ class _Capture:
     def log_authority(self, t, authority, engaged):
         self.items.append(("auth", t, authority, engaged))
 
+    def write(self, topic, t, message):
+        self.items.append(("write", topic, t, message))
+
     def hook(self, record):
         if record.t >= 0:  # the arming frames (t < 0) are not recorded either
             self.items.append(("hook", record))
@@ -76,6 +79,8 @@ def replay(items, rec, images: bool = True) -> int:
             rec.relay_hook(it[1])
         elif it[0] == "auth":
             rec.log_authority(*it[1:])
+        elif it[0] == "write":
+            rec.write(*it[1:])
         else:
             if it[1] == "image" and not images:
                 continue
@@ -103,6 +108,9 @@ class _JsonLines:
         from pilot.recorder.writer import Recorder
 
         Recorder.relay_hook(self, record)
+
+    def write(self, topic, t, message):
+        self._write(topic, self.m.seconds_to_ns(t), message)
 
     def log_authority(self, t, a, e):
         from pilot.recorder.writer import Recorder
