@@ -164,6 +164,12 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
                    help="print the active threads with their expected and real rates once a second")
     p.add_argument("--log", default=None, metavar="FILE.mcap", help="record all shared variables to an MCAP file "
                    "(run the mid-level with --log too: it records the RC frames)")
+    try:
+        from deploy.cli import add_policy_arguments
+    except ImportError:  # an install without deploy/ flies the PID only
+        pass
+    else:
+        add_policy_arguments(p)
     p.set_defaults(func=_cmd_fly)
 
 
@@ -195,7 +201,18 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         extra = [recorder.task(state)]
     else:
         state = None
-    hl = build_high_level(mission, source, command_port=args.command_port or DEFAULT_COMMAND_PORT,
+    controller = None
+    if getattr(args, "policy", None):
+        from deploy.cli import cyber_pilot_from_args
+        from pilot.control import CascadePid
+        from pilot.shared import high_level_state
+
+        state = state or high_level_state()
+        cp = cyber_pilot_from_args(args, CascadePid(), state, channel_map=args.channel_map, clock=time.monotonic)
+        if cp.error:
+            print(f"cyberpilot fly: the policy did not load, flying the PID: {cp.error}", file=sys.stderr)
+        controller, extra = cp.controller, [*cp.tasks, *extra]
+    hl = build_high_level(mission, source, controller=controller, command_port=args.command_port or DEFAULT_COMMAND_PORT,
                           channel_map=channel_map, extra_tasks=extra, state=state)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

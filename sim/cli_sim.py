@@ -15,6 +15,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 
 def add_stack_arguments(p: argparse.ArgumentParser) -> None:
     """The flight options shared by `sim` (and the commands built on it)."""
@@ -74,7 +76,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="folder for results (JSON, Markdown, PNG)")
     p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG figures")
     add_view_arguments(p)
+    from deploy.cli import add_policy_arguments  # noqa: PLC0415
+
+    add_policy_arguments(p)
     p.set_defaults(func=cmd_sim)
+
+
+def policy_selected(cfg, args):
+    """With --policy, the simulated human holds the aux switch that selects the policy."""
+    from dataclasses import replace  # noqa: PLC0415
+
+    if not args.aux_channel:
+        return cfg
+    return replace(cfg, aux_channels_us={**cfg.aux_channels_us, args.aux_channel: 2012.0})
 
 
 def add_view_arguments(p: argparse.ArgumentParser) -> None:
@@ -160,7 +174,22 @@ def _run_lockstep(cfg, args) -> int:
     camera = needs_camera(args, cfg.get_mission())
     if camera:
         cfg = with_camera(cfg)
-    stack = SimStack(cfg)
+    cp = None
+    if getattr(args, "policy", None):
+        from deploy.cli import cyber_pilot_from_args  # noqa: PLC0415
+        from pilot.control import CascadePid  # noqa: PLC0415
+        from pilot.shared import high_level_state  # noqa: PLC0415
+
+        cfg = policy_selected(cfg, args)
+        state = high_level_state()
+        cp = cyber_pilot_from_args(args, CascadePid(), state)
+        if cp.error:
+            _progress(f"the policy did not load, flying the PID: {cp.error}")
+        stack = SimStack(cfg, controller=cp.controller, state=state)
+        for t in cp.tasks:
+            stack.add_task(t)
+    else:
+        stack = SimStack(cfg)
     if not stack.armed:
         print("cyberpilot sim: the flight controller did not arm", file=sys.stderr)
         return 1
@@ -191,6 +220,12 @@ def _run_lockstep(cfg, args) -> int:
     s = log.summary(skip_s=2.0)
     s.update(sim_s=float(log.t[-1]), wall_s=wall, realtime_factor=float(log.t[-1]) / wall if wall > 0 else None,
              events=[(round(e.t, 3), e.kind.value) for e in log.events], threads=[t.name for t in stack.tasks])
+    if cp is not None:
+        s["policy"] = {"model": args.policy, "loaded": cp.error is None, "error": cp.error, "shadow": args.shadow,
+                       "guard_events": [(round(e.t, 3), e.from_, e.to, e.reason) for e in cp.events][:50]}
+        if cp.shadow is not None and cp.shadow.shadow:
+            d = np.array([x.diff for x in cp.shadow.shadow], dtype=float)
+            s["policy"]["shadow_mean_abs_difference"] = np.nanmean(np.abs(d), axis=0).tolist()
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -51,9 +51,9 @@ class RealtimeStack:
     """Builds the SimStack's parts and runs them on real threads around a real mid-level."""
 
     def __init__(self, config: StackConfig, controller=None, human=None, midlevel_args: list[str] | None = None,
-                 scheduler_config: SchedulerConfig | None = None, high_level_tasks=None):
+                 scheduler_config: SchedulerConfig | None = None, high_level_tasks=None, state=None):
         # arm through the in-process core (the physics paused), then switch the wires over
-        self.stack = st = SimStack(config, controller=controller, human=human)
+        self.stack = st = SimStack(config, controller=controller, human=human, state=state)
         self.rx_pty, self.fc_pty = PtyPair(), PtyPair()
         self.fc_reader = PtyReader.__new__(PtyReader)  # reads pty B's master
         self.fc_reader.master_fd, self.fc_reader.slave_fd = self.fc_pty.master, -1
@@ -180,8 +180,23 @@ def run_realtime(cfg: StackConfig, args) -> int:
         return views + ([recorder.task(stack.state)] if recorder is not None else [])
 
     midlevel_args = ["--log", str(args.log).removesuffix(".mcap") + ".midlevel.mcap"] if recorder is not None else []
+    controller, state = None, None
+    if getattr(args, "policy", None):
+        from deploy.cli import cyber_pilot_from_args  # noqa: PLC0415
+        from pilot.control import CascadePid  # noqa: PLC0415
+        from pilot.shared import high_level_state  # noqa: PLC0415
+        from sim.cli_sim import policy_selected  # noqa: PLC0415
+
+        cfg = policy_selected(cfg, args)
+        state = high_level_state()
+        cp = cyber_pilot_from_args(args, CascadePid(), state, clock=time.monotonic)
+        if cp.error:
+            print(f"sim: the policy did not load, flying the PID: {cp.error}", file=sys.stderr)
+        controller = cp.controller
+        views.extend(cp.tasks)
     try:
-        rt = RealtimeStack(cfg, high_level_tasks=make_views, midlevel_args=midlevel_args)
+        rt = RealtimeStack(cfg, controller=controller, high_level_tasks=make_views, midlevel_args=midlevel_args,
+                           state=state)
     except (ValueError, RuntimeError) as e:
         print(f"cyberpilot sim: {e}", file=sys.stderr)
         return 2

@@ -120,6 +120,9 @@ class StackConfig:
     # the planner starts at the first pose instead of at engage (the human flies the
     # mission too: demonstrations)
     plan_from_start: bool = False
+    # us on other channels of the human's transmitter, by 1-based channel (e.g. {9: 2012.0}:
+    # the aux switch that selects the policy over the PID, deploy.cyber_pilot)
+    aux_channels_us: dict = field(default_factory=dict)
     # crash: tilt above this (deg), or the drone below this height (m) after t = 0.5 s
     crash_tilt_deg: float = 75.0
     crash_height_m: float = 0.08
@@ -464,6 +467,11 @@ class SimStack:
         paused, as Simulator.arm does; the human holds hover throttle afterwards."""
         sim, rx, fc, mid = self.sim, self.sim.receiver, self.sim.fc, self.midlevel_task
         src = sim.source
+        for ch, us in self.config.aux_channels_us.items():
+            if not 1 <= int(ch) <= 16 or int(ch) - 1 in (ENGAGE_CHANNEL, src.arm_channel):
+                raise ValueError(f"StackConfig.aux_channels_us: channel {ch} is not a free aux channel (1..16, "
+                                 f"not the engage or arm channel)")
+            src.set_channel(int(ch) - 1, float(us))
         src.set_channel(ENGAGE_CHANNEL, ENGAGE_LOW_US)
         src.set_sticks(0.0, 0.0, -1.0, 0.0)
         period = rx.config.period_s

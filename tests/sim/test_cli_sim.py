@@ -60,3 +60,23 @@ def test_log_records_the_frames_and_the_shared_variables(tmp_path, capsys):
     assert n["/rc/rx"] == n["/rc/fc"] > 250  # every frame in and out, 7 ms apart
     assert n["/pose"] >= 390  # 200 Hz
     assert "/switch/events" in n and json.loads(rec.metadata["cyberpilot"]["config"])["command"] == "cyberpilot sim"
+
+
+def test_policy_flies_under_its_guard_and_a_bad_one_hands_over_to_the_pid(tmp_path, capsys):
+    from deploy import synthetic
+
+    good, nan = tmp_path / "pilot.onnx", tmp_path / "nan.onnx"
+    synthetic.linear_pilot_model(good)
+    synthetic.constant_model(float("nan"), nan)
+    rc, out = run(capsys, "--mission", "hover", "--lockstep", "--duration", "4", "--policy", str(good))
+    s = json.loads(out.out)
+    assert rc == 0 and s["policy"]["loaded"]
+    assert [e[1:3] for e in s["policy"]["guard_events"]] == [["human", "policy"]]  # it flew, never handed over
+    rc, out = run(capsys, "--mission", "hover", "--lockstep", "--duration", "4", "--policy", str(nan))
+    s = json.loads(out.out)
+    assert rc == 0 and not s["crashed"]
+    assert [e[1:3] for e in s["policy"]["guard_events"]] == [["human", "policy"], ["policy", "pid"]]
+    assert "non-finite" in s["policy"]["guard_events"][1][3]
+    rc, out = run(capsys, "--mission", "hover", "--lockstep", "--duration", "3", "--policy", str(tmp_path / "no.onnx"))
+    s = json.loads(out.out)
+    assert rc == 0 and not s["policy"]["loaded"] and "does not exist" in s["policy"]["error"]
