@@ -276,17 +276,17 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     _add_demo(sub)
     _add_fly(sub)
     chosen = _chosen_command(sys.argv[1:] if argv is None else argv)
-    done: set[str] = set()
-    for command, (module, help_text) in PACKAGE_COMMANDS.items():
-        if command == chosen and module not in done:
-            try:
-                importlib.import_module(module).register(sub)
-                done.add(module)
-                continue
-            except ModuleNotFoundError as e:
-                help_text = f"(unavailable: {e})"
+    unavailable = ""
+    if chosen in PACKAGE_COMMANDS:
+        # the chosen command's module first: it may register several commands (convert, dataset)
+        try:
+            importlib.import_module(PACKAGE_COMMANDS[chosen][0]).register(sub)
+        except ModuleNotFoundError as e:
+            unavailable = f"unavailable: {e}"
+    for command, (_, help_text) in PACKAGE_COMMANDS.items():
         if command not in sub.choices:
-            sub.add_parser(command, help=help_text, add_help=False).set_defaults(func=_unavailable(command, help_text))
+            why = unavailable if command == chosen and unavailable else help_text
+            sub.add_parser(command, help=help_text, add_help=False).set_defaults(func=_unavailable(command, why))
     return parser
 
 
