@@ -66,6 +66,26 @@ def cyber_pilot_from_args(args: argparse.Namespace, pid, state, channel_map="AET
     return build_cyber_pilot(args.policy, pid, state, config, **kw)
 
 
+def policy_recording(args, get_recorder) -> dict:
+    """on_event / on_shadow callbacks writing the guard's events and the shadow samples to
+    the --log recording (get_recorder() is None until the recorder exists)."""
+    if not getattr(args, "log", None):
+        return {}
+
+    def on_event(e):
+        rec = get_recorder()
+        if rec is not None:
+            rec.write("/guard/events", e.t, {"from": e.from_, "to": e.to, "reason": e.reason})
+
+    def on_shadow(s):
+        rec = get_recorder()
+        if rec is not None:
+            rec.write("/policy/shadow", s.t, {"flying": s.flying, "would_be": list(s.would_be), "actual": list(s.actual),
+                                              "diff": list(s.diff), "infer_s": s.infer_s})
+
+    return {"on_event": on_event, "on_shadow": on_shadow}
+
+
 def check_model(model: str, ticks: int = 200, seed: int = 0, deadline_s: float | None = None,
                 channel_map: str = "AETR") -> dict:
     """Load and exercise a model as `policy check` does. Raises deploy.runtime.PolicyLoadError."""

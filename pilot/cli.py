@@ -203,12 +203,13 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         state = None
     controller = None
     if getattr(args, "policy", None):
-        from deploy.cli import cyber_pilot_from_args
+        from deploy.cli import cyber_pilot_from_args, policy_recording
         from pilot.control import CascadePid
         from pilot.shared import high_level_state
 
         state = state or high_level_state()
-        cp = cyber_pilot_from_args(args, CascadePid(), state, channel_map=args.channel_map, clock=time.monotonic)
+        cp = cyber_pilot_from_args(args, CascadePid(), state, channel_map=args.channel_map, clock=time.monotonic,
+                                   **policy_recording(args, lambda: recorder))
         if cp.error:
             print(f"cyberpilot fly: the policy did not load, flying the PID: {cp.error}", file=sys.stderr)
         controller, extra = cp.controller, [*cp.tasks, *extra]

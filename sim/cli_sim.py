@@ -174,15 +174,15 @@ def _run_lockstep(cfg, args) -> int:
     camera = needs_camera(args, cfg.get_mission())
     if camera:
         cfg = with_camera(cfg)
-    cp = None
+    cp, recorder = None, None
     if getattr(args, "policy", None):
-        from deploy.cli import cyber_pilot_from_args  # noqa: PLC0415
+        from deploy.cli import cyber_pilot_from_args, policy_recording  # noqa: PLC0415
         from pilot.control import CascadePid  # noqa: PLC0415
         from pilot.shared import high_level_state  # noqa: PLC0415
 
         cfg = policy_selected(cfg, args)
         state = high_level_state()
-        cp = cyber_pilot_from_args(args, CascadePid(), state)
+        cp = cyber_pilot_from_args(args, CascadePid(), state, **policy_recording(args, lambda: recorder))
         if cp.error:
             _progress(f"the policy did not load, flying the PID: {cp.error}")
         stack = SimStack(cfg, controller=cp.controller, state=state)
@@ -198,7 +198,6 @@ def _run_lockstep(cfg, args) -> int:
     except (ValueError, RuntimeError) as e:
         print(f"cyberpilot sim: {e}", file=sys.stderr)
         return 2
-    recorder = None
     if args.log:
         from pilot.recorder import Recorder  # noqa: PLC0415
 

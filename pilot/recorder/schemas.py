@@ -81,6 +81,14 @@ INERTIAL = _obj("cyberpilot.Inertial", "IMU (and baro), body frame FLU", {
 GNSS = _obj("cyberpilot.GnssFix", "GNSS fix, WGS84", {
     "fix": {"type": "boolean"}, "lat_deg": {"type": ["number", "null"]}, "lon_deg": {"type": ["number", "null"]},
     "alt_m": {"type": ["number", "null"]}})
+GUARD_EVENT = _obj("cyberpilot.GuardEvent", "A change of who flies in the cyber pilot's fallback ladder "
+                   "(policy -> PID -> human), deploy.guard", {
+    "from": {"type": "string"}, "to": {"type": "string"}, "reason": {"type": "string"}})
+SHADOW = _obj("cyberpilot.ShadowSample", "The policy's would-be sticks beside the sticks actually flown "
+              "(shadow mode: the policy has no authority), normalized [-1, 1]", {
+    "flying": {"type": "string"}, "would_be": {"type": "array", "items": {"type": "number"}},
+    "actual": {"type": "array", "items": {"type": "number"}}, "diff": {"type": "array", "items": {"type": "number"}},
+    "infer_s": {"type": "number", "description": "s of inference"}})
 
 # topic -> (schema name, schema); the recorder registers a channel when it first writes one
 TOPICS: dict[str, dict] = {
@@ -99,6 +107,8 @@ TOPICS: dict[str, dict] = {
     "/gnss": GNSS,
     "/camera/fpv": COMPRESSED_IMAGE,  # JPEG (or /camera/fpv/raw without opencv)
     "/camera/fpv/raw": RAW_IMAGE,
+    "/guard/events": GUARD_EVENT,  # deploy: every change of rung, with its reason
+    "/policy/shadow": SHADOW,  # deploy: shadow mode, each control tick
 }
 
 

@@ -80,3 +80,19 @@ def test_policy_flies_under_its_guard_and_a_bad_one_hands_over_to_the_pid(tmp_pa
     rc, out = run(capsys, "--mission", "hover", "--lockstep", "--duration", "3", "--policy", str(tmp_path / "no.onnx"))
     s = json.loads(out.out)
     assert rc == 0 and not s["policy"]["loaded"] and "does not exist" in s["policy"]["error"]
+
+
+def test_guard_events_and_shadow_samples_are_recorded(tmp_path, capsys):
+    from deploy import synthetic
+    from pilot.recorder import read_recording
+
+    nan, good = tmp_path / "nan.onnx", tmp_path / "pilot.onnx"
+    synthetic.constant_model(float("nan"), nan)
+    synthetic.linear_pilot_model(good)
+    run(capsys, "--mission", "hover", "--lockstep", "--duration", "3", "--policy", str(nan), "--log", str(tmp_path / "a.mcap"))
+    events = [m for _, m in read_recording(tmp_path / "a.mcap").topics["/guard/events"]]
+    assert [(e["from"], e["to"]) for e in events] == [("human", "policy"), ("policy", "pid")]
+    run(capsys, "--mission", "hover", "--lockstep", "--duration", "3", "--policy", str(good), "--shadow",
+        "--log", str(tmp_path / "b.mcap"))
+    shadow = read_recording(tmp_path / "b.mcap").topics["/policy/shadow"]
+    assert len(shadow) > 150 and all(m["flying"] in ("human", "pid") for _, m in shadow)  # never the policy
