@@ -35,17 +35,23 @@ class _Tap:
 
 
 def record_demonstrations(root: Path, episodes: int, seed: int = 1000, mission: str = "circle", skill: float = 0.7,
-                          fps: int = DEFAULT_FPS, start_s: float = 1.0, repo_id: str = "local/demos") -> Path:
+                          fps: int = DEFAULT_FPS, start_s: float = 1.0, repo_id: str = "local/demos",
+                          pilot: str = "synthetic") -> Path:
+    """pilot: "synthetic" (sim.human.SyntheticHuman at `skill`) or "expert" (sim.stack.ExpertHuman:
+    the PID expert on the true pose, no delay, no noise)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from sim.human import SyntheticHuman
-    from sim.stack import SimStack, StackConfig
+    from sim.stack import ExpertHuman, SimStack, StackConfig
+
+    if pilot not in ("synthetic", "expert"):
+        raise ValueError(f"pilot must be 'synthetic' or 'expert', got {pilot!r}")
 
     ds = LeRobotDataset.create(repo_id, fps, dataset_features(with_video=False), root=root, use_videos=False)
     try:
         for k in range(episodes):
             cfg = StackConfig(mission=mission, seed=seed + k, randomize=True, engage_at_s=None, plan_from_start=True)
-            stack = SimStack(cfg, human=SyntheticHuman(skill))
+            stack = SimStack(cfg, human=SyntheticHuman(skill) if pilot == "synthetic" else ExpertHuman())
             tap = _Tap(stack, fps, start_s)
             stack.add_task(tap)
             log = stack.run()

@@ -74,7 +74,8 @@ class IntegralTrim:
             self._seed_throttle = human_sticks.throttle
         self.inner.engage(human_sticks, pose)
 
-    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+    def _moved(self, pose: Pose, setpoint: Setpoint, dt: float) -> Setpoint:
+        """Advance the integrals by dt; the setpoint to hand to the policy."""
         err = np.asarray(setpoint.position) - np.asarray(pose.position)
         lim = self.throttle_limit
         self.throttle_trim = min(lim, max(-lim, self.throttle_trim + self.throttle_ki * float(err[1]) * dt))
@@ -82,11 +83,27 @@ class IntegralTrim:
             self.shift = np.clip(self.shift + self.setpoint_ki * err * dt, -self.setpoint_limit_m, self.setpoint_limit_m)
             setpoint = Setpoint(tuple(np.asarray(setpoint.position) + self.shift), setpoint.yaw, setpoint.velocity,
                                 setpoint.yaw_rate)  # fmt: skip
-        s = self.inner.compute(pose, setpoint, dt)
-        if self._seed_throttle is not None:
-            self.throttle_trim = min(lim, max(-lim, self._seed_throttle - s.throttle))
+        return setpoint
+
+    def _seed(self, throttle: float) -> None:
+        if self._seed_throttle is not None and math.isfinite(throttle):
+            lim = self.throttle_limit
+            self.throttle_trim = min(lim, max(-lim, self._seed_throttle - throttle))
             self._seed_throttle = None
+
+    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+        s = self.inner.compute(pose, self._moved(pose, setpoint, dt), dt)
+        self._seed(s.throttle)
         return Sticks(roll=s.roll, pitch=s.pitch, throttle=s.throttle + self.throttle_trim, yaw=s.yaw)
+
+    def infer(self, pose: Pose, setpoint: Setpoint, dt: float) -> np.ndarray:
+        """The raw-action call (deploy.guard.GuardedController uses it): the inner policy's
+        action (4,) with the trim added to the throttle; non-finite values pass through for
+        the guard to judge."""
+        a = np.array(self.inner.infer(pose, self._moved(pose, setpoint, dt), dt), dtype=np.float32)
+        self._seed(float(a[2]))
+        a[2] += self.throttle_trim
+        return a
 
 
 class TorchPolicyController:

@@ -3,9 +3,16 @@
     result = train("datasets/circle", "runs/mlp", TrainConfig(policy="mlp"))
     policy, meta = load_checkpoint(result.checkpoint)
 
-Recipe (TrainConfig defaults): AdamW, cosine learning-rate decay, MSE on standardized actions,
-global batch 512, up to 60 epochs, early stopping when the validation loss (held-out episodes)
-has not improved for `patience` epochs; gradients clipped. Seeded: the same seed, data and
+Recipe (TrainConfig defaults): the history policy (5 frames), AdamW, cosine learning-rate
+decay, MSE on standardized actions, global batch 512, up to 60 epochs, early stopping when the
+validation loss (held-out episodes) has not improved for `patience` epochs; gradients clipped;
+one torch thread per process (fastest on a shared 2-core machine: bench/bench_train.py).
+
+Reaction delay: a human demonstrator moves the sticks ~0.2 s after seeing the drone, so the
+sticks at t answer the state at t - 0.2 s. Pairing the state at t with the sticks at t + delay
+teaches the policy what the pilot meant, without the pilot's lag; the delay is estimated from
+the training episodes (`estimate_action_delay`: the shift at which a linear least-squares fit
+of sticks on features is best; ~0 for the PID expert's own data) and kept in config.json. Seeded: the same seed, data and
 thread count give the same weights (the initial weights come from torch.manual_seed(seed),
 the batch order of epoch e from numpy's default_rng([seed, e])).
 

@@ -126,3 +126,19 @@ def test_action_delay_estimate_finds_the_demonstrators_lag():
     data = PolicyData(state, setpoint, action, episode, frame, 50.0, "t", "t")
     k, fit = estimate_action_delay(data, np.arange(n), 0.3)
     assert k == lag, fit
+
+
+def test_integral_trim_raw_action_path_matches_compute(checkpoints):
+    """deploy.guard calls infer(); the trim adds the same throttle there as in compute()."""
+    from train.torch_controller import TorchPolicyController
+
+    a = IntegralTrim(TorchPolicyController.from_checkpoint(checkpoints["mlp"]))
+    b = IntegralTrim(TorchPolicyController.from_checkpoint(checkpoints["mlp"]))
+    for c in (a, b):
+        c.engage(Sticks(throttle=-0.05), None)
+    for k in range(20):
+        pose, sp = Pose((0.01 * k, 1.0, 0.0)), Setpoint((0.0, 1.1, 0.0))
+        s = a.compute(pose, sp, 0.01)
+        r = b.infer(pose, sp, 0.01)
+        assert (s.roll, s.pitch, s.throttle, s.yaw) == pytest.approx(tuple(np.clip(r, -1, 1)), abs=1e-6)
+    assert a.throttle_trim == pytest.approx(b.throttle_trim)
