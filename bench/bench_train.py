@@ -12,7 +12,12 @@ policy flown closed loop through the whole stack, against the PID expert and the
    policies (with and without train.torch_controller.IntegralTrim), the PID expert, the
    demonstrator, and the dataset's own tracking.
 
-Run: .venv/bin/python -m bench.bench_train [--demos 30] [--episodes 50] [--out DIR]
+5. with --dart (results in train_dart.*): the same recipe on DART-style demonstrations of the
+   PID expert (bench/train_demos.py NoisyExpert: noise on the sticks flown, clean expert
+   sticks as labels), flown beside the PID expert: what the learner reaches when the
+   demonstrations are as good as the expert.
+
+Run: .venv/bin/python -m bench.bench_train [--demos 30] [--episodes 50] [--out DIR] [--dart] [--no-human]
 The machine's 2 cores are shared with other work while this runs: timings are upper bounds.
 """
 
@@ -66,16 +71,57 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--out", default=None, help="keep the dataset, checkpoints and eval reports here")
     ap.add_argument("--throughput-epochs", type=int, default=3)
+    ap.add_argument("--dart", action="store_true", help="also the DART-expert run (train_dart.*)")
+    ap.add_argument("--no-human", action="store_true", help="skip the synthetic-human run (train.*)")
     args = ap.parse_args(argv)
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
 
+    work = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_train_"))
+    work.mkdir(parents=True, exist_ok=True)
+    if not args.no_human:
+        _human(args, work)
+    if args.dart:
+        _dart(args, work)
+    if not args.out:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+def _dart(args, work: Path) -> None:
+    from bench.train_demos import record_demonstrations
+    from train.evaluate import EvalConfig, evaluate, markdown_report
+    from train.trainer import TrainConfig, train
+
+    ds_dir = work / "dart_demos"
+    t0 = time.perf_counter()
+    if not (ds_dir / "meta" / "info.json").is_file():
+        record_demonstrations(ds_dir, args.demos, pilot="dart", repo_id="local/dart_demos")
+    demo_s = time.perf_counter() - t0
+    t = time.perf_counter()
+    r = train(ds_dir, work / "run_dart", TrainConfig(), progress=True)
+    wall = time.perf_counter() - t
+    rep = evaluate(work / "run_dart", EvalConfig(episodes=args.episodes, with_demonstrator=False),
+                   out_dir=work / "eval_dart", dataset=ds_dir)
+    pol, pid = rep["rows"]["policy"], rep["rows"]["pid_expert"]
+    rows = [Row("default recipe wall time (history, DART demos)", wall, "s", goal="<= 300 s", goal_met=wall <= 300.0,
+                notes=f"{len(r.epochs)} epochs"),
+            Row("success rate (DART demos)", pol["success_rate"], "fraction", baseline=pid["success_rate"],
+                baseline_name="PID expert", goal=">= 0.95", goal_met=pol["success_rate"] >= 0.95),
+            Row("tracking RMSE 3-D (DART demos)", pol["rmse_3d_cm"], "cm", baseline=pid["rmse_3d_cm"],
+                baseline_name="PID expert", higher_is_better=False, goal="<= 1.2x PID",
+                goal_met=pol["rmse_3d_cm"] <= 1.2 * pid["rmse_3d_cm"])]  # fmt: skip
+    (RESULTS_DIR / "train_dart_eval.md").write_text(markdown_report(rep))
+    print(markdown_report(rep))
+    write_result("train_dart", rows, {"demos": args.demos, "episodes_eval": args.episodes, "demo_record_s": demo_s,
+                                      "note": "2 shared CPU cores"})
+
+
+def _human(args, work: Path) -> None:
     from bench.train_demos import record_demonstrations
     from train.data import load_dataset
     from train.evaluate import EvalConfig, evaluate
     from train.trainer import TrainConfig, train
 
-    work = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_train_"))
-    work.mkdir(parents=True, exist_ok=True)
     ds_dir = work / "demos"
     t0 = time.perf_counter()
     if not (ds_dir / "meta" / "info.json").is_file():
@@ -148,9 +194,6 @@ def main(argv=None) -> int:
                                  "throughput_epochs": args.throughput_epochs, "linear_baseline": lin,
                                  "demo_record_s": demo_s, "work_dir": str(work),
                                  "note": "2 shared CPU cores; other sessions were running"})  # fmt: skip
-    if not args.out:
-        shutil.rmtree(work, ignore_errors=True)
-    return 0
 
 
 if __name__ == "__main__":

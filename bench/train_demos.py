@@ -16,6 +16,32 @@ from deploy.contract import setpoint_vector, state_vector, sticks_to_action
 from train.features import CONTROL_SOURCES, DEFAULT_FPS, dataset_features
 
 
+class NoisyExpert:
+    """DART-style demonstrations (Laskey et al. 2017): the PID expert (sim.stack.ExpertHuman)
+    flies with slow AR(1) noise added to the sticks it sends (noise_std stick units, time
+    constant tau_s), so the drone visits states off the expert's own narrow path; the label
+    recorded is the expert's clean stick for the state it saw (`clean`)."""
+
+    def __init__(self, noise_std: float = 0.05, tau_s: float = 0.3):
+        from sim.stack import ExpertHuman
+
+        self.expert, self.noise_std, self.tau_s = ExpertHuman(), noise_std, tau_s
+        self.clean = None
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.expert.reset(rng)
+        self.rng, self.n, self.clean = rng, np.zeros(4), None
+
+    def sticks(self, now: float, view):
+        from pilot.shared import Sticks
+
+        c = self.expert.sticks(now, view)
+        self.clean = c
+        a = np.exp(-0.01 / self.tau_s)  # called at 100 Hz
+        self.n = a * self.n + np.sqrt(1.0 - a * a) * self.noise_std * self.rng.standard_normal(4)
+        return Sticks(c.roll + self.n[0], c.pitch + self.n[1], c.throttle + self.n[2], c.yaw + self.n[3])
+
+
 class _Tap:
     """Samples (state, setpoint, human sticks) at the dataset rate."""
 
@@ -28,7 +54,7 @@ class _Tap:
     def step(self, now: float) -> None:
         st = self.stack
         pose, sp = st.state.read("pose"), st.state.read("setpoint")
-        sticks = st.human_task.last_sticks
+        sticks = getattr(st.human, "clean", None) or st.human_task.last_sticks  # DART: the clean label
         if now < self.start_s or pose is None or sp is None or sticks is None:
             return
         self.rows.append((state_vector(pose.value), setpoint_vector(sp.value), sticks_to_action(sticks)))
@@ -37,21 +63,22 @@ class _Tap:
 def record_demonstrations(root: Path, episodes: int, seed: int = 1000, mission: str = "circle", skill: float = 0.7,
                           fps: int = DEFAULT_FPS, start_s: float = 1.0, repo_id: str = "local/demos",
                           pilot: str = "synthetic") -> Path:
-    """pilot: "synthetic" (sim.human.SyntheticHuman at `skill`) or "expert" (sim.stack.ExpertHuman:
-    the PID expert on the true pose, no delay, no noise)."""
+    """pilot: "synthetic" (sim.human.SyntheticHuman at `skill`), "expert" (sim.stack.ExpertHuman:
+    the PID expert on the true pose, no delay, no noise) or "dart" (NoisyExpert)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from sim.human import SyntheticHuman
     from sim.stack import ExpertHuman, SimStack, StackConfig
 
-    if pilot not in ("synthetic", "expert"):
-        raise ValueError(f"pilot must be 'synthetic' or 'expert', got {pilot!r}")
+    if pilot not in ("synthetic", "expert", "dart"):
+        raise ValueError(f"pilot must be 'synthetic', 'expert' or 'dart', got {pilot!r}")
+    humans = {"synthetic": lambda: SyntheticHuman(skill), "expert": ExpertHuman, "dart": NoisyExpert}
 
     ds = LeRobotDataset.create(repo_id, fps, dataset_features(with_video=False), root=root, use_videos=False)
     try:
         for k in range(episodes):
             cfg = StackConfig(mission=mission, seed=seed + k, randomize=True, engage_at_s=None, plan_from_start=True)
-            stack = SimStack(cfg, human=SyntheticHuman(skill) if pilot == "synthetic" else ExpertHuman())
+            stack = SimStack(cfg, human=humans[pilot]())
             tap = _Tap(stack, fps, start_s)
             stack.add_task(tap)
             log = stack.run()
