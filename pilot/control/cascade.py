@@ -33,8 +33,10 @@ from pilot.shared import Pose, Setpoint, Sticks
 
 
 def _vel_xy() -> PidConfig:
-    # m/s^2 per m/s of velocity error; limits set from max_tilt_deg by the controller
-    return PidConfig(kp=5.0, ki=0.4, kd=0.0)
+    # m/s^2 per m/s of velocity error; limits set from max_tilt_deg by the controller. Tuned
+    # on the full sim stack (the paper's circle): kp 6 with kd 0.15 (damping on the measured
+    # velocity) tracks best; kp 9 oscillates, so the gain margin is about 1.5
+    return PidConfig(kp=6.0, ki=0.4, kd=0.15)
 
 
 def _vel_vertical() -> PidConfig:
