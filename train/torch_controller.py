@@ -17,6 +17,7 @@ vertical integrator does; no voltage input, no change to the model or its contra
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 
@@ -81,8 +82,7 @@ class IntegralTrim:
         self.throttle_trim = min(lim, max(-lim, self.throttle_trim + self.throttle_ki * float(err[1]) * dt))
         if self.setpoint_ki.any():
             self.shift = np.clip(self.shift + self.setpoint_ki * err * dt, -self.setpoint_limit_m, self.setpoint_limit_m)
-            setpoint = Setpoint(tuple(np.asarray(setpoint.position) + self.shift), setpoint.yaw, setpoint.velocity,
-                                setpoint.yaw_rate)  # fmt: skip
+            setpoint = dataclasses.replace(setpoint, position=tuple(np.asarray(setpoint.position) + self.shift))
         return setpoint
 
     def _seed(self, throttle: float) -> None:

@@ -142,3 +142,21 @@ def test_integral_trim_raw_action_path_matches_compute(checkpoints):
         r = b.infer(pose, sp, 0.01)
         assert (s.roll, s.pitch, s.throttle, s.yaw) == pytest.approx(tuple(np.clip(r, -1, 1)), abs=1e-6)
     assert a.throttle_trim == pytest.approx(b.throttle_trim)
+
+
+def test_integral_trim_moves_the_setpoint_horizontally_and_keeps_its_feed_forward():
+    seen = []
+
+    class _Spy(_Fixed):
+        def compute(self, pose, setpoint, dt):
+            seen.append(setpoint)
+            return self.sticks
+
+    trim = IntegralTrim(_Spy(Sticks(throttle=0.0)), throttle_ki=0.0, setpoint_ki=(1.0, 0.0))
+    trim.engage(Sticks(), None)
+    sp = Setpoint((0.5, 1.0, 0.0), 0.1, (0.2, 0.0, 0.0), 0.3)
+    for _ in range(10):
+        trim.compute(Pose((0.0, 1.0, 0.0)), sp, 0.01)
+    assert seen[-1].position[0] == pytest.approx(0.5 + 1.0 * 0.5 * 0.1)  # 0.1 s at 0.5 m
+    assert seen[-1].position[1:] == (1.0, 0.0)
+    assert (seen[-1].yaw, seen[-1].velocity, seen[-1].yaw_rate) == (0.1, (0.2, 0.0, 0.0), 0.3)
