@@ -235,8 +235,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the main job: the real mid-level relaying a simulated receiver to a "
-                                    "simulated flight controller over pty pairs, with live stats")
+    p = sub.add_parser("relay-demo", help="the real mid-level relaying a simulated receiver to a simulated flight "
+                                          "controller over pty pairs, with live stats")
     p.add_argument("--duration", type=float, default=20.0, help="s of flight")
     p.add_argument("--period", type=float, default=7e-3, help="s between receiver frames (7, 9 or 14 ms)")
     p.set_defaults(func=_cmd_demo)
@@ -252,6 +252,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 # only when its command runs (importing `sim` loads MuJoCo; the mid-level must start fast and
 # the on-board install has no sim and no torch); its register(sub) adds the parser(s).
 PACKAGE_COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("train.demo", "the main job: demonstrations -> dataset -> policy -> ONNX -> validation -> report"),
     "sim": ("sim.cli_sim", "fly the whole stack against the MuJoCo drone (lockstep or real time)"),
     "record": ("sim.cli_record", "record flights in the sim (joystick, synthetic human, playback) as MCAP"),
     "convert": ("train.cli_data", "convert MCAP recordings to a LeRobot dataset"),

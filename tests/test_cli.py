@@ -54,7 +54,7 @@ def test_midlevel_rejects_a_stick_channel_as_engage_channel():
 
 @pytest.mark.timeout(90)
 def test_demo_runs_the_relay_end_to_end():
-    out = cyberpilot("demo", "--duration", "6", timeout=80)
+    out = cyberpilot("relay-demo", "--duration", "6", timeout=80)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "demo: OK" in out.stdout
     summary = next(line for line in out.stdout.splitlines() if "reached the flight controller" in line)
