@@ -41,7 +41,7 @@ import numpy as np
 
 from pilot.rc.channels import ChannelMap
 from pilot.recorder import Recording, RecordingError, read_recording
-from train.features import CONTROL_SOURCES, DEFAULT_FPS, IMAGE_KEY, dataset_features
+from train.features import CONTROL_SOURCES, DEFAULT_FPS, IMAGE_KEY, VIDEO_BACKEND, dataset_features
 
 ARM_ON_US = 1500.0  # the arm switch counts as on above this (us)
 # the recording's topics the dataset is made of (the others are for Foxglove and analysis)
@@ -442,7 +442,7 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
     h, w = cfg.image_size
     features = dataset_features(with_video=cfg.video, image_shape=(h, w, 3))
     ds = LeRobotDataset.create(repo_id or f"local/{root.name}", cfg.fps, features, root=root,
-                               robot_type=cfg.robot_type, use_videos=cfg.video)
+                               robot_type=cfg.robot_type, use_videos=cfg.video, video_backend=VIDEO_BACKEND)
     try:
         for fs, spans in flights:
             for start, end in spans:

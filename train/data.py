@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
-from train.features import REQUIRED_FEATURES
+from train.features import REQUIRED_FEATURES, VIDEO_BACKEND
 
 _EXPECTED = {"observation.state": STATE_NAMES, "observation.setpoint": SETPOINT_NAMES, "action": ACTION_NAMES}
 
@@ -100,7 +100,7 @@ def load_dataset(path: str | Path, repo_id: str | None = None, expected_fps: flo
     # lerobot warns at length when torchcodec cannot load (pyav is used instead): not ours to show
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     repo_id = repo_id or _repo_id_for(root)
-    ds = LeRobotDataset(repo_id, root=root)
+    ds = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
     h = ds.hf_dataset.with_format("numpy")
     cols = {k: np.asarray(h[k]) for k in (*REQUIRED_FEATURES, "episode_index", "frame_index", "timestamp")}
     state = cols["observation.state"].astype(np.float32).reshape(-1, len(STATE_NAMES))

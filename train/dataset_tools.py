@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train.features import CONTROL_SOURCES, REQUIRED_FEATURES, dataset_features
+from train.features import CONTROL_SOURCES, REQUIRED_FEATURES, VIDEO_BACKEND, dataset_features
 
 
 def load(root: str | os.PathLike):
@@ -17,7 +17,7 @@ def load(root: str | os.PathLike):
     root = Path(root)
     if not (root / "meta" / "info.json").exists():
         raise FileNotFoundError(f"{root} is not a LeRobot dataset (no meta/info.json)")
-    return LeRobotDataset(f"local/{root.name}", root=root)
+    return LeRobotDataset(f"local/{root.name}", root=root, video_backend=VIDEO_BACKEND)
 
 
 def _columns(ds) -> dict[str, np.ndarray]:

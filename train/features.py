@@ -13,6 +13,9 @@ from __future__ import annotations
 from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
 
 DEFAULT_FPS = 50
+# lerobot's video decoder: torchcodec needs the system's FFmpeg shared libraries, which a pip
+# install does not bring; PyAV ships its own (lerobot falls back to it anyway, with a warning)
+VIDEO_BACKEND = "pyav"
 IMAGE_KEY = "observation.images.fpv"
 # who had authority at a frame, by index (pilot.command_link.Authority names, lower case)
 CONTROL_SOURCES = ("human", "pid", "policy")
