@@ -74,7 +74,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--spin-us", type=float, default=200.0, help="us spun before each deadline (0 = sleep only)")
     ap.add_argument("--stagger-us", type=float, default=250.0, help="us between the threads' deadline phases (0 = all aligned)")
     ap.add_argument("--group-by-rate", action="store_true", help="one thread per rate instead of per task")
+    ap.add_argument("--realtime", type=int, nargs="?", const=40, default=None, metavar="PRIORITY",
+                    help="run the threads under SCHED_FIFO (default 40: the on-board high-level unit's); needs root")
     args = ap.parse_args(argv)
+    policy = "normal"
+    if args.realtime is not None:
+        import os
+
+        try:  # threads started after this inherit the policy (Linux)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime))
+            policy = f"SCHED_FIFO {args.realtime}"
+        except (PermissionError, OSError) as e:
+            print(f"bench_scheduler: SCHED_FIFO {args.realtime} refused ({e}); normal priority", flush=True)
 
     config = SchedulerConfig(spin_s=args.spin_us * 1e-6, group_by_rate=args.group_by_rate,
                              stagger_s=args.stagger_us * 1e-6)
@@ -107,6 +118,7 @@ def main(argv: list[str] | None = None) -> None:
         ]  # fmt: skip
     config_doc = {
         "duration_s": args.duration, "spin_us": args.spin_us, "stagger_us": args.stagger_us, "group_by_rate": args.group_by_rate,
+        "scheduling": policy,
         "threads": dict(PAPER_THREADS), "baseline": "naive step + time.sleep(1/100 s) loop, in its own thread, same run",
     }  # fmt: skip
     print(report.format())
