@@ -108,6 +108,10 @@ class PolicyContract:
     source_dataset: str = ""
     stats: Mapping[str, Any] = field(default_factory=dict)
     version: int = CONTRACT_VERSION
+    # integral trim the policy was validated with (deploy.trim: throttle_ki stick/(m s),
+    # throttle_limit stick, setpoint_ki 1/s (x, z), setpoint_limit_m m, seed_from_human), or
+    # None: the bare policy flies
+    trim: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.policy_type not in POLICY_TYPES:
@@ -118,6 +122,8 @@ class PolicyContract:
             raise ContractError(f"contract history must be an integer >= 1 (frames), got {self.history!r}")
         if self.version != CONTRACT_VERSION:
             raise ContractError(f"contract version {self.version!r} is not supported (this build reads {CONTRACT_VERSION})")
+        if self.trim is not None and not isinstance(self.trim, Mapping):
+            raise ContractError(f"contract trim must be an object of gains or null, got {self.trim!r}")
         if (self.policy_type == "cnn") != (self.image is not None):
             raise ContractError(f"contract: a {self.policy_type!r} policy {'needs' if self.policy_type == 'cnn' else 'takes no'} image spec")
 

@@ -229,15 +229,19 @@ def build_cyber_pilot(model_path: str | None, pid: Controller, state: SharedStat
     """The cyber pilot for the control task: the ONNX policy at model_path (None: PID only)
     guarded, with pid as its fallback. Never raises for a bad model file: error says why it
     did not load, and the controller flies the PID (an event records it)."""
+    from deploy.contract import ContractError
     from deploy.runtime import OnnxPolicy, PolicyLoadError
+    from deploy.trim import trim_from_contract
 
     config = config or CyberPilotConfig()
     policy, error = None, None
     if model_path is not None:
         try:
             policy = OnnxPolicy(model_path, state=state, channel_map=config.channel_map_name)
-        except PolicyLoadError as e:
-            error = str(e)
+            # the integral trim the model was validated with (its contract), around it
+            policy = trim_from_contract(policy, policy.contract.trim)
+        except (PolicyLoadError, ContractError) as e:
+            policy, error = None, str(e)
     controller = GuardedController(policy, pid, config.guard, state=state, selector=PilotSelector(state, config),
                                    shadow=config.shadow, on_event=on_event, clock=clock)
     if error is not None:

@@ -45,6 +45,8 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     e.add_argument("checkpoint", help="checkpoint folder (model.safetensors + config.json)")
     e.add_argument("model", help="output .onnx path")
     e.add_argument("--opset", type=int, default=17)
+    e.add_argument("--no-trim", action="store_true",
+                   help="the drone flies the bare policy (no integral trim in the contract)")
     e.set_defaults(func=_cmd_export)
 
 
@@ -101,11 +103,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
+    from deploy.trim import DEFAULT_TRIM
     from train.export import export_onnx
     from train.trainer import CheckpointError
 
     try:
-        out = export_onnx(args.checkpoint, args.model, opset=args.opset)
+        out = export_onnx(args.checkpoint, args.model, opset=args.opset, trim=None if args.no_trim else DEFAULT_TRIM)
     except CheckpointError as e:
         print(f"cyberpilot export: {e}", file=sys.stderr)
         return 1

@@ -218,8 +218,12 @@ def make_policy_factory(policy_path: str | Path, trim: bool = False) -> tuple[Ca
     p = Path(policy_path)
     if p.suffix == ".onnx":
         from deploy.runtime import OnnxPolicy
+        from deploy.trim import trim_from_contract
 
-        OnnxPolicy(p)  # load once now: a bad model is an error before any flight
+        contract = OnnxPolicy(p).contract  # load once now: a bad model is an error before any flight
+        if trim and contract.trim is not None:
+            # the trim the contract carries: the drone wraps the policy in exactly this
+            return (lambda: trim_from_contract(OnnxPolicy(p), contract.trim)), "onnx+trim"
         make, kind = (lambda: OnnxPolicy(p)), "onnx"
     else:
         from train.trainer import load_checkpoint

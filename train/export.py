@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from deploy.contract import CONTRACT_KEY, ContractError, PolicyContract
+from deploy.trim import DEFAULT_TRIM
 from train.trainer import load_checkpoint
 
 OPSET = 17
@@ -45,12 +46,19 @@ def contract_from_meta(meta: dict) -> PolicyContract:
                           source_dataset=str(c.get("source_dataset", "")), stats=stats)  # fmt: skip
 
 
-def export_onnx(checkpoint: str | Path, out_path: str | Path, opset: int = OPSET) -> Path:
-    """Write the checkpoint's policy as ONNX at out_path (parent folders created)."""
+def export_onnx(checkpoint: str | Path, out_path: str | Path, opset: int = OPSET,
+                trim: dict | None = DEFAULT_TRIM) -> Path:
+    """Write the checkpoint's policy as ONNX at out_path (parent folders created). trim: the
+    integral trim gains the drone wraps the policy in (deploy.trim; the evaluation's default),
+    written into the contract; None: the bare policy flies."""
+    import dataclasses
+
     import onnx
 
     policy, meta = load_checkpoint(checkpoint)
     contract = contract_from_meta(meta)
+    if trim is not None:
+        contract = dataclasses.replace(contract, trim={k: list(v) if isinstance(v, tuple) else v for k, v in trim.items()})
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     H = contract.history

@@ -24,86 +24,8 @@ from collections import deque
 import numpy as np
 
 from deploy.contract import SETPOINT_NAMES, STATE_NAMES, action_to_sticks, setpoint_vector, state_vector
+from deploy.trim import IntegralTrim  # noqa: F401 - re-exported: it lives with the on-board code
 from pilot.shared import Pose, Setpoint, Sticks
-
-
-class IntegralTrim:
-    """Controller wrapper adding the integral action a behaviour-cloned policy lacks.
-
-    - throttle: + throttle_ki * integral(y_d - y) dt (stick units), the way the PID expert's
-      vertical integrator holds the hover thrust of the day's battery;
-    - horizontal: the setpoint handed to the policy moves by setpoint_ki * integral(setpoint -
-      position) dt per T265 axis (x right, z back), for steady wind or trim.
-    Both integrals are clamped (throttle_limit stick, setpoint_limit_m m) and reset on engage;
-    with seed_from_human the throttle integral starts so that the first throttle equals the
-    human's at engage (bumpless, as the PID seeds its integrator: the human's throttle is the
-    best guess of today's hover thrust). throttle_ki: stick / (m s); setpoint_ki: 1/s per axis (x, z)."""
-
-    def __init__(self, controller, throttle_ki: float = 0.25, throttle_limit: float = 0.4,
-                 setpoint_ki: tuple[float, float] = (0.0, 0.0), setpoint_limit_m: float = 0.3,
-                 seed_from_human: bool = True):
-        if not (math.isfinite(throttle_ki) and throttle_ki >= 0 and throttle_limit > 0):
-            raise ValueError(f"IntegralTrim throttle_ki must be >= 0 stick/(m s) and throttle_limit > 0, "
-                             f"got {throttle_ki!r}, {throttle_limit!r}")
-        if len(setpoint_ki) != 2 or any(not (math.isfinite(k) and k >= 0) for k in setpoint_ki) or setpoint_limit_m <= 0:
-            raise ValueError(f"IntegralTrim setpoint_ki must be 2 gains >= 0 (1/s) and setpoint_limit_m > 0, "
-                             f"got {setpoint_ki!r}, {setpoint_limit_m!r}")
-        self.inner = controller
-        self.throttle_ki, self.throttle_limit = float(throttle_ki), float(throttle_limit)
-        self.setpoint_ki = np.array([setpoint_ki[0], 0.0, setpoint_ki[1]])
-        self.setpoint_limit_m = float(setpoint_limit_m)
-        self.seed_from_human = seed_from_human
-        self.throttle_trim = 0.0  # stick
-        self.shift = np.zeros(3)  # m, T265 frame
-        self._seed_throttle: float | None = None  # the human's throttle at engage, until the first tick
-
-    def __getattr__(self, name):  # attach(), events, contract, ... of the wrapped controller
-        return getattr(self.inner, name)
-
-    def _clear(self) -> None:
-        self.throttle_trim = 0.0
-        self.shift[:] = 0.0
-        self._seed_throttle = None
-
-    def reset(self, pose: Pose | None = None) -> None:
-        self._clear()
-        self.inner.reset(pose)
-
-    def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
-        self._clear()
-        if self.seed_from_human:
-            self._seed_throttle = human_sticks.throttle
-        self.inner.engage(human_sticks, pose)
-
-    def _moved(self, pose: Pose, setpoint: Setpoint, dt: float) -> Setpoint:
-        """Advance the integrals by dt; the setpoint to hand to the policy."""
-        err = np.asarray(setpoint.position) - np.asarray(pose.position)
-        lim = self.throttle_limit
-        self.throttle_trim = min(lim, max(-lim, self.throttle_trim + self.throttle_ki * float(err[1]) * dt))
-        if self.setpoint_ki.any():
-            self.shift = np.clip(self.shift + self.setpoint_ki * err * dt, -self.setpoint_limit_m, self.setpoint_limit_m)
-            setpoint = dataclasses.replace(setpoint, position=tuple(np.asarray(setpoint.position) + self.shift))
-        return setpoint
-
-    def _seed(self, throttle: float) -> None:
-        if self._seed_throttle is not None and math.isfinite(throttle):
-            lim = self.throttle_limit
-            self.throttle_trim = min(lim, max(-lim, self._seed_throttle - throttle))
-            self._seed_throttle = None
-
-    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
-        s = self.inner.compute(pose, self._moved(pose, setpoint, dt), dt)
-        self._seed(s.throttle)
-        return Sticks(roll=s.roll, pitch=s.pitch, throttle=s.throttle + self.throttle_trim, yaw=s.yaw)
-
-    def infer(self, pose: Pose, setpoint: Setpoint, dt: float) -> np.ndarray:
-        """The raw-action call (deploy.guard.GuardedController uses it): the inner policy's
-        action (4,) with the trim added to the throttle; non-finite values pass through for
-        the guard to judge."""
-        a = np.array(self.inner.infer(pose, self._moved(pose, setpoint, dt), dt), dtype=np.float32)
-        self._seed(float(a[2]))
-        a[2] += self.throttle_trim
-        return a
 
 
 class TorchPolicyController:

@@ -1,0 +1,120 @@
+"""Integral trim around a behaviour-cloned policy: the integral action the policy lacks.
+
+A policy cloned from demonstrations maps what it sees (state and setpoint; no voltage, no
+past sticks) to sticks, so it cannot know the hover thrust of today's battery, which the
+demonstrator's integrator absorbed, and settles with an altitude offset (and the battery
+sags over a flight). `IntegralTrim` adds ki * integral(y_d - y) dt to the throttle, seeded
+from the human's throttle at engage, as the PID expert's vertical integrator does.
+
+It is part of the pilot that was validated: `train.export` writes its gains into the
+model's contract (`PolicyContract.trim`) and `deploy.cyber_pilot.build_cyber_pilot` wraps
+the ONNX policy in it on board, so the drone flies what the sim evaluated. Pure numpy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from pilot.shared import Pose, Setpoint, Sticks
+
+# The gains train.export puts in a contract (the ones the evaluation flies by default)
+DEFAULT_TRIM: dict[str, Any] = {"throttle_ki": 0.25, "throttle_limit": 0.4, "setpoint_ki": (0.0, 0.0),
+                                "setpoint_limit_m": 0.3, "seed_from_human": True}
+
+
+def trim_from_contract(controller, trim: Mapping[str, Any] | None):
+    """controller wrapped in IntegralTrim with a contract's trim gains (None: unwrapped)."""
+    if trim is None:
+        return controller
+    known = set(DEFAULT_TRIM)
+    unknown = set(trim) - known
+    if unknown:
+        from deploy.contract import ContractError  # noqa: PLC0415
+
+        raise ContractError(f"contract trim has unknown fields {sorted(unknown)} (known: {sorted(known)})")
+    kw = {**DEFAULT_TRIM, **trim}
+    kw["setpoint_ki"] = tuple(kw["setpoint_ki"])
+    return IntegralTrim(controller, **kw)
+
+
+class IntegralTrim:
+    """Controller wrapper adding the integral action a behaviour-cloned policy lacks.
+
+    - throttle: + throttle_ki * integral(y_d - y) dt (stick units), the way the PID expert's
+      vertical integrator holds the hover thrust of the day's battery;
+    - horizontal: the setpoint handed to the policy moves by setpoint_ki * integral(setpoint -
+      position) dt per T265 axis (x right, z back), for steady wind or trim.
+    Both integrals are clamped (throttle_limit stick, setpoint_limit_m m) and reset on engage;
+    with seed_from_human the throttle integral starts so that the first throttle equals the
+    human's at engage (bumpless, as the PID seeds its integrator: the human's throttle is the
+    best guess of today's hover thrust). throttle_ki: stick / (m s); setpoint_ki: 1/s per axis (x, z)."""
+
+    def __init__(self, controller, throttle_ki: float = 0.25, throttle_limit: float = 0.4,
+                 setpoint_ki: tuple[float, float] = (0.0, 0.0), setpoint_limit_m: float = 0.3,
+                 seed_from_human: bool = True):
+        if not (math.isfinite(throttle_ki) and throttle_ki >= 0 and throttle_limit > 0):
+            raise ValueError(f"IntegralTrim throttle_ki must be >= 0 stick/(m s) and throttle_limit > 0, "
+                             f"got {throttle_ki!r}, {throttle_limit!r}")
+        if len(setpoint_ki) != 2 or any(not (math.isfinite(k) and k >= 0) for k in setpoint_ki) or setpoint_limit_m <= 0:
+            raise ValueError(f"IntegralTrim setpoint_ki must be 2 gains >= 0 (1/s) and setpoint_limit_m > 0, "
+                             f"got {setpoint_ki!r}, {setpoint_limit_m!r}")
+        self.inner = controller
+        self.throttle_ki, self.throttle_limit = float(throttle_ki), float(throttle_limit)
+        self.setpoint_ki = np.array([setpoint_ki[0], 0.0, setpoint_ki[1]])
+        self.setpoint_limit_m = float(setpoint_limit_m)
+        self.seed_from_human = seed_from_human
+        self.throttle_trim = 0.0  # stick
+        self.shift = np.zeros(3)  # m, T265 frame
+        self._seed_throttle: float | None = None  # the human's throttle at engage, until the first tick
+
+    def __getattr__(self, name):  # attach(), events, contract, ... of the wrapped controller
+        return getattr(self.inner, name)
+
+    def _clear(self) -> None:
+        self.throttle_trim = 0.0
+        self.shift[:] = 0.0
+        self._seed_throttle = None
+
+    def reset(self, pose: Pose | None = None) -> None:
+        self._clear()
+        self.inner.reset(pose)
+
+    def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
+        self._clear()
+        if self.seed_from_human:
+            self._seed_throttle = human_sticks.throttle
+        self.inner.engage(human_sticks, pose)
+
+    def _moved(self, pose: Pose, setpoint: Setpoint, dt: float) -> Setpoint:
+        """Advance the integrals by dt; the setpoint to hand to the policy."""
+        err = np.asarray(setpoint.position) - np.asarray(pose.position)
+        lim = self.throttle_limit
+        self.throttle_trim = min(lim, max(-lim, self.throttle_trim + self.throttle_ki * float(err[1]) * dt))
+        if self.setpoint_ki.any():
+            self.shift = np.clip(self.shift + self.setpoint_ki * err * dt, -self.setpoint_limit_m, self.setpoint_limit_m)
+            setpoint = dataclasses.replace(setpoint, position=tuple(np.asarray(setpoint.position) + self.shift))
+        return setpoint
+
+    def _seed(self, throttle: float) -> None:
+        if self._seed_throttle is not None and math.isfinite(throttle):
+            lim = self.throttle_limit
+            self.throttle_trim = min(lim, max(-lim, self._seed_throttle - throttle))
+            self._seed_throttle = None
+
+    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+        s = self.inner.compute(pose, self._moved(pose, setpoint, dt), dt)
+        self._seed(s.throttle)
+        return Sticks(roll=s.roll, pitch=s.pitch, throttle=s.throttle + self.throttle_trim, yaw=s.yaw)
+
+    def infer(self, pose: Pose, setpoint: Setpoint, dt: float) -> np.ndarray:
+        """The raw-action call (deploy.guard.GuardedController uses it): the inner policy's
+        action (4,) with the trim added to the throttle; non-finite values pass through for
+        the guard to judge."""
+        a = np.array(self.inner.infer(pose, self._moved(pose, setpoint, dt), dt), dtype=np.float32)
+        self._seed(float(a[2]))
+        a[2] += self.throttle_trim
+        return a
