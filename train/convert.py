@@ -407,6 +407,8 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
     """Convert recordings into a new LeRobot dataset at `root` (repo_id default "local/<name>")."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder's per-video banner: errors only
+
     from pilot.recorder.messages import decode_image
 
     cfg = config or ConvertConfig()

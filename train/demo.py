@@ -36,7 +36,7 @@ class DemoConfig:
     out: str = "runs/demo"
     seed: int = 0
     # demonstrations: synthetic-human flights per mission (circle: the paper's, one lap each)
-    circle_episodes: int = 12
+    circle_episodes: int = 30
     hover_episodes: int = 3
     hover_duration_s: float = 15.0
     circle_laps: float = 1.0
@@ -50,6 +50,8 @@ class DemoConfig:
     eval_episodes: int = 50
     # runs of the paper's experiment (PID expert, the paper's circle)
     paper_repeat: int = 5
+    # processes flying side by side (None: one per core)
+    workers: int | None = None
 
     @classmethod
     def quick(cls, out: str = "runs/demo-quick", seed: int = 0) -> "DemoConfig":
@@ -72,6 +74,7 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
     from pilot.planner import CircleMission, HoverMission
     from sim.cli_record import record_episode
     from sim.human import SyntheticHuman
+    from sim.parallel import fork_map
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -83,17 +86,18 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
          f"synthetic human (skill {cfg.skill}) through the whole stack{', with the FPV camera' if cfg.video else ''}")
     t0 = time.perf_counter()
     rec_dir = out / "recordings"
-    flights = []
     plan = [("circle", CircleMission(laps=cfg.circle_laps), None)] * cfg.circle_episodes + \
            [("hover", HoverMission(duration_s=cfg.hover_duration_s), cfg.hover_duration_s)] * cfg.hover_episodes
-    for k, (name, mission, duration) in enumerate(plan):
-        path = rec_dir / f"{name}_{k:03d}.mcap"
+    def fly(k: int) -> dict:
+        name, mission, duration = plan[k]
         seed = cfg.seed * 1000 + k
-        summary = record_episode(path, SyntheticHuman(skill=cfg.skill), mission, seed, duration, cfg.video,
-                                 extra_metadata={"task": f"fly the {name} mission"})
-        flights.append(summary)
+        summary = record_episode(rec_dir / f"{name}_{k:03d}.mcap", SyntheticHuman(skill=cfg.skill), mission, seed,
+                                 duration, cfg.video, extra_metadata={"task": f"fly the {name} mission"})
         _say(f"  flight {k + 1}/{len(plan)} {name} seed {seed}: {summary['sim_s']:.0f} s"
              f"{' CRASHED' if summary['crashed'] else ''} ({summary['wall_s']:.1f} s)")
+        return summary
+
+    flights = fork_map(fly, list(range(len(plan))), cfg.workers)  # one flight per core at a time
     flight_s = sum(f["sim_s"] for f in flights)
     res.stages["record"] = {"wall_s": time.perf_counter() - t0, "flights": len(flights), "flight_s": flight_s,
                             "crashed": sum(f["crashed"] for f in flights),
@@ -153,7 +157,8 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
     _say(f"[5/{STAGES}] validating the ONNX policy on {cfg.eval_episodes} randomized circle flights beside the PID "
          "expert and the demonstrator")
     t0 = time.perf_counter()
-    ecfg = EvalConfig(mission="circle", episodes=cfg.eval_episodes, seed=10_000 + cfg.seed, demonstrator_skill=cfg.skill)
+    ecfg = EvalConfig(mission="circle", episodes=cfg.eval_episodes, seed=10_000 + cfg.seed, demonstrator_skill=cfg.skill,
+                      workers=cfg.workers)
     ev = evaluate(model, ecfg, out_dir=out / "validation", dataset=ds_root, progress=True)
     res.stages["validate"] = {"wall_s": time.perf_counter() - t0, "rows": ev["rows"], "goals": ev.get("goals", {}),
                               "plots": ev.get("plots", [])}

@@ -68,6 +68,8 @@ class EvalConfig:
     # wrap the policy in train.torch_controller.IntegralTrim (throttle integral seeded from the
     # human's throttle at engage: holds altitude as the battery sags)
     trim: bool = True
+    # processes flying episodes side by side (None: one per core; 1: in this process)
+    workers: int | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.episodes, int) and self.episodes >= 1):
@@ -115,58 +117,67 @@ def _episode_metrics(log, seed: int, window: np.ndarray, bound_m: float, fallbac
 
 
 def fly_controller(make_controller: Callable[[], object] | None, cfg: EvalConfig,
-                   progress: Callable[[str], None] | None = None, label: str = "policy") -> list[Episode]:
-    """Fly cfg.episodes with a fresh controller from make_controller() each (None: the PID expert)."""
+                   progress: Callable[[str], None] | None = None, label: str = "policy",
+                   workers: int | None = 1) -> list[Episode]:
+    """Fly cfg.episodes with a fresh controller from make_controller() each (None: the PID
+    expert). workers: processes (sim.parallel.fork_map; None = one per core)."""
+    from sim.parallel import fork_map
+
+    def one(k: int) -> Episode:
+        ep = _fly_controller_once(make_controller, cfg, cfg.seed + k)
+        if progress is not None:
+            progress(f"{label} {k + 1}/{cfg.episodes}: seed {ep.seed} {'ok' if ep.success else 'FAIL'} "
+                     f"rmse {ep.rmse_3d_cm:.2f} cm max {ep.max_error_3d_cm:.2f} cm")
+        return ep
+
+    return fork_map(one, list(range(cfg.episodes)), workers)
+
+
+def _fly_controller_once(make_controller, cfg: EvalConfig, seed: int) -> Episode:
     from pilot.command_link import Authority
     from sim.stack import SimStack, StackConfig
 
-    out = []
-    for k in range(cfg.episodes):
-        seed = cfg.seed + k
-        ctrl = make_controller() if make_controller is not None else None
-        stack = SimStack(StackConfig(mission=cfg.mission, seed=seed, randomize=True, engage_at_s=cfg.engage_at_s,
-                                     duration_s=cfg.duration_s), controller=ctrl)
-        if ctrl is not None and hasattr(ctrl, "attach"):
-            ctrl.attach(stack.state)
-        log = stack.run()
-        stack.close()
-        cyber = log.authority == int(Authority.CYBER)
-        window = np.zeros(len(log.t), bool)
-        if cyber.any():
-            t0 = log.t[np.argmax(cyber)]
-            window = log.t >= t0 + cfg.skip_s
-            # authority lost after the take-over: every switch away from CYBER is a fallback
-            after = log.t >= t0
-            lost = int(np.sum(cyber[after][:-1] & ~cyber[after][1:]))
-        else:
-            lost = 1
-        ep = _episode_metrics(log, seed, window, cfg.bound_m, lost + _guard_events(ctrl))
-        out.append(ep)
-        if progress is not None:
-            progress(f"{label} {k + 1}/{cfg.episodes}: seed {seed} {'ok' if ep.success else 'FAIL'} "
-                     f"rmse {ep.rmse_3d_cm:.2f} cm max {ep.max_error_3d_cm:.2f} cm")
-    return out
+    ctrl = make_controller() if make_controller is not None else None
+    stack = SimStack(StackConfig(mission=cfg.mission, seed=seed, randomize=True, engage_at_s=cfg.engage_at_s,
+                                 duration_s=cfg.duration_s), controller=ctrl)
+    if ctrl is not None and hasattr(ctrl, "attach"):
+        ctrl.attach(stack.state)
+    log = stack.run()
+    stack.close()
+    cyber = log.authority == int(Authority.CYBER)
+    window = np.zeros(len(log.t), bool)
+    if cyber.any():
+        t0 = log.t[np.argmax(cyber)]
+        window = log.t >= t0 + cfg.skip_s
+        # authority lost after the take-over: every switch away from CYBER is a fallback
+        after = log.t >= t0
+        lost = int(np.sum(cyber[after][:-1] & ~cyber[after][1:]))
+    else:
+        lost = 1
+    return _episode_metrics(log, seed, window, cfg.bound_m, lost + _guard_events(ctrl))
 
 
-def fly_demonstrator(cfg: EvalConfig, progress: Callable[[str], None] | None = None) -> list[Episode]:
+def fly_demonstrator(cfg: EvalConfig, progress: Callable[[str], None] | None = None,
+                     workers: int | None = 1) -> list[Episode]:
     """The synthetic human flying the mission itself, same seeds."""
-    from sim.human import SyntheticHuman
-    from sim.stack import SimStack, StackConfig
+    from sim.parallel import fork_map
 
-    out = []
-    for k in range(cfg.episodes):
+    def one(k: int) -> Episode:
+        from sim.human import SyntheticHuman
+        from sim.stack import SimStack, StackConfig
+
         seed = cfg.seed + k
         stack = SimStack(StackConfig(mission=cfg.mission, seed=seed, randomize=True, engage_at_s=None,
                                      plan_from_start=True, duration_s=cfg.duration_s),
                          human=SyntheticHuman(cfg.demonstrator_skill))  # fmt: skip
         log = stack.run()
         stack.close()
-        window = log.t >= cfg.skip_s
-        ep = _episode_metrics(log, seed, window, cfg.bound_m, 0)
-        out.append(ep)
+        ep = _episode_metrics(log, seed, log.t >= cfg.skip_s, cfg.bound_m, 0)
         if progress is not None:
             progress(f"demonstrator {k + 1}/{cfg.episodes}: seed {seed} rmse {ep.rmse_3d_cm:.2f} cm")
-    return out
+        return ep
+
+    return fork_map(one, list(range(cfg.episodes)), workers)
 
 
 def dataset_tracking(dataset: str | Path, skip_s: float = 1.0) -> dict:
@@ -250,11 +261,14 @@ def evaluate(policy_path: str | Path | None, cfg: EvalConfig | None = None, out_
     kind = None
     if policy_path is not None:
         factory, kind = make_policy_factory(policy_path, cfg.trim)
-        results["policy"] = fly_controller(factory, cfg, say, "policy")
+        # ONNX flights in worker processes (one per core); a torch checkpoint flies here: a
+        # forked child must not use the parent's torch thread pool
+        results["policy"] = fly_controller(factory, cfg, say, "policy",
+                                           workers=cfg.workers if kind.startswith("onnx") else 1)
     if cfg.with_pid:
-        results["pid_expert"] = fly_controller(None, cfg, say, "pid")
+        results["pid_expert"] = fly_controller(None, cfg, say, "pid", workers=cfg.workers)
     if cfg.with_demonstrator:
-        results["demonstrator"] = fly_demonstrator(cfg, say)
+        results["demonstrator"] = fly_demonstrator(cfg, say, workers=cfg.workers)
     rows = {name: summarize(eps) for name, eps in results.items()}
     if dataset is not None:
         rows["demonstrations"] = dataset_tracking(dataset, cfg.skip_s)

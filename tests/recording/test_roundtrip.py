@@ -159,3 +159,22 @@ def test_high_level_recording_alone_converts_close_to_the_full_one(flight, tmp_p
     human = (src_a == 0) & (src_b == 0)
     diff = np.max(np.abs(np.asarray(a["action"])[:n] - np.asarray(b["action"])[:n]), axis=1)
     assert np.median(diff[human]) < 2e-3 and np.quantile(diff[human], 0.95) < 0.03
+
+
+def test_the_dataset_opens_in_lerobots_visualizer(flight):
+    """lerobot's own visualizer (`lerobot-dataset-viz`, rerun) reads the dataset, video included,
+    and saves the episode as a .rrd recording (no viewer window needed)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    d = flight[0]
+    exe = Path(sys.executable).with_name("lerobot-dataset-viz")
+    assert exe.exists() and shutil.which(str(exe))
+    out = subprocess.run([str(exe), "--repo-id", "local/ds", "--root", str(d / "ds"), "--episode-index", "0",
+                          "--save", "1", "--output-dir", str(d / "viz"), "--num-workers", "0"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rrd = list((d / "viz").glob("*.rrd"))
+    assert len(rrd) == 1 and rrd[0].stat().st_size > 10_000
