@@ -54,12 +54,15 @@ class ControlTask:
     - engaged: compute(pose, setpoint, dt). With no setpoint yet it holds the pose. With a pose
       older than max_pose_age_s (or none) it commands level attitude, zero yaw rate and the
       last throttle (counted in stale_pose_steps) rather than fly on a stale pose.
+    - the controller yields (compute returns None: deploy's last rung failed): nothing more is
+      sent, not even the mirror, until channel 8 is seen low in "aux_us" (`silent`).
     assume_engaged=True flies from the first pose (lockstep runs without a mid-level).
     """
 
     def __init__(self, state: SharedState, controller: Controller, rate_hz: float = 100.0, name: str = "control",
                  sink: StickSink | None = None, channel_map: ChannelMap = AETR, max_pose_age_s: float = 0.1,
-                 assume_engaged: bool = False, idle_sticks: Sticks | None = None):
+                 assume_engaged: bool = False, idle_sticks: Sticks | None = None, engage_channel: int = 8,
+                 release_below_us: float = 1700.0):
         if not max_pose_age_s > 0:
             raise ValueError(f"max_pose_age_s must be > 0 s, got {max_pose_age_s!r}")
         self.state, self.controller, self.rate_hz, self.name = state, controller, rate_hz, name
@@ -73,10 +76,22 @@ class ControlTask:
         self.engaged = False
         self.stale_pose_steps = 0
         self.yielded_steps = 0  # ticks the controller returned None (sent nothing)
+        # after the controller yielded (its last rung failed) the task stays silent, not even
+        # mirroring the human, until channel 8 is seen low: the mid-level's stale rule then
+        # keeps passing the human's own frames, byte for byte, and re-engaging needs a new ch8
+        # cycle. engage_channel: 1-based; release_below_us: channel 8 counts as low below it
+        self.silent = False
+        self._engage_index = engage_channel - 1
+        self.release_below_us = release_below_us
         self.last_sticks: Sticks | None = None
         self._last_t: float | None = None
 
     def step(self, now: float) -> None:
+        if self.silent:
+            aux = self.state.read("aux_us")
+            if aux is None or aux.value[self._engage_index] >= self.release_below_us:
+                return
+            self.silent = False  # the human cycled channel 8
         snap = self.state.snapshot("pose", "setpoint", "engaged", "human_sticks")
         human = snap["human_sticks"].value if snap["human_sticks"] is not None else None
         engaged = self.assume_engaged or (snap["engaged"] is not None and snap["engaged"].value)
@@ -107,6 +122,7 @@ class ControlTask:
         sticks = self.controller.compute(pose, setpoint, dt)
         if sticks is None:  # the controller yields (deploy's human rung): send nothing, so the
             self.yielded_steps += 1  # mid-level's stale-command rule gives the human the sticks
+            self.silent = True
             return
         self._emit(sticks, now)
 

@@ -186,20 +186,12 @@ def test_pid_fault_gives_the_human_the_sticks(models):
     assert "FloatingPointError: PID diverged" in ev.reason and ev.to == "human"
     stale = [e for e in f.log.events if e.kind.value == "stale_command" and e.t >= ev.t]
     assert stale and stale[0].t - ev.t <= 0.1 + 0.02  # the mid-level's stale limit + one frame
-    # the human's frames passed through; the control task then mirrored the human while
-    # disengaged, the mid-level re-engaged on those commands without a channel 8 cycle, and the
-    # human rung mirrors the human: the FC gets the human's sticks, at most a few frames late
-    assert any("without a channel 8 cycle" in r for r in f.reasons())
-    rx_t = np.array([t for t, _, _ in f.rx_fc])
-    rx_sticks = np.array([rx.frame.channels_us[:4] for _, rx, _ in f.rx_fc])
-    n = 0
-    for t, rx, fc in f.rx_fc:
-        if ev.t + 0.13 <= t < 5.0:
-            recent = rx_sticks[(rx_t <= t) & (rx_t >= t - 0.035)]
-            err = np.abs(recent - np.array(fc.frame.channels_us[:4])).max(axis=1).min()
-            assert err <= 1.0, f"t={t}: FC sticks {fc.frame.channels_us[:4]} are not the human's"
-            n += 1
-    assert n > 100
+    # from then on the control task stays silent (it does not even mirror the human) until
+    # channel 8 is cycled: the FC gets the human's own frames, byte for byte, up to the takeback
+    assert not any("without a channel 8 cycle" in r for r in f.reasons())
+    after = [(t, rx, fc) for t, rx, fc in f.rx_fc if stale[0].t < t < 5.0]
+    assert len(after) > 100 and all(fc.raw == rx.raw for t, rx, fc in after)
+    assert f.stack.control.silent is False  # channel 8 went low at 5 s: the task may mirror again
     assert not f.log.crashed
     assert_nothing_bad_reached_the_fc(f)
 

@@ -290,3 +290,28 @@ def test_circle_in_lockstep_pose_planner_control():
     # tracking error (std, m) of the order of the paper's (1.4 cm lateral, 2.2 cm altitude)
     assert errs[:, 0].std() < 0.02 and errs[:, 1].std() < 0.02 and np.abs(errs[:, 2]).max() < 1e-6
     assert np.linalg.norm(model.position - (0.0, 1.0, 0.0)) < 0.02  # back at the start
+
+
+def test_control_task_stays_silent_after_its_controller_yields_until_channel_8_is_low():
+    """The last rung failed (compute -> None): nothing more goes to the mid-level, not even the
+    human's mirrored sticks, so its stale rule keeps passing the human's own frames; a low
+    channel 8 (the human's explicit takeover) lets the task mirror and engage again."""
+
+    class Yielding(CascadePid):
+        def compute(self, pose, setpoint, dt):
+            return None
+
+    state = high_level_state()
+    task = ControlTask(state, Yielding())
+    human = Sticks(roll=0.1, throttle=-0.3)
+    ch8 = lambda us: tuple(us if i == 7 else 1500.0 for i in range(16))  # noqa: E731
+    state.write_many({"pose": Pose((0.0, 1.0, 0.0)), "human_sticks": human, "engaged": True, "aux_us": ch8(2000.0)}, 0.0)
+    task.step(0.0)
+    assert task.silent and state.read("sticks") is None and task.yielded_steps == 1
+    state.write_many({"engaged": False, "pose": Pose((0.0, 1.0, 0.0))}, 0.01)  # the mid-level went stale
+    for k in range(1, 5):
+        task.step(0.01 * k)
+    assert state.read("sticks") is None  # silent: no mirror while channel 8 stays high
+    state.write("aux_us", ch8(1000.0), 0.05)  # the human flips channel 8 low
+    task.step(0.06)
+    assert not task.silent and state.read("sticks").value == human  # mirroring again
