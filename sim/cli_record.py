@@ -79,7 +79,7 @@ def _make_human(args, episode: int):
         if not args.replay:
             raise SystemExit("record --pilot playback needs --replay RUN.mcap")
         return PlaybackPilot(args.replay[episode % len(args.replay)])
-    from sim.joystick import Calibration, JoystickDevice, JoystickPilot
+    from sim.joystick import Calibration, JoystickPilot
     return JoystickPilot(Calibration.load(args.calibration), args._device)
 
 

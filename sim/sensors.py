@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.frames import Q_T265_FROM_FLU, T265Reference, quat_conj, quat_mul
+from sim.frames import Q_T265_FROM_FLU, T265Reference, quat_conj
 
 _new = object.__new__
 _Q_FLU_CONJ = quat_conj(Q_T265_FROM_FLU)

@@ -133,7 +133,6 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
                            "checkpoint": str(tr.checkpoint)}
 
     # 4. export -----------------------------------------------------------------------------
-    import numpy as np
 
     from train.data import load_dataset
     from train.export import compare_with_torch, export_onnx, read_contract

@@ -17,7 +17,6 @@ vertical integrator does; no voltage input, no change to the model or its contra
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 

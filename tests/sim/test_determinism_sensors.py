@@ -5,7 +5,7 @@ import pytest
 
 from pilot.tasks import LockstepScheduler
 from sim.battery import BatteryConfig
-from sim.frames import T265Reference, quat_mul, yaw_quat
+from sim.frames import T265Reference, yaw_quat
 from sim.pilots import PositionHoldPilot
 from sim.receiver import ReceiverConfig
 from sim.simulator import SimConfig, Simulator, hover_collective

@@ -1,11 +1,9 @@
-import json
 
 import numpy as np
 import onnx
 import pytest
-import torch
 
-from deploy.contract import CONTRACT_KEY, ContractError, PolicyContract
+from deploy.contract import ContractError
 from pilot.shared import Pose, Setpoint
 from train.data import window_indices
 from train.export import compare_with_torch, export_onnx, onnx_session, read_contract
