@@ -176,15 +176,11 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
 def _cmd_fly(args: argparse.Namespace) -> int:
     from pilot.command_link import DEFAULT_COMMAND_PORT
     from pilot.fly import build_high_level, pose_source_from_spec, run_until_stopped
-    from pilot.planner import load_mission_file, mission_by_name
+    from pilot.planner import mission_from_spec
     from pilot.rc.channels import ChannelMap
 
     try:
-        if args.mission.endswith((".json", ".toml")):
-            table = load_mission_file(args.mission)
-            mission = mission_by_name(args.mission_name or next(iter(table)), table)
-        else:
-            mission = mission_by_name(args.mission)
+        mission = mission_from_spec(args.mission, args.mission_name)
         channel_map = ChannelMap.from_name(args.channel_map)
         source = pose_source_from_spec(args.pose)
     except (KeyError, ValueError, OSError, RuntimeError) as e:

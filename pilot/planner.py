@@ -537,6 +537,15 @@ def mission_by_name(name: str, missions: Mapping[str, Mission] | None = None) ->
     return table[name]
 
 
+def mission_from_spec(spec: str, name: str | None = None) -> Mission:
+    """A built-in mission by name, or one from a .json/.toml mission file (`name` picks which;
+    default the file's first). The command-line form of a mission."""
+    if spec.endswith((".json", ".toml")):
+        table = load_mission_file(spec)
+        return mission_by_name(name or next(iter(table)), table)
+    return mission_by_name(spec)
+
+
 # --- the task ----------------------------------------------------------------------------
 
 

@@ -37,14 +37,9 @@ def add_stack_arguments(p: argparse.ArgumentParser) -> None:
 def mission_from_args(args):
     from dataclasses import replace  # noqa: PLC0415
 
-    from pilot.planner import load_mission_file, mission_by_name  # noqa: PLC0415
+    from pilot.planner import mission_from_spec  # noqa: PLC0415
 
-    if args.mission.endswith((".json", ".toml")):
-        table = load_mission_file(args.mission)
-        name = args.mission_name or next(iter(table))
-        mission = mission_by_name(name, table)
-    else:
-        mission = mission_by_name(args.mission)
+    mission = mission_from_spec(args.mission, args.mission_name)
     over = {k: v for k, v in (("speed_m_s", args.speed), ("radius_m", args.radius), ("laps", args.laps)) if v is not None}
     bad = [k for k in over if not hasattr(mission, k)]
     if bad:

@@ -229,3 +229,13 @@ def test_feed_forward_is_the_trajectorys_derivatives(mission):
         assert np.allclose(sp.acceleration, (p2 - 2 * p1 + p0) / h**2, atol=1e-3)
         # 50 ms ahead (one planner period) by the feed-forward: within a millimetre at 1 m/s
         assert np.allclose(sp.ahead(0.05).position, seg.sample(t + 0.05, None).position, atol=1e-3)
+
+
+def test_mission_from_spec_takes_a_name_or_a_file(tmp_path):
+    assert pl.mission_from_spec("circle") == pl.CircleMission()
+    f = tmp_path / "m.json"
+    f.write_text(json.dumps({"slow": {"type": "circle", "speed_m_s": 0.05}, "up": {"type": "takeoff"}}))
+    assert pl.mission_from_spec(str(f)).speed_m_s == 0.05  # the file's first
+    assert isinstance(pl.mission_from_spec(str(f), "up"), pl.TakeoffMission)
+    with pytest.raises(KeyError, match="no mission 'nope'"):
+        pl.mission_from_spec(str(f), "nope")
