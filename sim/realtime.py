@@ -23,11 +23,16 @@ from sim.simulator import SimConfig, Simulator
 class PtyReader:
     """The master side of a pty as a ByteChannel-like reader (non-blocking read_all)."""
 
-    def __init__(self) -> None:
-        self.master_fd, self.slave_fd = os.openpty()
-        tty.setraw(self.slave_fd)
-        os.set_blocking(self.master_fd, False)
-        self.port = os.ttyname(self.slave_fd)
+    def __init__(self, master_fd: int | None = None, port: str | None = None) -> None:
+        """A new pty, or (master_fd, port) of one opened elsewhere (then not closed here)."""
+        self._owned = master_fd is None
+        if self._owned:
+            master_fd, slave_fd = os.openpty()
+            tty.setraw(slave_fd)
+            os.set_blocking(master_fd, False)
+            port = os.ttyname(slave_fd)
+        self.master_fd, self.slave_fd = master_fd, (slave_fd if self._owned else -1)
+        self.port = port
         self.bytes_read = 0
 
     def read_all(self) -> bytes:
@@ -47,6 +52,8 @@ class PtyReader:
         return out
 
     def close(self) -> None:
+        if not self._owned:
+            return
         for fd in (self.master_fd, self.slave_fd):
             try:
                 os.close(fd)

@@ -55,9 +55,7 @@ class RealtimeStack:
         # arm through the in-process core (the physics paused), then switch the wires over
         self.stack = st = SimStack(config, controller=controller, human=human, state=state)
         self.rx_pty, self.fc_pty = PtyPair(), PtyPair()
-        self.fc_reader = PtyReader.__new__(PtyReader)  # reads pty B's master
-        self.fc_reader.master_fd, self.fc_reader.slave_fd = self.fc_pty.master, -1
-        self.fc_reader.port, self.fc_reader.bytes_read = self.fc_pty.slave_path, 0
+        self.fc_reader = PtyReader(self.fc_pty.master, self.fc_pty.slave_path)  # reads pty B's master
         st.sim.fc.input = self.fc_reader
         self.port = free_udp_port()
         self.sender = CommandSender(self.port)
