@@ -94,10 +94,12 @@ class Simulator:
         self.runner = CompiledLockstep(self.tasks)
         self.time = 0.0
 
-    def arm(self, throttle: float = -1.0, settle_s: float = 0.1) -> bool:
+    def arm(self, throttle: float = -1.0, settle_s: float = 0.1, relay=None, relay_polls: int = 7) -> bool:
         """Arm through the RC path, with the physics paused: send frames with the arm switch
         low, then high with throttle low, then set the throttle (normalized) and return
-        whether the FC armed. Sim time does not advance; the link's times restart after."""
+        whether the FC armed. Sim time does not advance; the link's times restart after.
+        relay: a step(t) between the receiver and the FC (the mid-level), run with the FC
+        relay_polls times per frame period."""
         src = self.source
         rx, fc = self.receiver, self.fc
         src.set_sticks(0.0, 0.0, -1.0, 0.0)
@@ -108,8 +110,15 @@ class Simulator:
             end = t + settle_s
             while t < end:
                 rx.step(t)
+                if relay is None:
+                    t += period
+                    fc.step(t)
+                    continue
+                for k in range(1, relay_polls + 1):  # the relay and the FC poll within the period
+                    tk = t + k * period / relay_polls
+                    relay(tk)
+                    fc.step(tk)
                 t += period
-                fc.step(t)
         src.set_sticks(0.0, 0.0, throttle, 0.0)
         fc._last_t = None
         rx.reset(rx.rng)  # failsafe timers start afresh at t = 0 (rng stream continues)

@@ -37,7 +37,7 @@ from pilot.planner import Mission, PlannerTask, mission_by_name
 from pilot.pose import PoseTask, pose_from_t265
 from pilot.rc.sbus import FRAME_WIRE_TIME_S
 from pilot.shared import GnssFix, Inertial, Pose, Setpoint, SharedState, Sticks, high_level_state
-from sim.frames import euler_from_quat
+from sim.frames import T265Reference, euler_from_quat
 from sim.lockstep import CompiledLockstep
 from sim.simulator import SimConfig, Simulator
 
@@ -465,7 +465,7 @@ class SimStack:
     def _arm(self) -> bool:
         """Arm through the whole RC path (receiver -> mid-level -> FC) with the physics
         paused, as Simulator.arm does; the human holds hover throttle afterwards."""
-        sim, rx, fc, mid = self.sim, self.sim.receiver, self.sim.fc, self.midlevel_task
+        sim = self.sim
         src = sim.source
         for ch, us in self.config.aux_channels_us.items():
             if not 1 <= int(ch) <= 16 or int(ch) - 1 in (ENGAGE_CHANNEL, src.arm_channel):
@@ -473,27 +473,8 @@ class SimStack:
                                  f"not the engage or arm channel)")
             src.set_channel(int(ch) - 1, float(us))
         src.set_channel(ENGAGE_CHANNEL, ENGAGE_LOW_US)
-        src.set_sticks(0.0, 0.0, -1.0, 0.0)
-        period = rx.config.period_s
-        t = -0.25
-        for armed in (False, True):
-            src.set_arm(armed)
-            end = t + 0.1
-            while t < end:
-                rx.step(t)
-                for k in range(1, 8):  # the mid-level and FC poll within the frame period
-                    tk = t + k * period / 7.0
-                    mid.step(tk)
-                    fc.step(tk)
-                t += period
-        ok = fc.armed
-        hover = CascadeConfig().hover_throttle
-        src.set_sticks(0.0, 0.0, hover, 0.0)
-        fc._last_t = None
-        rx.reset(rx.rng)
-        fc.last_valid_t = 0.0
+        ok = sim.arm(throttle=CascadeConfig().hover_throttle, relay=self.midlevel_task.step)
         self.fc_link.read_all()
-        sim.link.read_all()
         self.midlevel.last_rx_t = None
         return ok
 
@@ -522,8 +503,7 @@ class SimStack:
             return self._truth_cache[1]  # the human, truth and log tasks ask at the same instant
         ref = sim.t265.reference if sim.t265 else None
         if ref is None:
-            from sim.frames import T265Reference  # noqa: PLC0415
-            ref = T265Reference()
+            ref = T265Reference()  # no T265 model: its frame as it would be at the origin
         site = sim.physics.model.site("t265").id
         p = ref.position(d.site_xpos[site])
         v = ref.vector(d.qvel[0:3])
