@@ -77,13 +77,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_sim)
 
 
-def policy_selected(cfg, args):
-    """With --policy, the simulated human holds the aux switch that selects the policy."""
+def cyber_pilot_for_run(args, cfg, get_recorder, clock=None):
+    """--policy / --shadow: (cfg with the simulated human holding the aux switch that selects
+    the policy, the shared state, the CyberPilot whose controller and tasks join the stack).
+    get_recorder() is the --log recorder (or None): guard events and shadow samples go to it."""
     from dataclasses import replace  # noqa: PLC0415
 
-    if not args.aux_channel:
-        return cfg
-    return replace(cfg, aux_channels_us={**cfg.aux_channels_us, args.aux_channel: 2012.0})
+    from deploy.cli import cyber_pilot_from_args, policy_recording  # noqa: PLC0415
+    from pilot.control import CascadePid  # noqa: PLC0415
+    from pilot.shared import high_level_state  # noqa: PLC0415
+
+    if args.aux_channel:
+        cfg = replace(cfg, aux_channels_us={**cfg.aux_channels_us, args.aux_channel: 2012.0})
+    state = high_level_state()
+    kw = {"clock": clock} if clock is not None else {}
+    cp = cyber_pilot_from_args(args, CascadePid(), state, **kw, **policy_recording(args, get_recorder))
+    if cp.error:
+        _progress(f"the policy did not load, flying the PID: {cp.error}")
+    return cfg, state, cp
 
 
 def add_view_arguments(p: argparse.ArgumentParser) -> None:
@@ -171,15 +182,7 @@ def _run_lockstep(cfg, args) -> int:
         cfg = with_camera(cfg)
     cp, recorder = None, None
     if getattr(args, "policy", None):
-        from deploy.cli import cyber_pilot_from_args, policy_recording  # noqa: PLC0415
-        from pilot.control import CascadePid  # noqa: PLC0415
-        from pilot.shared import high_level_state  # noqa: PLC0415
-
-        cfg = policy_selected(cfg, args)
-        state = high_level_state()
-        cp = cyber_pilot_from_args(args, CascadePid(), state, **policy_recording(args, lambda: recorder))
-        if cp.error:
-            _progress(f"the policy did not load, flying the PID: {cp.error}")
+        cfg, state, cp = cyber_pilot_for_run(args, cfg, lambda: recorder)
         stack = SimStack(cfg, controller=cp.controller, state=state)
         for t in cp.tasks:
             stack.add_task(t)

@@ -180,16 +180,9 @@ def run_realtime(cfg: StackConfig, args) -> int:
     midlevel_args = ["--log", str(args.log).removesuffix(".mcap") + ".midlevel.mcap"] if recorder is not None else []
     controller, state = None, None
     if getattr(args, "policy", None):
-        from deploy.cli import cyber_pilot_from_args  # noqa: PLC0415
-        from pilot.control import CascadePid  # noqa: PLC0415
-        from pilot.shared import high_level_state  # noqa: PLC0415
-        from sim.cli_sim import policy_selected  # noqa: PLC0415
+        from sim.cli_sim import cyber_pilot_for_run  # noqa: PLC0415
 
-        cfg = policy_selected(cfg, args)
-        state = high_level_state()
-        cp = cyber_pilot_from_args(args, CascadePid(), state, clock=time.monotonic)
-        if cp.error:
-            print(f"sim: the policy did not load, flying the PID: {cp.error}", file=sys.stderr)
+        cfg, state, cp = cyber_pilot_for_run(args, cfg, lambda: recorder, clock=time.monotonic)
         controller = cp.controller
         views.extend(cp.tasks)
     try:
