@@ -67,55 +67,79 @@ def cell_ocv(soc: float) -> float:
     return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
 
 
+class _BatteryState:
+    """The battery's state; the C twin (sim/native/airframe_core.c Battery) has the same fields."""
+
+    __slots__ = ("soc", "polarization_v", "current", "voltage", "last_t")
+
+
+def _state_field(name: str, doc: str) -> property:
+    return property(lambda self: getattr(self._s, name), lambda self, v: setattr(self._s, name, v), doc=doc)
+
+
 class Battery:
     """Thevenin battery. voltage: V at the terminals; current: A drawn; soc: 0..1.
 
-    load: an object with `current_a()` (the physics), read at each step.
+    load: an object with `current_a()` and `set_voltage(v)` (the physics), used at each step.
+    With the physics running the C core, the step runs in C too (same operations, same
+    result; see sim/airframe_core.py); the state then lives there, behind the same attributes.
     """
 
     name = "battery"
+    soc = _state_field("soc", "state of charge, 0..1")
+    polarization_v = _state_field("polarization_v", "V across the RC polarization branch")
+    current = _state_field("current", "A drawn at the last step")
+    voltage = _state_field("voltage", "V at the terminals")
 
     def __init__(self, config: BatteryConfig | None = None, load=None):
-        self.config = config or BatteryConfig()
-        self.rate_hz = self.config.rate_hz
+        self.config = c = config or BatteryConfig()
+        self.rate_hz = c.rate_hz
         self.load = load
+        core = getattr(load, "core", None)
+        if getattr(core, "kind", None) == "native":
+            from sim import native
+
+            self._s = native.load(required=True).Battery(
+                core, float(c.cells), c.capacity_ah, c.series_resistance_ohm, c.polarization_resistance_ohm,
+                c.polarization_time_constant_s, _OCV_SOC, tuple(v for _, v in LIPO_CELL_OCV))
+            self.step = self._s.step
+            self.advance = self._s.advance
+        else:
+            self._s = _BatteryState()
         self.reset()
 
     def reset(self, soc: float | None = None) -> None:
-        self.soc = self.config.initial_soc if soc is None else soc
-        self.polarization_v = 0.0
-        self.current = 0.0
-        self.voltage = self.open_circuit_voltage()
-        self._last_t: float | None = None
-        self._exp_key: tuple | None = None
-        self._exp_val = 1.0
+        s = self._s
+        s.soc = self.config.initial_soc if soc is None else soc
+        s.polarization_v = 0.0
+        s.current = 0.0
+        s.voltage = self.open_circuit_voltage()
+        s.last_t = None
         if self.load is not None:
-            self.load.set_voltage(self.voltage)
+            self.load.set_voltage(s.voltage)
 
     def open_circuit_voltage(self) -> float:
-        return self.config.cells * cell_ocv(self.soc)
+        return self.config.cells * cell_ocv(self._s.soc)
+
+    # step and advance below are the reference; __init__ replaces them with the C twin's
 
     def step(self, now: float) -> None:
-        dt = 0.0 if self._last_t is None else now - self._last_t
-        self._last_t = now
+        s = self._s
+        dt = 0.0 if s.last_t is None else now - s.last_t
+        s.last_t = now
         current = self.load.current_a() if self.load is not None else 0.0
         self.advance(current, dt)
         if self.load is not None:
-            self.load.set_voltage(self.voltage)
+            self.load.set_voltage(s.voltage)
 
     def advance(self, current_a: float, dt: float) -> float:
         """Draw current_a (A) for dt (s); return the terminal voltage (V)."""
         c = self.config
-        self.current = current_a
+        s = self._s
+        s.current = current_a
         if dt > 0:
-            self.soc = max(0.0, self.soc - current_a * dt / (c.capacity_ah * 3600.0))
-            tau = c.polarization_time_constant_s
-            key = (dt, tau)
-            if key == self._exp_key:  # steps at a fixed rate: the same dt again, the same exp
-                a = self._exp_val
-            else:
-                a = math.exp(-dt / tau)
-                self._exp_key, self._exp_val = key, a
-            self.polarization_v = self.polarization_v * a + current_a * c.polarization_resistance_ohm * (1.0 - a)
-        self.voltage = max(0.0, self.open_circuit_voltage() - current_a * c.series_resistance_ohm - self.polarization_v)
-        return self.voltage
+            s.soc = max(0.0, s.soc - current_a * dt / (c.capacity_ah * 3600.0))
+            a = math.exp(-dt / c.polarization_time_constant_s)
+            s.polarization_v = s.polarization_v * a + current_a * c.polarization_resistance_ohm * (1.0 - a)
+        s.voltage = max(0.0, self.open_circuit_voltage() - current_a * c.series_resistance_ohm - s.polarization_v)
+        return s.voltage

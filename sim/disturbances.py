@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+NOISE_ROWS = 512  # white-noise rows drawn at a time (one row per step)
+
 
 @dataclass
 class DisturbanceConfig:
@@ -111,14 +113,16 @@ class Disturbances:
         self._act = physics.data.act
         self._qpos = physics.data.qpos
         self._xmat = physics.data.xmat[physics.body_id]
+        self._noise = np.zeros((NOISE_ROWS, 6))  # white noise, refilled NOISE_ROWS rows at a time
+        self._native = _native_twin(self)  # the same step in C, when the physics runs the C core
         self.reset()
 
     def reset(self, rng: np.random.Generator | None = None) -> None:
         if rng is not None:
             self.rng = rng
         self._state = [0.0] * 6
-        self._noise: list = []
-        self._ni = 0
+        self._noise_rows: list = []
+        self._ni = NOISE_ROWS  # used up: the first step draws the first rows
         self._gust_start: float | None = None
         self._gust_dir = (1.0, 0.0)
         self.wind = tuple(self.config.wind_mean_m_s)
@@ -126,27 +130,41 @@ class Disturbances:
         self._xfrc[:] = 0.0
         if self.config.has_turbulence:  # start in the stationary distribution
             self._state = (self.rng.standard_normal(6) * self._sig).tolist()
+        if self._native is not None:
+            self._native.reset(self._state)
+            self.step = self._native.step if self.config.gust_rate_hz <= 0 else self._step_native_and_gust
+        else:
+            self.step = self._step
 
-    def _white(self) -> list:
-        if self._ni >= len(self._noise):
-            self._noise = self.rng.standard_normal((512, 6)).tolist()
-            self._ni = 0
-        row = self._noise[self._ni]
-        self._ni += 1
-        return row
+    def _refill(self) -> None:
+        """The next NOISE_ROWS rows of white noise (the Python and the C step read the same)."""
+        self._noise[:] = self.rng.standard_normal((NOISE_ROWS, 6))
+        self._noise_rows = self._noise.tolist()
+        self._ni = 0
 
-    def step(self, now: float) -> None:
+    @property
+    def turbulence_state(self) -> tuple[float, ...]:
+        """Turbulence force (N) and torque (N m), body frame, before the thrust scaling."""
+        return tuple(self._native.state if self._native is not None else self._state)
+
+    def _step_native_and_gust(self, now: float) -> None:
+        self._native.step(now)
+        self._step_gust(now)
+
+    # step(now) is set by reset(): the C twin when there is one, else _step (the reference)
+
+    def _step(self, now: float) -> None:
         c = self.config
         fx = fy = fz = tx = ty = tz = 0.0
-        thrust = sum(self._act.tolist())
+        a0, a1, a2, a3 = self._act.tolist()
+        thrust = a0 + a1 + a2 + a3  # not sum(): 3.12's compensated sum rounds differently from C
         turb = c.has_turbulence
         if turb:
             a = self._a
             st = self._state
-            if self._ni >= len(self._noise):
-                self._noise = self.rng.standard_normal((512, 6)).tolist()
-                self._ni = 0
-            w0, w1, w2, w3, w4, w5 = self._noise[self._ni]
+            if self._ni >= NOISE_ROWS:
+                self._refill()
+            w0, w1, w2, w3, w4, w5 = self._noise_rows[self._ni]
             self._ni += 1
             b0, b1, b2, b3, b4, b5 = self._bsig  # b * sigma_i, as the loop computed it
             s0 = st[0] = a * st[0] + b0 * w0
@@ -199,3 +217,19 @@ class Disturbances:
         w = c.wind_mean_m_s
         self.wind = (w[0] + gx, w[1] + gy, w[2])
         self.physics.model.opt.wind[:] = self.wind
+
+
+def _native_twin(d: Disturbances):
+    """The C step (sim/native/airframe_core.c, same operations) when the physics runs the C core."""
+    core = d.physics.core
+    if getattr(core, "kind", None) != "native":
+        return None
+    from sim import native
+
+    module = native.load(required=True)
+    ph, c = d.physics, d.config
+    data = ph.data
+    return module.Disturbance(
+        (data, d._noise, d._xfrc, d._xmat), d._refill, data.act.ctypes.data, data.qpos.ctypes.data,
+        d._xmat.ctypes.data, d._xfrc.ctypes.data, d._noise.ctypes.data, NOISE_ROWS, d._a, d._bsig,
+        d._hover_thrust, d._rotor_z, d._radius, c.floor_z_m, c.has_turbulence, c.ground_effect)

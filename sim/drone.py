@@ -16,6 +16,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from sim.airframe_core import make_core
+
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 DRONE_NAME = "quad330"
 SCENE_XML = ASSETS_DIR / DRONE_NAME / "scene.xml"
@@ -23,8 +25,6 @@ DRONE_XML = ASSETS_DIR / DRONE_NAME / "drone.xml"
 BODY = "drone"
 MOTORS = ("motor1", "motor2", "motor3", "motor4")
 HOVER_KEY = "hover"
-_mj_step = mujoco.mj_step
-_sqrt = math.sqrt
 
 
 def load_model(path: str | Path = SCENE_XML) -> mujoco.MjModel:
@@ -126,40 +126,58 @@ class AirframeParams:
 class DronePhysics:
     """Steps MuJoCo; a Task at 1 / timestep.
 
-    motor_commands: list of 4 floats 0..1 (ESC signal), PX4 quad-X order; written by the
-        flight controller, held between its steps.
+    motor_commands: 4 floats 0..1 (ESC signal), PX4 quad-X order; written by the flight
+        controller, held between its steps.
     step(now): integrates from the state's time up to `now` (one mj_step per call at the
         nominal rate), so every task at `now` sees the state at `now`.
+    native: None (C core when it builds), True (C core or an error), False (Python reference).
     """
 
     name = "physics"
 
-    def __init__(self, model: mujoco.MjModel | None = None, scene: str | Path = SCENE_XML):
+    def __init__(self, model: mujoco.MjModel | None = None, scene: str | Path = SCENE_XML,
+                 native: bool | None = None):
         self.model = model if model is not None else load_model(scene)
         self.data = mujoco.MjData(self.model)
         self.params = AirframeParams.from_model(self.model)
         self.rate_hz = 1.0 / self.model.opt.timestep
         self.dt = self.model.opt.timestep
-        self._half_dt = 0.5 * self.dt
-        self._t = 0.0
         self.body_id = self.model.body(BODY).id
-        self.motor_commands = [0.0, 0.0, 0.0, 0.0]
-        self.voltage = self.params.voltage_ref_v
-        self._k = self.params.thrust_curve_k
-        self._set_scale()
-        self._ctrl = self.data.ctrl
-        self.steps = 0
+        # the hot path (motor map, mj_step, and the FC's rate loop): C when it builds, else Python
+        self.core = make_core(self.model, self.data, native)
+        self.step = self.core.physics_step  # the scheduler calls straight into the core
+        p = self.params
+        self.core.configure_motors(p.thrust_max_n, p.voltage_ref_v, p.thrust_curve_k, p.current_max_total_a,
+                                   p.avionics_current_a)
+        self.current_a = self.core.current_a
 
-    def _set_scale(self) -> None:
-        r = self.voltage / self.params.voltage_ref_v
-        s = self.params.thrust_max_n * r * r
-        self._lin = s * (1.0 - self._k)
-        self._quad = s * self._k
+    @property
+    def motor_commands(self) -> list[float]:
+        """The 4 motor commands 0..1 (a copy; assign a sequence of 4 to set them)."""
+        return self.core.get_motor()
+
+    @motor_commands.setter
+    def motor_commands(self, commands) -> None:
+        self.core.set_motor(commands)
+
+    @property
+    def time(self) -> float:
+        """s, the physics state's time (the last instant integrated to)."""
+        return self.core.t
+
+    @property
+    def steps(self) -> int:
+        """mj_step calls since the last reset."""
+        return self.core.steps
+
+    @property
+    def voltage(self) -> float:
+        """V, the battery voltage the motor map uses (set by the battery)."""
+        return self.core.voltage
 
     def set_voltage(self, voltage_v: float) -> None:
         """Battery terminal voltage (V), which scales thrust at a given command."""
-        self.voltage = voltage_v
-        self._set_scale()
+        self.core.set_voltage(voltage_v)
 
     def reset(self, keyframe: str | None = HOVER_KEY, qpos=None, qvel=None) -> None:
         """Reset to a keyframe (hover by default), then override qpos/qvel if given."""
@@ -173,43 +191,19 @@ class DronePhysics:
         if qvel is not None:
             d.qvel[:] = qvel
         d.time = 0.0
-        self._t = 0.0
+        self.core.t = 0.0
+        self.core.steps = 0
         mujoco.mj_forward(m, d)
-        self.motor_commands[:] = [0.0, 0.0, 0.0, 0.0]
-        self.steps = 0
+        self.core.set_motor((0.0, 0.0, 0.0, 0.0))
 
     def set_motor_thrust_state(self, thrust_n: float) -> None:
         """Set every motor's lagged thrust state (N), e.g. to start in hover without a transient."""
         self.data.act[:] = thrust_n
         self.data.ctrl[:] = thrust_n
 
-    def step(self, now: float) -> None:
-        t = self._t
-        half = self._half_dt
-        if now <= t + half:
-            return  # first call at t = 0, or a repeated time: nothing to integrate
-        ctrl = self._ctrl
-        lin, quad = self._lin, self._quad
-        u0, u1, u2, u3 = self.motor_commands
-        ctrl[0] = lin * u0 + quad * u0 * u0
-        ctrl[1] = lin * u1 + quad * u1 * u1
-        ctrl[2] = lin * u2 + quad * u2 * u2
-        ctrl[3] = lin * u3 + quad * u3 * u3
-        dt = self.dt
-        t += dt
-        if now <= t + half:  # the usual case: called at 1/timestep, one step
-            _mj_step(self.model, self.data)
-            self.steps += 1
-            self._t = t
-            return
-        # called at a lower rate than 1/timestep: catch up with one batched mj_step
-        n = 1
-        while now > t + half:
-            t += dt
-            n += 1
-        _mj_step(self.model, self.data, n)
-        self.steps += n
-        self._t = t
+    # step(now) is the core's physics_step (set in __init__): it integrates from the state's
+    # time up to `now`, one mj_step at the nominal rate, a batch when called slower, so every
+    # task at `now` sees the state at `now`.
 
     # --- readings (truth) -------------------------------------------------------------
 
@@ -222,16 +216,7 @@ class DronePhysics:
         kf = self.params.thrust_per_omega_sq
         return [math.sqrt(max(0.0, t) / kf) for t in self.data.act.tolist()]
 
-    def current_a(self) -> float:
-        """Battery current (A): motors ~ thrust^1.5 (momentum theory), plus the avionics."""
-        p = self.params
-        tmax = p.thrust_max_n
-        total = 0.0
-        for t in self._ctrl.tolist():
-            f = t / tmax
-            if f > 0:
-                total += f * _sqrt(f)
-        return p.avionics_current_a + p.current_max_total_a * 0.25 * total
+    # current_a() -> A, the battery current (motors ~ thrust^1.5, plus the avionics): the core's
 
     @property
     def position(self) -> np.ndarray:

@@ -21,7 +21,6 @@ the real FC's IMU fusion is not modelled).
 from __future__ import annotations
 
 import math
-from math import asin, atan2
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -114,15 +113,16 @@ class FlightController:
         self.physics = physics
         self._timed = None
         self.input = input
-        self._qpos = physics.data.qpos
-        self._qvel = physics.data.qvel
-        self._out = physics.motor_commands
-        self._idle = physics.params.idle_command
+        # the rate loop and mixer run in the physics' core (C when it builds: sim/airframe_core.py)
+        self._core = core = physics.core
+        core.configure_rate_loop(c.attitude_kp, math.radians(c.max_rate_deg_s), c.rate_kp_rp, c.rate_ki_rp,
+                                 c.rate_kd_rp, c.rate_kp_yaw, c.rate_ki_yaw, c.integrator_limit,
+                                 physics.params.idle_command)
+        self._rate_loop = core.rate_loop
         m = c.channel_map
         self._ir, self._ip, self._it, self._iy = m.roll, m.pitch, m.throttle, m.yaw
         self._max_angle = math.radians(c.max_angle_deg)
         self._max_yaw_rate = math.radians(c.max_yaw_rate_deg_s)
-        self._max_rate = math.radians(c.max_rate_deg_s)
         self.reset()
 
     def reset(self) -> None:
@@ -141,10 +141,9 @@ class FlightController:
         self.pitch_sp = 0.0  # rad
         self.yaw_rate_sp = 0.0  # rad/s, FLU
         self.throttle = 0.0  # collective 0..1
-        self._i = [0.0, 0.0, 0.0]
-        self._prev_rates = None
+        self._core.reset_rate_loop()
         self._last_t: float | None = None
-        self._out[:] = [0.0, 0.0, 0.0, 0.0]
+        self._core.set_motor((0.0, 0.0, 0.0, 0.0))
 
     # --- input ------------------------------------------------------------------------
 
@@ -183,7 +182,7 @@ class FlightController:
         elif aux > c.arm_threshold_us and not self.armed and self._switch_seen_low and not self.failsafe:
             if thr_us < c.throttle_arm_max_us:
                 self.armed = True
-                self._i = [0.0, 0.0, 0.0]
+                self._core.reset_integrators()
         if self.failsafe:
             self.failsafe = False  # valid frames again: the pilot has the sticks back
             self.failsafe_since = None
@@ -208,7 +207,7 @@ class FlightController:
         self.armed = False
         if self.config.require_switch_low_first:
             self._switch_seen_low = False  # arm again only after the switch was seen low
-        self._out[:] = [0.0, 0.0, 0.0, 0.0]
+        self._core.set_motor((0.0, 0.0, 0.0, 0.0))
 
     # --- the loop -----------------------------------------------------------------------
 
@@ -238,74 +237,14 @@ class FlightController:
         if not self.armed:
             return
         if self.failsafe:
-            roll_sp = pitch_sp = yaw_rate_sp = 0.0
-            thr = c.failsafe_throttle
+            self._rate_loop(dt, 0.0, 0.0, 0.0, c.failsafe_throttle)
         else:
-            roll_sp, pitch_sp, yaw_rate_sp, thr = self.roll_sp, self.pitch_sp, self.yaw_rate_sp, self.throttle
+            self._rate_loop(dt, self.roll_sp, self.pitch_sp, self.yaw_rate_sp, self.throttle)
 
-        _, _, _, w, x, y, z = self._qpos.tolist()
-        _, _, _, p, q, r = self._qvel.tolist()
-        roll = atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-        s = 2.0 * (w * y - z * x)
-        pitch = asin(1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
-
-        mr = self._max_rate
-        kp = c.attitude_kp
-        p_sp = kp * (roll_sp - roll)
-        q_sp = kp * (pitch_sp - pitch)
-        p_sp = mr if p_sp > mr else (-mr if p_sp < -mr else p_sp)
-        q_sp = mr if q_sp > mr else (-mr if q_sp < -mr else q_sp)
-        ep, eq, er = p_sp - p, q_sp - q, yaw_rate_sp - r
-
-        ii = self._i
-        if thr > 0.05:  # no wind-up on the ground
-            lim = c.integrator_limit
-            nlim = -lim
-            ki = c.rate_ki_rp
-            # min(lim, max(-lim, v)), spelled out (same result, NaN included)
-            v = ii[0] + ki * ep * dt
-            v = v if v > nlim else nlim
-            ii[0] = v if v < lim else lim
-            v = ii[1] + ki * eq * dt
-            v = v if v > nlim else nlim
-            ii[1] = v if v < lim else lim
-            v = ii[2] + c.rate_ki_yaw * er * dt
-            v = v if v > nlim else nlim
-            ii[2] = v if v < lim else lim
-        prev = self._prev_rates
-        if prev is None or dt <= 0:
-            dp = dq = 0.0
-        else:
-            dp = (p - prev[0]) / dt
-            dq = (q - prev[1]) / dt
-        self._prev_rates = (p, q)
-        kp = c.rate_kp_rp
-        kd = c.rate_kd_rp
-        ur = kp * ep + ii[0] - kd * dp
-        up = kp * eq + ii[1] - kd * dq
-        uy = c.rate_kp_yaw * er + ii[2]
-
-        # quad-X mixer; desaturate: keep the attitude differences, shift the collective
-        m1 = thr - ur - up - uy
-        m2 = thr + ur + up - uy
-        m3 = thr + ur - up + uy
-        m4 = thr - ur + up + uy
-        hi = m1  # max(m1, m2, m3, m4), spelled out
-        if m2 > hi:
-            hi = m2
-        if m3 > hi:
-            hi = m3
-        if m4 > hi:
-            hi = m4
-        if hi > 1.0:
-            d = hi - 1.0
-            m1 -= d; m2 -= d; m3 -= d; m4 -= d  # fmt: skip
-        idle = self._idle
-        out = self._out
-        out[0] = idle if m1 < idle else (1.0 if m1 > 1.0 else m1)
-        out[1] = idle if m2 < idle else (1.0 if m2 > 1.0 else m2)
-        out[2] = idle if m3 < idle else (1.0 if m3 > 1.0 else m3)
-        out[3] = idle if m4 < idle else (1.0 if m4 > 1.0 else m4)
+    @property
+    def integrators(self) -> tuple[float, float, float]:
+        """Rate-loop integrators (roll, pitch, yaw), motor command."""
+        return self._core.integrators
 
 
 def _clip1(v: float) -> float:

@@ -195,6 +195,14 @@ class Receiver:
     def step(self, now: float) -> None:
         c = self.config
         t_send = now + self._jitter() if c.jitter_s else now
+        if not self.faults and c.frame_lost_probability <= 0:
+            # the common case, no fault can happen: the source's frame, as below when not lost
+            self._lost_since = None
+            self.in_failsafe = False
+            frame = self._last_good = self._get(now)
+            self.out.write_at(self._encode(frame), t_send + FRAME_WIRE_TIME_S, t_send)
+            self.frames_sent += 1
+            return
         link_lost = bool(self.faults) and self._active("link_loss", now)
         lost = link_lost or (bool(self.faults) and self._active("frame_lost", now))
         if not lost and c.frame_lost_probability > 0:

@@ -43,6 +43,9 @@ class SimConfig:
     barometer: BarometerConfig | None = field(default_factory=BarometerConfig)
     gnss: GnssConfig | None = None
     camera: CameraConfig | None = None
+    # the hot path in C (sim/airframe_core.py): None = when it builds, True = required,
+    # False = the Python reference (same flight bit for bit, slower)
+    native: bool | None = None
 
     def __post_init__(self) -> None:
         if not str(self.scene).endswith(".xml"):
@@ -55,7 +58,7 @@ class Simulator:
     def __init__(self, config: SimConfig | None = None, seed: int | None = 0, source=None, fc_input=None,
                  model=None, with_receiver: bool = True):
         self.config = c = config or SimConfig()
-        self.physics = DronePhysics(model if model is not None else load_model(c.scene))
+        self.physics = DronePhysics(model if model is not None else load_model(c.scene), native=c.native)
         fcc = c.flight_controller
         self.source = source if source is not None else StickSource(fcc.channel_map, fcc.arm_channel)
         self.link = TimedByteChannel()

@@ -59,6 +59,21 @@ def sbus_us_to_raw(us):
     return _to_counts((us - _SBUS_US_OFFSET) / _SBUS_US_PER_COUNT)
 
 
+# every 11-bit count's microseconds, for decoding a frame without a call per channel
+SBUS_US_OF_RAW: tuple[float, ...] = tuple(sbus_raw_to_us(v) for v in range(RAW_MAX + 1))
+
+
+def sbus_us_to_raw_list(values_us) -> list[int]:
+    """sbus_us_to_raw for a sequence of floats, the same counts, without a call per value
+    (the per-frame path: one SBUS frame is encoded every 7 ms)."""
+    off, per, hi = _SBUS_US_OFFSET, _SBUS_US_PER_COUNT, RAW_MAX
+    out = []
+    for us in values_us:
+        v = round((us - off) / per)
+        out.append(0 if v < 0 else (hi if v > hi else v))
+    return out
+
+
 def crsf_raw_to_us(raw):
     """CRSF 11-bit counts -> microseconds."""
     return US_MIN + (raw - CRSF_RAW_MIN) * _CRSF_US_PER_COUNT

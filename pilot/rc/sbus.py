@@ -114,14 +114,19 @@ def is_valid_frame(data: bytes | bytearray | memoryview) -> bool:
 
 def encode_frame(frame: RcFrame, footer: int = FOOTER) -> bytes:
     """RcFrame (us) -> 25 SBUS bytes."""
-    raw = [channels.sbus_us_to_raw(us) for us in frame.channels_us]
+    if footer not in VALID_FOOTERS:
+        raise SbusFrameError(f"footer 0x{footer:02X} is not 0x00 or an SBUS2 footer {SBUS2_FOOTERS}")
+    packed = 0
+    # counts are clipped to 0..2047 by the conversion, so encode_raw's checks cannot fail
+    for value, shift in zip(channels.sbus_us_to_raw_list(frame.channels_us), _FIELD_SHIFTS):
+        packed |= value << shift
     flags = (
         (FLAG_CH17 if frame.ch17 else 0)
         | (FLAG_CH18 if frame.ch18 else 0)
         | (FLAG_FRAME_LOST if frame.frame_lost else 0)
         | (FLAG_FAILSAFE if frame.failsafe else 0)
     )
-    return encode_raw(raw, flags, footer)
+    return bytes((HEADER,)) + packed.to_bytes(22, "little") + bytes((flags, footer))
 
 
 def decode_frame(data: bytes) -> RcFrame:
@@ -130,9 +135,13 @@ def decode_frame(data: bytes) -> RcFrame:
     return _frame_from_raw(raw, flags)
 
 
+_US_OF_RAW = channels.SBUS_US_OF_RAW
+
+
 def _frame_from_raw(raw: list[int], flags: int) -> RcFrame:
+    us = _US_OF_RAW
     return RcFrame(
-        tuple([channels.sbus_raw_to_us(v) for v in raw]),
+        tuple([us[v] for v in raw]),
         ch17=bool(flags & FLAG_CH17),
         ch18=bool(flags & FLAG_CH18),
         frame_lost=bool(flags & FLAG_FRAME_LOST),
@@ -249,6 +258,10 @@ class SbusParser:
         self._slots_left = 0  # SBUS2 telemetry slots that may still follow the last frame
         self._clock = StreamClock(BYTE_TIME_S)
         self._last_end_t: float | None = None  # estimated arrival of the last byte fed
+        # the last frame decoded and its bytes: identical bytes decode to the same frame (SBUS
+        # has no counter), and steady sticks send the same bytes frame after frame
+        self._last_raw = b""
+        self._last_frame: RcFrame | None = None
 
     def reset(self) -> None:
         """Forget buffered bytes and sync (e.g. after the port was reopened). Keeps stats."""
@@ -357,8 +370,13 @@ class SbusParser:
         self._clock.clear()
         self._slots_left = TELEMETRY_SLOTS_PER_FRAME if raw[24] in SBUS2_FOOTERS else 0
         self.stats.frames += 1
-        values, flags = _unpack(raw)  # validated by is_valid_frame
-        return Received(_frame_from_raw(values, flags), raw, t)
+        return Received(self._decode(raw), raw, t)
+
+    def _decode(self, raw: bytes) -> RcFrame:
+        if raw != self._last_raw:
+            values, flags = _unpack(raw)  # validated by is_valid_frame
+            self._last_raw, self._last_frame = raw, _frame_from_raw(values, flags)
+        return self._last_frame
 
     def _take_frame(self) -> Received:
         raw = bytes(self._buf[:FRAME_LEN])
@@ -366,8 +384,7 @@ class SbusParser:
         self._consume(FRAME_LEN)
         self._slots_left = TELEMETRY_SLOTS_PER_FRAME if raw[24] in SBUS2_FOOTERS else 0
         self.stats.frames += 1
-        values, flags = _unpack(raw)  # validated by is_valid_frame
-        return Received(_frame_from_raw(values, flags), raw, t)
+        return Received(self._decode(raw), raw, t)
 
     def _lose_lock(self) -> None:
         self._locked = False

@@ -10,9 +10,9 @@ from sim.drone import DRONE_XML, SCENE_XML, AirframeParams, DronePhysics, load_m
 def test_every_scene_steps_without_warnings(path, key):
     ph = DronePhysics(load_model(path))
     ph.reset(key)
-    ph.motor_commands[:] = [0.3, 0.35, 0.3, 0.35]  # uneven: it tumbles, lands, hits things
+    ph.motor_commands = [0.3, 0.35, 0.3, 0.35]  # uneven: it tumbles, lands, hits things
     for _ in range(1500):
-        ph.step(ph._t + ph.dt)
+        ph.step(ph.time + ph.dt)
     assert ph.warnings() == {}
     assert np.all(np.isfinite(ph.data.qpos))
 
@@ -43,8 +43,8 @@ def test_motor_mixer_signs():
     for cmd, axis in (([0.4, 0.45, 0.45, 0.4], 3), ([0.4, 0.45, 0.4, 0.45], 4), ([0.4, 0.4, 0.45, 0.45], 5)):
         ph = DronePhysics()
         ph.reset("hover")
-        ph.motor_commands[:] = cmd
+        ph.motor_commands = cmd
         for _ in range(25):
-            ph.step(ph._t + ph.dt)
+            ph.step(ph.time + ph.dt)
         w = ph.data.qvel[3:6]
         assert w[axis - 3] > 0.01 and np.argmax(np.abs(w)) == axis - 3, (cmd, w)

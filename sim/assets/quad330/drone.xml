@@ -28,8 +28,11 @@
   <!-- Body drag: MuJoCo's inertia-box fluid model (air density 1.204 kg/m^3 at 20 C, sea
        level). With this body's mass and inertia the equivalent box is about
        0.27 x 0.25 x 0.09 m, i.e. a drag area Cd*A of ~0.023 m^2 sideways and ~0.068 m^2
-       vertically: within the 0.02-0.05 m^2 reported for 250-450 mm quadrotors. -->
-  <option timestep="0.002" integrator="implicitfast" density="1.204" viscosity="1.8e-5"/>
+       vertically: within the 0.02-0.05 m^2 reported for 250-450 mm quadrotors.
+       Integrator: MuJoCo's semi-implicit Euler (its default, as Menagerie's Skydio X2 and
+       Crazyflie use). At 2 ms it resolves the fastest dynamics here by far (motor lag 30 ms,
+       drag time constants of seconds) and costs ~20% less per step than implicitfast. -->
+  <option timestep="0.002" integrator="Euler" density="1.204" viscosity="1.8e-5"/>
 
   <custom>
     <!-- Thrust of one motor at full command and the reference voltage, N. 25 mm stator

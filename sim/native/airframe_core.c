@@ -1,0 +1,653 @@
+/* The simulator's hot path in C: the same code as sim/airframe_core.py's PyAirframeCore
+ * (read that file first: it is the reference and documents units and frames). Each
+ * expression below performs the same double operations in the same order as its Python
+ * twin, so both give the same flight bit for bit; keep it that way when changing either
+ * (tests/sim/test_native_core.py checks it). Built by sim/native/__init__.py with
+ * -ffp-contract=off (no fused multiply-add, which would change rounding).
+ *
+ * MuJoCo is reached through pointers the Python bindings hand over (mjModel*, mjData*,
+ * the qpos/qvel/ctrl arrays and mj_step from libmujoco), so this file needs no MuJoCo
+ * headers and links against nothing. The object keeps references to the Python model and
+ * data so the memory outlives it.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+
+typedef void (*mj_step_fn)(const void *m, void *d);
+
+typedef struct {
+    PyObject_HEAD
+    PyObject *model, *data;        /* kept alive */
+    const void *m; void *d; mj_step_fn mj_step;
+    double *qpos, *qvel, *ctrl;
+    /* physics */
+    double t, dt, half_dt, lin, quad;
+    double tmax, vref, k, cmt, avionics, voltage;
+    long long steps;
+    double motor[4];
+    /* rate loop: gains, then state */
+    double kp_att, max_rate, kp, ki, kd, kp_yaw, ki_yaw, lim, idle;
+    double ii[3], prev_p, prev_q;
+    int has_prev;
+} Core;
+
+static int as_doubles(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t want, double *out, const char *fn) {
+    if (nargs != want) {
+        PyErr_Format(PyExc_TypeError, "%s() takes %zd arguments (%zd given)", fn, want, nargs);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < nargs; i++) {
+        out[i] = PyFloat_AsDouble(args[i]);
+        if (out[i] == -1.0 && PyErr_Occurred()) return -1;
+    }
+    return 0;
+}
+
+static void *as_pointer(PyObject *o, const char *what) {
+    void *p = PyLong_AsVoidPtr(o);
+    if (p == NULL && !PyErr_Occurred())
+        PyErr_Format(PyExc_ValueError, "%s is a null pointer", what);
+    return p;
+}
+
+/* Core(model, data, model_ptr, data_ptr, qpos_ptr, qvel_ptr, ctrl_ptr, mj_step_ptr, timestep) */
+static int Core_init(Core *self, PyObject *args, PyObject *kw) {
+    PyObject *model, *data, *pm, *pd, *pqpos, *pqvel, *pctrl, *pstep;
+    double dt;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOd", &model, &data, &pm, &pd, &pqpos, &pqvel, &pctrl, &pstep, &dt))
+        return -1;
+    if (!(dt > 0)) { PyErr_SetString(PyExc_ValueError, "timestep must be positive"); return -1; }
+    self->m = as_pointer(pm, "mjModel"); if (!self->m) return -1;
+    self->d = as_pointer(pd, "mjData"); if (!self->d) return -1;
+    self->qpos = as_pointer(pqpos, "qpos"); if (!self->qpos) return -1;
+    self->qvel = as_pointer(pqvel, "qvel"); if (!self->qvel) return -1;
+    self->ctrl = as_pointer(pctrl, "ctrl"); if (!self->ctrl) return -1;
+    self->mj_step = (mj_step_fn)as_pointer(pstep, "mj_step"); if (!self->mj_step) return -1;
+    Py_INCREF(model); Py_XSETREF(self->model, model);
+    Py_INCREF(data); Py_XSETREF(self->data, data);
+    self->dt = dt; self->half_dt = 0.5 * dt;
+    self->t = 0.0; self->steps = 0;
+    for (int i = 0; i < 4; i++) self->motor[i] = 0.0;
+    self->lin = self->quad = 0.0;
+    self->tmax = self->vref = 1.0; self->k = self->cmt = self->avionics = 0.0; self->voltage = 1.0;
+    self->kp_att = self->max_rate = self->kp = self->ki = self->kd = 0.0;
+    self->kp_yaw = self->ki_yaw = self->lim = self->idle = 0.0;
+    self->ii[0] = self->ii[1] = self->ii[2] = 0.0;
+    self->has_prev = 0;
+    return 0;
+}
+
+static void Core_dealloc(Core *self) {
+    Py_XDECREF(self->model);
+    Py_XDECREF(self->data);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* --- motors and physics ------------------------------------------------------------- */
+
+static PyObject *Core_get_motor(Core *self, PyObject *unused) {
+    return Py_BuildValue("[dddd]", self->motor[0], self->motor[1], self->motor[2], self->motor[3]);
+}
+
+static PyObject *Core_set_motor(Core *self, PyObject *seq) {
+    PyObject *fast = PySequence_Fast(seq, "set_motor() takes a sequence of 4 commands");
+    if (!fast) return NULL;
+    if (PySequence_Fast_GET_SIZE(fast) != 4) {
+        Py_DECREF(fast);
+        PyErr_SetString(PyExc_ValueError, "set_motor() takes exactly 4 commands");
+        return NULL;
+    }
+    double u[4];
+    for (int i = 0; i < 4; i++) {
+        u[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(fast, i));
+        if (u[i] == -1.0 && PyErr_Occurred()) { Py_DECREF(fast); return NULL; }
+    }
+    Py_DECREF(fast);
+    for (int i = 0; i < 4; i++) self->motor[i] = u[i];
+    Py_RETURN_NONE;
+}
+
+static void core_set_voltage(Core *self, double v) {
+    self->voltage = v;
+    double r = v / self->vref;
+    double s = self->tmax * r * r;
+    self->lin = s * (1.0 - self->k);
+    self->quad = s * self->k;
+}
+
+static double core_current_a(const Core *self) {
+    double tmax = self->tmax, total = 0.0;
+    for (int i = 0; i < 4; i++) {
+        double f = self->ctrl[i] / tmax;
+        if (f > 0) total += f * sqrt(f);
+    }
+    return self->avionics + self->cmt * 0.25 * total;
+}
+
+static PyObject *Core_configure_motors(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    double a[5];
+    if (as_doubles(args, nargs, 5, a, "configure_motors") < 0) return NULL;
+    if (!(a[0] > 0) || !(a[1] > 0)) {
+        PyErr_SetString(PyExc_ValueError, "thrust_max_n and voltage_ref_v must be positive");
+        return NULL;
+    }
+    self->tmax = a[0]; self->vref = a[1]; self->k = a[2]; self->cmt = a[3]; self->avionics = a[4];
+    core_set_voltage(self, self->vref);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_set_voltage(Core *self, PyObject *v_obj) {
+    double v = PyFloat_AsDouble(v_obj);
+    if (v == -1.0 && PyErr_Occurred()) return NULL;
+    core_set_voltage(self, v);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_current_a(Core *self, PyObject *unused) {
+    return PyFloat_FromDouble(core_current_a(self));
+}
+
+static PyObject *Core_physics_step(Core *self, PyObject *now_obj) {
+    double now = PyFloat_AsDouble(now_obj);
+    if (now == -1.0 && PyErr_Occurred()) return NULL;
+    double t = self->t, half = self->half_dt;
+    if (now <= t + half) Py_RETURN_NONE;
+    double lin = self->lin, quad = self->quad, *u = self->motor, *ctrl = self->ctrl;
+    ctrl[0] = lin * u[0] + quad * u[0] * u[0];
+    ctrl[1] = lin * u[1] + quad * u[1] * u[1];
+    ctrl[2] = lin * u[2] + quad * u[2] * u[2];
+    ctrl[3] = lin * u[3] + quad * u[3] * u[3];
+    double dt = self->dt;
+    t += dt;
+    long long n = 1;
+    while (now > t + half) { t += dt; n++; }
+    for (long long k = 0; k < n; k++) self->mj_step(self->m, self->d);
+    self->steps += n;
+    self->t = t;
+    Py_RETURN_NONE;
+}
+
+/* --- the flight controller's rate loop ---------------------------------------------- */
+
+static PyObject *Core_reset_rate_loop(Core *self, PyObject *unused) {
+    self->ii[0] = self->ii[1] = self->ii[2] = 0.0;
+    self->has_prev = 0;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_reset_integrators(Core *self, PyObject *unused) {
+    self->ii[0] = self->ii[1] = self->ii[2] = 0.0;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_configure_rate_loop(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    double g[9];
+    if (as_doubles(args, nargs, 9, g, "configure_rate_loop") < 0) return NULL;
+    self->kp_att = g[0]; self->max_rate = g[1]; self->kp = g[2]; self->ki = g[3]; self->kd = g[4];
+    self->kp_yaw = g[5]; self->ki_yaw = g[6]; self->lim = g[7]; self->idle = g[8];
+    return Core_reset_rate_loop(self, NULL);
+}
+
+static inline double clamp_idle_1(double m, double idle) {
+    return m < idle ? idle : (m > 1.0 ? 1.0 : m);
+}
+
+static PyObject *Core_rate_loop(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    double a[5];
+    if (as_doubles(args, nargs, 5, a, "rate_loop") < 0) return NULL;
+    double dt = a[0], roll_sp = a[1], pitch_sp = a[2], yaw_rate_sp = a[3], thr = a[4];
+    const double *qp = self->qpos, *qv = self->qvel;
+    double w = qp[3], x = qp[4], y = qp[5], z = qp[6];
+    double p = qv[3], q = qv[4], r = qv[5];
+    double roll = atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y));
+    double s = 2.0 * (w * y - z * x);
+    double pitch = asin(s > 1.0 ? 1.0 : (s < -1.0 ? -1.0 : s));
+
+    double mr = self->max_rate, kp_att = self->kp_att;
+    double p_sp = kp_att * (roll_sp - roll);
+    double q_sp = kp_att * (pitch_sp - pitch);
+    p_sp = p_sp > mr ? mr : (p_sp < -mr ? -mr : p_sp);
+    q_sp = q_sp > mr ? mr : (q_sp < -mr ? -mr : q_sp);
+    double ep = p_sp - p, eq = q_sp - q, er = yaw_rate_sp - r;
+
+    double *ii = self->ii;
+    if (thr > 0.05) {  /* no wind-up on the ground */
+        double lim = self->lim, nlim = -lim, ki = self->ki, v;
+        v = ii[0] + ki * ep * dt;
+        v = v > nlim ? v : nlim;
+        ii[0] = v < lim ? v : lim;
+        v = ii[1] + ki * eq * dt;
+        v = v > nlim ? v : nlim;
+        ii[1] = v < lim ? v : lim;
+        v = ii[2] + self->ki_yaw * er * dt;
+        v = v > nlim ? v : nlim;
+        ii[2] = v < lim ? v : lim;
+    }
+    double dp, dq;
+    if (!self->has_prev || dt <= 0) {
+        dp = dq = 0.0;
+    } else {
+        dp = (p - self->prev_p) / dt;
+        dq = (q - self->prev_q) / dt;
+    }
+    self->prev_p = p; self->prev_q = q; self->has_prev = 1;
+    double kp = self->kp, kd = self->kd;
+    double ur = kp * ep + ii[0] - kd * dp;
+    double up = kp * eq + ii[1] - kd * dq;
+    double uy = self->kp_yaw * er + ii[2];
+
+    double m1 = thr - ur - up - uy;
+    double m2 = thr + ur + up - uy;
+    double m3 = thr + ur - up + uy;
+    double m4 = thr - ur + up + uy;
+    double hi = m1;
+    if (m2 > hi) hi = m2;
+    if (m3 > hi) hi = m3;
+    if (m4 > hi) hi = m4;
+    if (hi > 1.0) {
+        double d = hi - 1.0;
+        m1 -= d; m2 -= d; m3 -= d; m4 -= d;
+    }
+    double idle = self->idle, *out = self->motor;
+    out[0] = clamp_idle_1(m1, idle);
+    out[1] = clamp_idle_1(m2, idle);
+    out[2] = clamp_idle_1(m3, idle);
+    out[3] = clamp_idle_1(m4, idle);
+    Py_RETURN_NONE;
+}
+
+/* --- attributes ----------------------------------------------------------------------- */
+
+static PyObject *Core_get_integrators(Core *self, void *c) {
+    return Py_BuildValue("(ddd)", self->ii[0], self->ii[1], self->ii[2]);
+}
+
+static PyObject *Core_get_t(Core *self, void *c) { return PyFloat_FromDouble(self->t); }
+static int Core_set_t(Core *self, PyObject *v, void *c) {
+    if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete t"); return -1; }
+    double t = PyFloat_AsDouble(v);
+    if (t == -1.0 && PyErr_Occurred()) return -1;
+    self->t = t;
+    return 0;
+}
+static PyObject *Core_get_steps(Core *self, void *c) { return PyLong_FromLongLong(self->steps); }
+static int Core_set_steps(Core *self, PyObject *v, void *c) {
+    if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete steps"); return -1; }
+    long long n = PyLong_AsLongLong(v);
+    if (n == -1 && PyErr_Occurred()) return -1;
+    self->steps = n;
+    return 0;
+}
+static PyObject *Core_get_dt(Core *self, void *c) { return PyFloat_FromDouble(self->dt); }
+static PyObject *Core_get_voltage(Core *self, void *c) { return PyFloat_FromDouble(self->voltage); }
+static PyObject *Core_get_kind(Core *self, void *c) { return PyUnicode_FromString("native"); }
+static PyObject *Core_get_model(Core *self, void *c) { Py_INCREF(self->model); return self->model; }
+static PyObject *Core_get_data(Core *self, void *c) { Py_INCREF(self->data); return self->data; }
+
+static PyGetSetDef Core_getset[] = {
+    {"integrators", (getter)Core_get_integrators, NULL, "rate-loop integrators (roll, pitch, yaw)", NULL},
+    {"t", (getter)Core_get_t, (setter)Core_set_t, "s, the physics state's time", NULL},
+    {"steps", (getter)Core_get_steps, (setter)Core_set_steps, "mj_step calls so far", NULL},
+    {"dt", (getter)Core_get_dt, NULL, "s, the physics timestep", NULL},
+    {"voltage", (getter)Core_get_voltage, NULL, "V, the motor map's battery voltage", NULL},
+    {"kind", (getter)Core_get_kind, NULL, "\"native\"", NULL},
+    {"model", (getter)Core_get_model, NULL, "the MjModel", NULL},
+    {"data", (getter)Core_get_data, NULL, "the MjData", NULL},
+    {NULL}
+};
+
+static PyMethodDef Core_methods[] = {
+    {"get_motor", (PyCFunction)Core_get_motor, METH_NOARGS, "the 4 motor commands (0..1)"},
+    {"set_motor", (PyCFunction)Core_set_motor, METH_O, "set the 4 motor commands (0..1)"},
+    {"configure_motors", (PyCFunction)(void (*)(void))Core_configure_motors, METH_FASTCALL,
+     "configure_motors(thrust_max_n, voltage_ref_v, thrust_curve_k, current_max_total_a, avionics_current_a)"},
+    {"set_voltage", (PyCFunction)Core_set_voltage, METH_O, "set_voltage(v): the motor map's battery voltage"},
+    {"current_a", (PyCFunction)Core_current_a, METH_NOARGS, "battery current (A)"},
+    {"physics_step", (PyCFunction)Core_physics_step, METH_O, "physics_step(now)"},
+    {"configure_rate_loop", (PyCFunction)(void (*)(void))Core_configure_rate_loop, METH_FASTCALL,
+     "configure_rate_loop(attitude_kp, max_rate, kp_rp, ki_rp, kd_rp, kp_yaw, ki_yaw, integrator_limit, idle)"},
+    {"reset_rate_loop", (PyCFunction)Core_reset_rate_loop, METH_NOARGS, "zero the integrators, forget the last rates"},
+    {"reset_integrators", (PyCFunction)Core_reset_integrators, METH_NOARGS, "zero the integrators"},
+    {"rate_loop", (PyCFunction)(void (*)(void))Core_rate_loop, METH_FASTCALL,
+     "rate_loop(dt, roll_sp, pitch_sp, yaw_rate_sp, thr)"},
+    {NULL}
+};
+
+static PyTypeObject CoreType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "airframe_core.Core",
+    .tp_basicsize = sizeof(Core),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The simulator's hot path in C (see sim/airframe_core.py)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Core_init,
+    .tp_dealloc = (destructor)Core_dealloc,
+    .tp_methods = Core_methods,
+    .tp_getset = Core_getset,
+};
+
+/* --- disturbances: propeller turbulence and ground effect (sim/disturbances.py) ---- */
+
+typedef struct {
+    PyObject_HEAD
+    PyObject *keep;                /* objects owning the memory below, kept alive */
+    PyObject *refill;              /* callable: fills the noise array with the next rows */
+    const double *act, *qpos, *xmat; double *xfrc;
+    const double *noise; Py_ssize_t rows, ni;
+    double a, bsig[6], hover_thrust, rotor_z, radius, floor_z;
+    int turbulence, ground_effect;
+    double st[6];
+} Disturbance;
+
+/* Disturbance(keep, refill, act_ptr, qpos_ptr, xmat_ptr, xfrc_ptr, noise_ptr, rows,
+ *             a, bsig (6-tuple), hover_thrust, rotor_z, radius, floor_z, turbulence, ground_effect) */
+static int Disturbance_init(Disturbance *self, PyObject *args, PyObject *kw) {
+    PyObject *keep, *refill, *pact, *pqpos, *pxmat, *pxfrc, *pnoise;
+    Py_ssize_t rows;
+    double b[6];
+    int turb, ground;
+    if (!PyArg_ParseTuple(args, "OOOOOOOnd(dddddd)ddddpp", &keep, &refill, &pact, &pqpos, &pxmat, &pxfrc, &pnoise,
+                          &rows, &self->a, &b[0], &b[1], &b[2], &b[3], &b[4], &b[5], &self->hover_thrust,
+                          &self->rotor_z, &self->radius, &self->floor_z, &turb, &ground))
+        return -1;
+    if (!PyCallable_Check(refill)) { PyErr_SetString(PyExc_TypeError, "refill must be callable"); return -1; }
+    if (rows < 1) { PyErr_SetString(PyExc_ValueError, "noise rows must be >= 1"); return -1; }
+    self->act = as_pointer(pact, "act"); if (!self->act) return -1;
+    self->qpos = as_pointer(pqpos, "qpos"); if (!self->qpos) return -1;
+    self->xmat = as_pointer(pxmat, "xmat"); if (!self->xmat) return -1;
+    self->xfrc = as_pointer(pxfrc, "xfrc_applied"); if (!self->xfrc) return -1;
+    self->noise = as_pointer(pnoise, "noise"); if (!self->noise) return -1;
+    Py_INCREF(keep); Py_XSETREF(self->keep, keep);
+    Py_INCREF(refill); Py_XSETREF(self->refill, refill);
+    self->rows = rows; self->ni = rows;
+    for (int i = 0; i < 6; i++) { self->bsig[i] = b[i]; self->st[i] = 0.0; }
+    self->turbulence = turb; self->ground_effect = ground;
+    return 0;
+}
+
+static void Disturbance_dealloc(Disturbance *self) {
+    Py_XDECREF(self->keep);
+    Py_XDECREF(self->refill);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* reset(state): the six turbulence states; the noise rows count as used up */
+static PyObject *Disturbance_reset(Disturbance *self, PyObject *seq) {
+    PyObject *fast = PySequence_Fast(seq, "reset() takes the 6 turbulence states");
+    if (!fast) return NULL;
+    if (PySequence_Fast_GET_SIZE(fast) != 6) {
+        Py_DECREF(fast);
+        PyErr_SetString(PyExc_ValueError, "reset() takes exactly 6 turbulence states");
+        return NULL;
+    }
+    double v[6];
+    for (int i = 0; i < 6; i++) {
+        v[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(fast, i));
+        if (v[i] == -1.0 && PyErr_Occurred()) { Py_DECREF(fast); return NULL; }
+    }
+    Py_DECREF(fast);
+    for (int i = 0; i < 6; i++) self->st[i] = v[i];
+    self->ni = self->rows;
+    Py_RETURN_NONE;
+}
+
+static inline double ground_effect_factor(double h, double radius) {
+    if (h <= radius * 0.5) return 1.3;
+    double r = radius / (4.0 * h);
+    double k = 1.0 / (1.0 - r * r);
+    return k < 1.3 ? k : 1.3;  /* min(1.3, k) */
+}
+
+static PyObject *Disturbance_step(Disturbance *self, PyObject *now_obj) {
+    double fx = 0.0, fy = 0.0, fz = 0.0, tx = 0.0, ty = 0.0, tz = 0.0;
+    const double *act = self->act;
+    double thrust = act[0] + act[1] + act[2] + act[3];
+    if (self->turbulence) {
+        if (self->ni >= self->rows) {
+            PyObject *r = PyObject_CallNoArgs(self->refill);
+            if (!r) return NULL;
+            Py_DECREF(r);
+            self->ni = 0;
+        }
+        const double *w = self->noise + 6 * self->ni;
+        self->ni++;
+        double a = self->a, *st = self->st, *b = self->bsig;
+        for (int i = 0; i < 6; i++) st[i] = a * st[i] + b[i] * w[i];
+        double scale = thrust / self->hover_thrust;
+        fx = st[0] * scale; fy = st[1] * scale; fz = st[2] * scale;
+        tx = st[3] * scale; ty = st[4] * scale; tz = st[5] * scale;
+    }
+    const double *m = self->xmat;
+    if (self->ground_effect && thrust > 0) {
+        double h = self->qpos[2] + m[8] * self->rotor_z - self->floor_z;
+        double k = ground_effect_factor(h, self->radius);
+        if (k > 1.0) fz += (k - 1.0) * thrust;
+    }
+    double *xf = self->xfrc;
+    if (fx != 0 || fy != 0 || fz != 0 || tx != 0 || ty != 0 || tz != 0) {
+        xf[0] = m[0] * fx + m[1] * fy + m[2] * fz;
+        xf[1] = m[3] * fx + m[4] * fy + m[5] * fz;
+        xf[2] = m[6] * fx + m[7] * fy + m[8] * fz;
+        xf[3] = m[0] * tx + m[1] * ty + m[2] * tz;
+        xf[4] = m[3] * tx + m[4] * ty + m[5] * tz;
+        xf[5] = m[6] * tx + m[7] * ty + m[8] * tz;
+    } else if (self->turbulence || self->ground_effect) {
+        for (int i = 0; i < 6; i++) xf[i] = 0.0;
+    }
+    Py_RETURN_NONE;
+}
+
+static PyObject *Disturbance_get_state(Disturbance *self, void *c) {
+    double *s = self->st;
+    return Py_BuildValue("(dddddd)", s[0], s[1], s[2], s[3], s[4], s[5]);
+}
+
+static PyGetSetDef Disturbance_getset[] = {
+    {"state", (getter)Disturbance_get_state, NULL, "the six turbulence states (N, N m; body frame)", NULL},
+    {NULL}
+};
+
+static PyMethodDef Disturbance_methods[] = {
+    {"reset", (PyCFunction)Disturbance_reset, METH_O, "reset(state6)"},
+    {"step", (PyCFunction)Disturbance_step, METH_O, "step(now)"},
+    {NULL}
+};
+
+static PyTypeObject DisturbanceType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "airframe_core.Disturbance",
+    .tp_basicsize = sizeof(Disturbance),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Turbulence and ground effect in C (see sim/disturbances.py)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Disturbance_init,
+    .tp_dealloc = (destructor)Disturbance_dealloc,
+    .tp_methods = Disturbance_methods,
+    .tp_getset = Disturbance_getset,
+};
+
+/* --- battery: the Thevenin 4S model's step (sim/battery.py) --------------------------- */
+
+#define OCV_MAX 64
+
+typedef struct {
+    PyObject_HEAD
+    Core *core;                    /* the motors it powers (current from ctrl, voltage to the map) */
+    double cells, capacity_as, rs, rp, tau;
+    double ocv_soc[OCV_MAX], ocv_v[OCV_MAX]; int n_ocv;
+    double soc, polarization_v, current, voltage, last_t;
+    int has_last;
+} Battery;
+
+/* Battery(core, cells, capacity_ah, series_ohm, polarization_ohm, polarization_tau_s, ocv_soc, ocv_v) */
+static int Battery_init(Battery *self, PyObject *args, PyObject *kw) {
+    PyObject *core, *psoc, *pv;
+    double cap;
+    if (!PyArg_ParseTuple(args, "O!dddddOO", &CoreType, &core, &self->cells, &cap, &self->rs, &self->rp,
+                          &self->tau, &psoc, &pv))
+        return -1;
+    PyObject *fs = PySequence_Fast(psoc, "ocv_soc must be a sequence");
+    if (!fs) return -1;
+    PyObject *fv = PySequence_Fast(pv, "ocv_v must be a sequence");
+    if (!fv) { Py_DECREF(fs); return -1; }
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(fs);
+    if (n < 2 || n > OCV_MAX || PySequence_Fast_GET_SIZE(fv) != n) {
+        Py_DECREF(fs); Py_DECREF(fv);
+        PyErr_Format(PyExc_ValueError, "the OCV table needs 2..%d (soc, v) points of equal count", OCV_MAX);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        self->ocv_soc[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(fs, i));
+        self->ocv_v[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(fv, i));
+    }
+    Py_DECREF(fs); Py_DECREF(fv);
+    if (PyErr_Occurred()) return -1;
+    self->n_ocv = (int)n;
+    self->capacity_as = cap * 3600.0;
+    Py_INCREF(core); Py_XSETREF(self->core, (Core *)core);
+    self->soc = 1.0; self->polarization_v = self->current = self->voltage = 0.0;
+    self->has_last = 0; self->last_t = 0.0;
+    return 0;
+}
+
+static void Battery_dealloc(Battery *self) {
+    Py_XDECREF(self->core);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* cells * cell_ocv(soc): clamp, bisect_right, linear interpolation */
+static double battery_ocv(const Battery *self) {
+    double soc = self->soc;
+    soc = soc > 0.0 ? soc : 0.0;      /* max(0.0, soc) */
+    soc = soc < 1.0 ? soc : 1.0;      /* min(1.0, soc) */
+    int n = self->n_ocv, lo = 0, hi = n;
+    while (lo < hi) {                 /* bisect_right */
+        int mid = (lo + hi) / 2;
+        if (soc < self->ocv_soc[mid]) hi = mid; else lo = mid + 1;
+    }
+    int i = lo - 1;
+    double v;
+    if (i >= n - 1) {
+        v = self->ocv_v[n - 1];
+    } else {
+        double s0 = self->ocv_soc[i], v0 = self->ocv_v[i], s1 = self->ocv_soc[i + 1], v1 = self->ocv_v[i + 1];
+        v = v0 + (v1 - v0) * (soc - s0) / (s1 - s0);
+    }
+    return self->cells * v;
+}
+
+static double battery_advance(Battery *self, double current, double dt) {
+    self->current = current;
+    if (dt > 0) {
+        double soc = self->soc - current * dt / self->capacity_as;
+        self->soc = soc > 0.0 ? soc : 0.0;  /* max(0.0, soc) */
+        double a = exp(-dt / self->tau);
+        self->polarization_v = self->polarization_v * a + current * self->rp * (1.0 - a);
+    }
+    double v = battery_ocv(self) - current * self->rs - self->polarization_v;
+    self->voltage = v > 0.0 ? v : 0.0;  /* max(0.0, v) */
+    return self->voltage;
+}
+
+static PyObject *Battery_step(Battery *self, PyObject *now_obj) {
+    double now = PyFloat_AsDouble(now_obj);
+    if (now == -1.0 && PyErr_Occurred()) return NULL;
+    double dt = self->has_last ? now - self->last_t : 0.0;
+    self->last_t = now; self->has_last = 1;
+    battery_advance(self, core_current_a(self->core), dt);
+    core_set_voltage(self->core, self->voltage);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Battery_advance(Battery *self, PyObject *const *args, Py_ssize_t nargs) {
+    double a[2];
+    if (as_doubles(args, nargs, 2, a, "advance") < 0) return NULL;
+    return PyFloat_FromDouble(battery_advance(self, a[0], a[1]));
+}
+
+#define BATTERY_DOUBLE(name, doc)                                                     \
+    static PyObject *Battery_get_##name(Battery *self, void *c) { return PyFloat_FromDouble(self->name); } \
+    static int Battery_set_##name(Battery *self, PyObject *v, void *c) {              \
+        if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete " #name); return -1; } \
+        double x = PyFloat_AsDouble(v);                                               \
+        if (x == -1.0 && PyErr_Occurred()) return -1;                                 \
+        self->name = x;                                                               \
+        return 0;                                                                     \
+    }
+BATTERY_DOUBLE(soc, "")
+BATTERY_DOUBLE(polarization_v, "")
+BATTERY_DOUBLE(current, "")
+BATTERY_DOUBLE(voltage, "")
+
+static PyObject *Battery_get_last_t(Battery *self, void *c) {
+    if (!self->has_last) Py_RETURN_NONE;
+    return PyFloat_FromDouble(self->last_t);
+}
+static int Battery_set_last_t(Battery *self, PyObject *v, void *c) {
+    if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete last_t"); return -1; }
+    if (v == Py_None) { self->has_last = 0; return 0; }
+    double x = PyFloat_AsDouble(v);
+    if (x == -1.0 && PyErr_Occurred()) return -1;
+    self->last_t = x; self->has_last = 1;
+    return 0;
+}
+
+static PyGetSetDef Battery_getset[] = {
+    {"soc", (getter)Battery_get_soc, (setter)Battery_set_soc, "state of charge 0..1", NULL},
+    {"polarization_v", (getter)Battery_get_polarization_v, (setter)Battery_set_polarization_v, "V", NULL},
+    {"current", (getter)Battery_get_current, (setter)Battery_set_current, "A", NULL},
+    {"voltage", (getter)Battery_get_voltage, (setter)Battery_set_voltage, "V at the terminals", NULL},
+    {"last_t", (getter)Battery_get_last_t, (setter)Battery_set_last_t, "s of the last step, or None", NULL},
+    {NULL}
+};
+
+static PyMethodDef Battery_methods[] = {
+    {"step", (PyCFunction)Battery_step, METH_O, "step(now)"},
+    {"advance", (PyCFunction)(void (*)(void))Battery_advance, METH_FASTCALL, "advance(current_a, dt) -> V"},
+    {NULL}
+};
+
+static PyTypeObject BatteryType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "airframe_core.Battery",
+    .tp_basicsize = sizeof(Battery),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The battery's step in C (see sim/battery.py)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Battery_init,
+    .tp_dealloc = (destructor)Battery_dealloc,
+    .tp_methods = Battery_methods,
+    .tp_getset = Battery_getset,
+};
+
+static struct PyModuleDef moduledef = {
+    PyModuleDef_HEAD_INIT, "airframe_core", "The simulator's hot path in C (see sim/airframe_core.py)", -1, NULL
+};
+
+PyMODINIT_FUNC PyInit_airframe_core(void) {
+    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&DisturbanceType) < 0 || PyType_Ready(&BatteryType) < 0)
+        return NULL;
+    PyObject *mod = PyModule_Create(&moduledef);
+    if (!mod) return NULL;
+    Py_INCREF(&CoreType);
+    if (PyModule_AddObject(mod, "Core", (PyObject *)&CoreType) < 0) {
+        Py_DECREF(&CoreType);
+        Py_DECREF(mod);
+        return NULL;
+    }
+    Py_INCREF(&BatteryType);
+    if (PyModule_AddObject(mod, "Battery", (PyObject *)&BatteryType) < 0) {
+        Py_DECREF(&BatteryType);
+        Py_DECREF(mod);
+        return NULL;
+    }
+    Py_INCREF(&DisturbanceType);
+    if (PyModule_AddObject(mod, "Disturbance", (PyObject *)&DisturbanceType) < 0) {
+        Py_DECREF(&DisturbanceType);
+        Py_DECREF(mod);
+        return NULL;
+    }
+    return mod;
+}

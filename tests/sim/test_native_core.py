@@ -1,0 +1,139 @@
+"""The C twin of the simulator's hot path (sim/native/airframe_core.c) against the Python
+reference (sim/airframe_core.py, sim/battery.py, sim/disturbances.py): the same flight bit
+for bit, clear errors, and a real build wherever a C compiler exists (so CI's speed figures
+are the C path's)."""
+
+import math
+import shutil
+
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import sim.native as native
+from sim.airframe_core import PyAirframeCore, make_core
+from sim.disturbances import DisturbanceConfig
+from sim.drone import load_model
+from sim.receiver import ReceiverConfig, ReceiverFault
+from sim.simulator import SimConfig, Simulator
+
+HAVE_CC = native._compiler() is not None and shutil.which(native._compiler()) is not None
+needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler: the native core cannot be built here")
+
+
+@needs_cc
+def test_native_core_builds_and_is_the_default():
+    assert native.load(required=True) is not None
+    sim = Simulator(SimConfig(), seed=0)
+    assert sim.physics.core.kind == "native"
+    assert type(sim.battery._s).__name__ == "Battery"  # the battery steps in C too
+    assert sim.disturbances._native is not None
+
+
+def test_python_reference_when_disabled(monkeypatch):
+    monkeypatch.setenv("CYBERPILOT_NATIVE", "0")
+    m = load_model()
+    assert make_core(m, mujoco.MjData(m)).kind == "python"
+    sim = Simulator(SimConfig(), seed=0)
+    assert sim.physics.core.kind == "python" and sim.disturbances._native is None
+
+
+def _fly(native_core: bool, seed: int, seconds: float, **cfg):
+    """A flight that visits every branch of the core: changing sticks, turbulence, gusts and
+    wind, ground effect near the floor, battery sag, a link loss (FC failsafe) and recovery."""
+    sim = Simulator(SimConfig(native=native_core, **cfg), seed=seed)
+    u = sim.physics.params.hover_command(16.4)
+    assert sim.arm(throttle=2 * u - 1)
+    rows = []
+    for k in range(1, int(seconds * 50) + 1):
+        sim.source.set_sticks(0.3 * math.sin(k / 10), 0.2 * math.cos(k / 7), 2 * u - 1 + 0.08 * math.sin(k / 5), 0.1)
+        sim.run_until(k * 0.02)
+        d = sim.physics.data
+        rows.append(np.concatenate([d.qpos, d.qvel, d.act, d.ctrl, d.xfrc_applied[sim.physics.body_id],
+                                    sim.physics.motor_commands, sim.fc.integrators,
+                                    [sim.battery.voltage, sim.battery.soc, sim.battery.current,
+                                     sim.battery.polarization_v, float(sim.fc.failsafe), float(sim.fc.armed)]]))
+    return np.array(rows), sim
+
+
+@needs_cc
+@pytest.mark.parametrize("case", ["default", "gusts_and_failsafe"])
+def test_same_flight_bit_for_bit(case):
+    cfg = {}
+    if case == "gusts_and_failsafe":
+        cfg = dict(disturbances=DisturbanceConfig(gust_rate_hz=1.0, wind_mean_m_s=(0.5, -0.2, 0.0)),
+                   receiver=ReceiverConfig(faults=(ReceiverFault("link_loss", 3.0, 1.0),)))
+    a, sim_a = _fly(False, 11, 8.0, **cfg)
+    b, sim_b = _fly(True, 11, 8.0, **cfg)
+    assert sim_a.physics.core.kind == "python" and sim_b.physics.core.kind == "native"
+    assert a.tobytes() == b.tobytes(), f"first difference at row {np.argwhere(a != b)[0]}"
+    if case == "gusts_and_failsafe":
+        assert sim_b.fc.failsafe_events == 1 and sim_b.fc.armed  # the failsafe branch ran and ended
+    assert sim_b.disturbances.turbulence_state == sim_a.disturbances.turbulence_state
+
+
+@needs_cc
+@settings(max_examples=200, deadline=None)
+@given(q=st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda v: sum(x * x for x in v) > 1e-3),
+       rates=st.lists(st.floats(-20, 20), min_size=3, max_size=3),
+       sp=st.lists(st.floats(-1, 1), min_size=4, max_size=4),
+       dt=st.sampled_from([0.002, 0.001, 0.0, 0.0021]))
+def test_rate_loop_same_motors_for_any_state(q, rates, sp, dt):
+    m = load_model()
+    cores = []
+    for make in (lambda d: PyAirframeCore(m, d), lambda d: native.NativeAirframeCore(native.load(True), m, d)):
+        d = mujoco.MjData(m)
+        n = math.sqrt(sum(x * x for x in q))
+        d.qpos[3:7] = [x / n for x in q]
+        d.qvel[3:6] = rates
+        c = make(d)
+        c.configure_rate_loop(7.0, math.radians(300), 0.045, 0.15, 0.0012, 0.3, 0.3, 0.1, 0.05)
+        for _ in range(3):  # integrators and the rate derivative carry over
+            c.rate_loop(dt, sp[0] * 0.6, sp[1] * 0.6, sp[2] * 3.0, 0.5 + 0.5 * sp[3])
+        cores.append(c)
+    assert cores[0].get_motor() == cores[1].get_motor()
+    assert cores[0].integrators == cores[1].integrators
+
+
+@needs_cc
+def test_native_core_rejects_bad_input():
+    mod = native.load(required=True)
+    m = load_model()
+    d = mujoco.MjData(m)
+    with pytest.raises(ValueError, match="null pointer"):
+        mod.Core(m, d, 0, d._address, d.qpos.ctypes.data, d.qvel.ctypes.data, d.ctrl.ctypes.data, 1, 0.002)
+    with pytest.raises(ValueError, match="timestep must be positive"):
+        mod.Core(m, d, m._address, d._address, d.qpos.ctypes.data, d.qvel.ctypes.data, d.ctrl.ctypes.data, 1, 0.0)
+    core = native.NativeAirframeCore(mod, m, d)
+    with pytest.raises(ValueError, match="exactly 4"):
+        core.set_motor([0.1, 0.2])
+    with pytest.raises(TypeError, match="takes 5 arguments"):
+        core.rate_loop(0.002, 0.0)
+    with pytest.raises(TypeError):
+        core.physics_step("soon")
+
+
+def test_build_failure_says_why(tmp_path, monkeypatch):
+    broken = tmp_path / "airframe_core.c"
+    broken.write_text("this is not C;\n")
+    monkeypatch.setattr(native, "SOURCE", broken)
+    monkeypatch.setattr(native, "_cache_dirs", lambda: [tmp_path / "build"])
+    if not HAVE_CC:
+        pytest.skip("no C compiler")
+    with pytest.raises(native.NativeBuildError, match="failed"):
+        native._build(native._compiler())
+    assert not list((tmp_path / "build").glob("airframe_core-*"))  # no half-written module left
+
+
+def test_no_compiler_falls_back_with_a_warning(monkeypatch):
+    monkeypatch.setattr(native, "_loaded", None)
+    monkeypatch.setattr(native, "_failure", None)
+    monkeypatch.setattr(native, "_compiler", lambda: None)
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        assert native.load() is None
+    with pytest.raises(native.NativeBuildError, match="required but unavailable"):
+        native.load(required=True)
+    m = load_model()
+    assert make_core(m, mujoco.MjData(m)).kind == "python"
