@@ -1,6 +1,7 @@
 """Simulator speed: lockstep sim and Gymnasium env real-time factors, rendering cost, and the
-turbulence calibration figure. Baselines: bare mj_step of the same model (measured in this
-run) and gym-pybullet-drones (QUOTED from the issue, not measured here).
+turbulence calibration figure. Baselines: bare mj_step of the same model and the Python
+reference core (both measured in this run, interleaved with the others), and
+gym-pybullet-drones (QUOTED from the issue, not measured here).
 
     MUJOCO_GL=egl python -m bench.bench_sim [--quick]
 """
@@ -37,19 +38,37 @@ def bare_mj_step(seconds: float) -> float:
     return seconds / (time.perf_counter() - t)
 
 
-def lockstep_rtf(seconds: float) -> float:
+def _altitude_hold(z: float, vz: float, hover: float) -> float:
+    """Throttle stick (normalized) of a P-D altitude hold around 1 m: keeps the drone off the
+    floor and ceiling (contacts would change mj_step's cost) and makes every frame new."""
+    return hover + 0.5 * (1.0 - z) - 0.3 * vz
+
+
+def lockstep_rtf(seconds: float, native: bool | None = None) -> float:
+    """The whole simulated drone with its default sensors; sticks change at 50 Hz (an
+    altitude hold plus slow roll/pitch/yaw waves). Only the sim's time is counted."""
     from sim.simulator import SimConfig, Simulator
 
-    s = Simulator(SimConfig(), seed=0)
-    u = s.physics.params.hover_command(15.9)
-    s.arm(throttle=2 * u - 1)
-    t = time.perf_counter()
-    s.run_until(seconds)
-    wall = time.perf_counter() - t
+    s = Simulator(SimConfig(native=native), seed=0)
+    hover = 2 * s.physics.params.hover_command(16.4) - 1
+    s.arm(throttle=hover)
+    d = s.physics.data
+    wall = 0.0
+    for k in range(1, int(seconds * 50) + 1):
+        z, vz = float(d.qpos[2]), float(d.qvel[2])
+        s.source.set_sticks(0.2 * math.sin(k / 10), 0.2 * math.cos(k / 7), _altitude_hold(z, vz, hover),
+                            0.1 * math.sin(k / 13))
+        t = time.perf_counter()
+        s.run_until(k * 0.02)
+        wall += time.perf_counter() - t
+    if d.ncon:
+        raise RuntimeError("the benchmark flight touched something: its figure would not be hover's")
     return seconds / wall
 
 
 def env_rate(steps: int, camera: bool) -> tuple[float, float]:
+    """gym.make's env (with its wrappers) flown by an altitude hold on the observation; only
+    env.step is timed (resets are counted in when an episode ends)."""
     import gymnasium as gym
 
     from sim.camera import CameraConfig
@@ -60,15 +79,18 @@ def env_rate(steps: int, camera: bool) -> tuple[float, float]:
         kw["sim_config"] = SimConfig(imu=None, barometer=None, t265=None, camera=CameraConfig())
     env = gym.make("CyberPilot/Hover-v0", **kw)
     obs, info = env.reset(seed=0)
-    a = np.array([0, 0, 2 * env.unwrapped.sim.physics.params.hover_command(15.9) - 1, 0], dtype=np.float32)
-    t = time.perf_counter()
+    hover = 2 * env.unwrapped.sim.physics.params.hover_command(16.4) - 1
+    wall = 0.0
     n = 0
     while n < steps:
+        # obs: 2 = z, 5 = vz (see sim/envs.py)
+        a = np.array([0.0, 0.0, _altitude_hold(float(obs[2]), float(obs[5]), hover), 0.0], dtype=np.float32)
+        t = time.perf_counter()
         obs, r, term, trunc, info = env.step(a)
         n += 1
         if term or trunc:
-            env.reset()
-    wall = time.perf_counter() - t
+            obs, info = env.reset()
+        wall += time.perf_counter() - t
     dt = env.unwrapped.control_dt
     env.close()
     return n / wall, n * dt / wall
@@ -117,18 +139,27 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="shorter runs (noisier)")
     args = ap.parse_args()
     k = 0.3 if args.quick else 1.0
-    bare = bare_mj_step(20 * k)
-    # the CPUs are shared: each figure is the median of several short runs
-    lock = statistics.median(lockstep_rtf(10 * k) for _ in range(5))
-    sps, rtf = sorted((env_rate(int(1500 * k), camera=False) for _ in range(3)), key=lambda r: r[1])[1]
+    # the CPUs are shared and their speed drifts: the runs are interleaved, bare mj_step with
+    # the others, and each figure is the median of its runs
+    bares, locks, pys, envs = [], [], [], []
+    for _ in range(5):
+        bares.append(bare_mj_step(4 * k))
+        locks.append(lockstep_rtf(6 * k))
+        envs.append(env_rate(int(600 * k), camera=False))
+        pys.append(lockstep_rtf(3 * k, native=False))
+    bare, lock, py = (statistics.median(v) for v in (bares, locks, pys))
+    sps, rtf = sorted(envs, key=lambda r: r[1])[len(envs) // 2]
     sps_c, rtf_c = env_rate(int(300 * k), camera=True)
     ms = render_ms(int(100 * k))
     lat, alt, lon = turbulence_std_cm(15 * k)
     rows = [
         Row("bare mj_step, same model", bare, "x real time", notes="no FC, sensors or SBUS: the floor of our cost"),
         Row("lockstep sim (FC 500 Hz, SBUS 7 ms, battery, disturbances, T265+IMU+baro), no camera", lock,
-            "x real time", baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x", goal_met=lock >= 200, notes="median of 5 runs of 10 s"),
-        Row("Hover-v0 env steps/s (50 Hz control), no camera", sps, "steps/s", baseline=PYBULLET_HOVER_SPS,
+            "x real time", baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x", goal_met=lock >= 200,
+            notes="C core; median of 5 runs of 6 s; sticks change at 50 Hz"),
+        Row("lockstep sim, Python reference core (same flight, bit for bit)", py, "x real time", baseline=lock,
+            baseline_name="C core (measured)", notes="CYBERPILOT_NATIVE=0, or no C compiler"),
+        Row("Hover-v0 env steps/s (50 Hz control, gym.make wrappers), no camera", sps, "steps/s", baseline=PYBULLET_HOVER_SPS,
             baseline_name="gym-pybullet-drones HoverAviary, QUOTED"),
         Row("Hover-v0 env real-time factor, no camera", rtf, "x real time", baseline=PYBULLET_HOVER_RTF,
             baseline_name="gym-pybullet-drones HoverAviary, QUOTED", goal=">= 190x (10x pybullet)", goal_met=rtf >= 190),

@@ -41,6 +41,8 @@ class PyAirframeCore:
         self._motor = [0.0, 0.0, 0.0, 0.0]
         self.configure_motors(1.0, 1.0, 0.0, 0.0, 0.0)
         self.configure_rate_loop(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.configure_fc(500.0, 0.2, False, 10.0, 0.0, True)
+        self.set_fc_input(None, None)
 
     # --- motors and physics -------------------------------------------------------------
 
@@ -98,6 +100,77 @@ class PyAirframeCore:
         _mj_step(self.model, self.data, n)
         self.steps += n
         self.t = t
+
+    def configure_contact_culling(self, radius_m: float, planes, boxes) -> None:
+        """The C core skips MuJoCo's collision pass while the drone's bounding sphere is clear
+        of every static collider (the same step bit for bit, faster). The reference always
+        runs it: that both agree is what shows the culling exact."""
+
+    culled_steps = 0
+
+    # --- the flight controller's loop (sim/flight_controller.py keeps frames and arming) ---
+
+    def configure_fc(self, rate_hz: float, failsafe_timeout_s: float, failsafe_cut: bool,
+                     failsafe_disarm_after_s: float, failsafe_throttle: float,
+                     require_switch_low_first: bool) -> None:
+        """The loop rate (Hz) and the RC failsafe: timeout (s), cut or level-and-descend, disarm
+        after (s), descent collective (0..1); and whether a disarm needs the switch seen low."""
+        self._dt0 = 1.0 / rate_hz  # dt of the first step
+        self._fs_timeout, self._fs_cut = float(failsafe_timeout_s), bool(failsafe_cut)
+        self._fs_disarm_after, self._fs_throttle = float(failsafe_disarm_after_s), float(failsafe_throttle)
+        self._require_low_first = bool(require_switch_low_first)
+        self.reset_fc()
+
+    def reset_fc(self) -> None:
+        """Disarmed, no failsafe, no frame seen, sticks neutral, rate loop reset, motors off."""
+        self.armed = False
+        self.failsafe = False  # in RC failsafe now
+        self.failsafe_since: float | None = None
+        self.failsafe_events = 0
+        self.last_valid_t: float | None = None  # s, the last valid, non-failsafe frame
+        self.flag_failsafe = False  # the last frame carried the SBUS failsafe flag
+        self.switch_seen_low = not self._require_low_first
+        self.roll_sp = self.pitch_sp = self.yaw_rate_sp = self.throttle = 0.0
+        self.fc_last_t: float | None = None
+        self.reset_rate_loop()
+        self.set_motor((0.0, 0.0, 0.0, 0.0))
+
+    def set_fc_input(self, queue, on_input) -> None:
+        """queue: a deque of (available_t, ...) entries, on_input(now) is called when its first
+        entry is due; queue None: on_input(now) (if any) is called every step."""
+        self._fc_queue, self._fc_on_input = queue, on_input
+
+    def fc_disarm(self) -> None:
+        self.armed = False
+        if self._require_low_first:
+            self.switch_seen_low = False  # arm again only after the switch was seen low
+        self.set_motor((0.0, 0.0, 0.0, 0.0))
+
+    def fc_step(self, now: float) -> None:
+        """One FC loop at `now` (s): read the input due, the RC failsafe, the rate loop."""
+        q = self._fc_queue
+        if q is not None:
+            if q and q[0][0] <= now:
+                self._fc_on_input(now)
+        elif self._fc_on_input is not None:
+            self._fc_on_input(now)
+        last = self.fc_last_t
+        dt = self._dt0 if last is None else now - last
+        self.fc_last_t = now
+        lvt = self.last_valid_t
+        if self.armed and (lvt is None or now - lvt > self._fs_timeout or self.flag_failsafe):
+            if not self.failsafe:
+                self.failsafe = True
+                self.failsafe_since = now
+                self.failsafe_events += 1
+            if self._fs_cut or now - self.failsafe_since >= self._fs_disarm_after:
+                self.fc_disarm()
+        if not self.armed:
+            return
+        if self.failsafe:
+            self.rate_loop(dt, 0.0, 0.0, 0.0, self._fs_throttle)
+        else:
+            self.rate_loop(dt, self.roll_sp, self.pitch_sp, self.yaw_rate_sp, self.throttle)
 
     # --- the flight controller's rate loop ----------------------------------------------
 

@@ -123,6 +123,44 @@ class AirframeParams:
         return self.command_for_thrust_fraction(f)
 
 
+def contact_culling_geometry(model: mujoco.MjModel, body_id: int, margin_m: float = 0.01):
+    """(radius m, planes, boxes) for the core's contact culling: the drone's bounding sphere
+    about its body origin (every collider's bounding sphere and contact margin, plus margin_m)
+    and the static colliders it could touch (plane rows: unit normal, offset; box rows:
+    centre, rotation row-major, half sizes). Radius 0 (culling off) when the model has
+    anything else that could collide: other moving bodies, explicit pairs, other shapes."""
+    off = (0.0, [], [])
+    if model.npair or model.nbody != 2:
+        return off
+    d = mujoco.MjData(model)
+    mujoco.mj_forward(model, d)
+    drone = [g for g in range(model.ngeom) if model.geom_bodyid[g] == body_id and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    if not drone:
+        return off
+    world_margin = 0.0
+    planes, boxes = [], []
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] != 0:
+            continue
+        if not any((model.geom_contype[g] & model.geom_conaffinity[h]) or (model.geom_contype[h] & model.geom_conaffinity[g])
+                   for h in drone):
+            continue  # a visual geom: nothing of the drone collides with it
+        world_margin = max(world_margin, float(model.geom_margin[g]))
+        c = d.geom_xpos[g].tolist()
+        rot = d.geom_xmat[g].tolist()  # row-major: columns are the geom's axes in world
+        kind = model.geom_type[g]
+        if kind == mujoco.mjtGeom.mjGEOM_PLANE:
+            n = (rot[2], rot[5], rot[8])
+            planes.append((*n, n[0] * c[0] + n[1] * c[1] + n[2] * c[2]))
+        elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+            boxes.append((*c, *rot, *model.geom_size[g].tolist()))
+        else:
+            return off  # a shape the culling does not model: always collide
+    radius = max(float(np.linalg.norm(model.geom_pos[g])) + float(model.geom_rbound[g]) + float(model.geom_margin[g])
+                 for g in drone)
+    return radius + world_margin + margin_m, planes, boxes
+
+
 class DronePhysics:
     """Steps MuJoCo; a Task at 1 / timestep.
 
@@ -150,6 +188,7 @@ class DronePhysics:
         self.core.configure_motors(p.thrust_max_n, p.voltage_ref_v, p.thrust_curve_k, p.current_max_total_a,
                                    p.avionics_current_a)
         self.current_a = self.core.current_a
+        self.core.configure_contact_culling(*contact_culling_geometry(self.model, self.body_id))
 
     @property
     def motor_commands(self) -> list[float]:

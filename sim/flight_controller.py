@@ -96,6 +96,11 @@ class FlightControllerConfig:
             raise ValueError(f"failsafe_throttle must be in 0..1, got {self.failsafe_throttle}")
 
 
+def _core_field(name: str, doc: str) -> property:
+    """An FC state field that lives in the core (its loop reads and writes it every step)."""
+    return property(lambda self: getattr(self._core, name), lambda self, v: setattr(self._core, name, v), doc=doc)
+
+
 class FlightController:
     """The FC model as a Task.
 
@@ -103,22 +108,37 @@ class FlightController:
         physics.motor_commands).
     input: where SBUS bytes arrive: a TimedByteChannel (exact byte times), a ByteChannel
         (stamped with the step's time), or None (feed bytes with `feed_sbus`).
+
+    The loop that runs every step (the RC failsafe timer, the attitude and rate loops and
+    the mixer) is in the physics' core, C when it builds (sim/airframe_core.py is the
+    reference); this class decodes the frames, arms and disarms, and sets the setpoints.
     """
 
     name = "flight_controller"
+    armed = _core_field("armed", "motors armed")
+    failsafe = _core_field("failsafe", "in RC failsafe now")
+    failsafe_since = _core_field("failsafe_since", "s, when the current failsafe began (None: not in one)")
+    failsafe_events = _core_field("failsafe_events", "failsafes entered since reset")
+    last_valid_t = _core_field("last_valid_t", "s, time of the last valid, non-failsafe frame (None: none yet)")
+    roll_sp = _core_field("roll_sp", "rad, roll setpoint from the stick")
+    pitch_sp = _core_field("pitch_sp", "rad, pitch setpoint from the stick (+ = nose down)")
+    yaw_rate_sp = _core_field("yaw_rate_sp", "rad/s, yaw-rate setpoint (FLU)")
+    throttle = _core_field("throttle", "collective 0..1")
+    _last_t = _core_field("fc_last_t", "s, the last step (None: no step yet)")
 
     def __init__(self, physics, config: FlightControllerConfig | None = None, input=None):
         self.config = c = config or FlightControllerConfig()
         self.rate_hz = c.rate_hz
         self.physics = physics
-        self._timed = None
-        self.input = input
-        # the rate loop and mixer run in the physics' core (C when it builds: sim/airframe_core.py)
         self._core = core = physics.core
         core.configure_rate_loop(c.attitude_kp, math.radians(c.max_rate_deg_s), c.rate_kp_rp, c.rate_ki_rp,
                                  c.rate_kd_rp, c.rate_kp_yaw, c.rate_ki_yaw, c.integrator_limit,
                                  physics.params.idle_command)
-        self._rate_loop = core.rate_loop
+        core.configure_fc(c.rate_hz, c.failsafe_timeout_s, c.failsafe_action == "cut", c.failsafe_disarm_after_s,
+                          c.failsafe_throttle, c.require_switch_low_first)
+        self.step = core.fc_step  # the scheduler calls straight into the core
+        self._timed = None
+        self.input = input
         m = c.channel_map
         self._ir, self._ip, self._it, self._iy = m.roll, m.pitch, m.throttle, m.yaw
         self._max_angle = math.radians(c.max_angle_deg)
@@ -127,23 +147,14 @@ class FlightController:
 
     def reset(self) -> None:
         self.parser = SbusParser(gap_s=self.config.parser_gap_s)
-        self.armed = False
-        self.failsafe = False  # in RC failsafe now
-        self.failsafe_since: float | None = None
-        self.failsafe_events = 0
         self.last_frame: RcFrame | None = None
-        self.last_valid_t: float | None = None  # s, time of the last valid, non-failsafe frame
         self.frames = 0
-        self._switch_seen_low = not self.config.require_switch_low_first
-        self._flag_failsafe = False
-        # setpoints from the sticks
-        self.roll_sp = 0.0  # rad
-        self.pitch_sp = 0.0  # rad
-        self.yaw_rate_sp = 0.0  # rad/s, FLU
-        self.throttle = 0.0  # collective 0..1
-        self._core.reset_rate_loop()
-        self._last_t: float | None = None
-        self._core.set_motor((0.0, 0.0, 0.0, 0.0))
+        self._core.reset_fc()
+
+    @property
+    def integrators(self) -> tuple[float, float, float]:
+        """Rate-loop integrators (roll, pitch, yaw), motor command."""
+        return self._core.integrators
 
     # --- input ------------------------------------------------------------------------
 
@@ -154,8 +165,12 @@ class FlightController:
     @input.setter
     def input(self, src) -> None:
         self._input = src
-        # fast path for the sim's own link: peek at its queue instead of calling read_until
+        # the sim's own link: the core peeks at its queue and calls back only when bytes are due
         self._timed = src._timed if isinstance(src, TimedByteChannel) else None
+        if self._timed is not None:
+            self._core.set_fc_input(self._timed, self._feed_due)
+        else:
+            self._core.set_fc_input(None, self._read_input if src is not None else None)
 
     def feed_sbus(self, data: bytes, t: float | None) -> int:
         """Feed raw SBUS bytes that arrived at t (s); returns the number of frames decoded."""
@@ -166,31 +181,48 @@ class FlightController:
 
     def _on_frame(self, frame: RcFrame, t: float | None) -> None:
         c = self.config
+        core = self._core
         self.frames += 1
         self.last_frame = frame
-        self._flag_failsafe = frame.failsafe
+        core.flag_failsafe = frame.failsafe
         if frame.failsafe:
             return  # a "hold" receiver's failsafe frame: its values are not pilot input
-        self.last_valid_t = t
+        core.last_valid_t = t
         ch = frame.channels_us
         aux = ch[c.arm_channel]
         thr_us = ch[self._it]
         if aux < c.disarm_threshold_us:
-            if self.armed:
-                self._disarm()
-            self._switch_seen_low = True
-        elif aux > c.arm_threshold_us and not self.armed and self._switch_seen_low and not self.failsafe:
+            if core.armed:
+                core.fc_disarm()
+            core.switch_seen_low = True
+        elif aux > c.arm_threshold_us and not core.armed and core.switch_seen_low and not core.failsafe:
             if thr_us < c.throttle_arm_max_us:
-                self.armed = True
-                self._core.reset_integrators()
-        if self.failsafe:
-            self.failsafe = False  # valid frames again: the pilot has the sticks back
-            self.failsafe_since = None
+                core.armed = True
+                core.reset_integrators()
+        if core.failsafe:
+            core.failsafe = False  # valid frames again: the pilot has the sticks back
+            core.failsafe_since = None
         k = 1.0 / US_HALF_RANGE
-        self.roll_sp = _clip1((ch[self._ir] - US_MID) * k) * self._max_angle
-        self.pitch_sp = _clip1((ch[self._ip] - US_MID) * k) * self._max_angle
-        self.yaw_rate_sp = -_clip1((ch[self._iy] - US_MID) * k) * self._max_yaw_rate
-        self.throttle = 0.5 * (_clip1((thr_us - US_MID) * k) + 1.0)
+        # _clip1(v) spelled out: this runs for every frame
+        v = (ch[self._ir] - US_MID) * k
+        core.roll_sp = (1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) * self._max_angle
+        v = (ch[self._ip] - US_MID) * k
+        core.pitch_sp = (1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) * self._max_angle
+        v = (ch[self._iy] - US_MID) * k
+        core.yaw_rate_sp = -(1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) * self._max_yaw_rate
+        v = (thr_us - US_MID) * k
+        core.throttle = 0.5 * ((1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) + 1.0)
+
+    def _feed_due(self, now: float) -> None:
+        """Feed every chunk of the timed link due at `now` (as read_until(now) would)."""
+        q = self._timed
+        parse = self.parser.feed
+        on_frame = self._on_frame
+        while q and q[0][0] <= now:  # feed_sbus, inlined: this runs for every frame
+            _, t, data = q.popleft()
+            t = now if t is None else t
+            for rx in parse(data, t):
+                on_frame(rx.frame, rx.t if rx.t is not None else t)
 
     def _read_input(self, now: float) -> None:
         src = self.input
@@ -203,48 +235,8 @@ class FlightController:
             if data:
                 self.feed_sbus(data, now)
 
-    def _disarm(self) -> None:
-        self.armed = False
-        if self.config.require_switch_low_first:
-            self._switch_seen_low = False  # arm again only after the switch was seen low
-        self._core.set_motor((0.0, 0.0, 0.0, 0.0))
-
-    # --- the loop -----------------------------------------------------------------------
-
-    def step(self, now: float) -> None:
-        c = self.config
-        q = self._timed
-        if q is not None:
-            if q and q[0][0] <= now:  # same as feeding every chunk read_until(now) returns
-                feed = self.feed_sbus
-                while q and q[0][0] <= now:
-                    _, t, data = q.popleft()
-                    feed(data, now if t is None else t)
-        elif self._input is not None:
-            self._read_input(now)
-        last = self._last_t
-        dt = 1.0 / self.rate_hz if last is None else now - last
-        self._last_t = now
-        # RC failsafe
-        lvt = self.last_valid_t
-        if self.armed and (lvt is None or now - lvt > c.failsafe_timeout_s or self._flag_failsafe):
-            if not self.failsafe:
-                self.failsafe = True
-                self.failsafe_since = now
-                self.failsafe_events += 1
-            if c.failsafe_action == "cut" or now - self.failsafe_since >= c.failsafe_disarm_after_s:
-                self._disarm()
-        if not self.armed:
-            return
-        if self.failsafe:
-            self._rate_loop(dt, 0.0, 0.0, 0.0, c.failsafe_throttle)
-        else:
-            self._rate_loop(dt, self.roll_sp, self.pitch_sp, self.yaw_rate_sp, self.throttle)
-
-    @property
-    def integrators(self) -> tuple[float, float, float]:
-        """Rate-loop integrators (roll, pitch, yaw), motor command."""
-        return self._core.integrators
+    # step(now) is the core's fc_step (set in __init__): read the input due, the RC failsafe
+    # (no valid frame for failsafe_timeout_s, or the failsafe flag), then the rate loop.
 
 
 def _clip1(v: float) -> float:

@@ -168,18 +168,6 @@ class Receiver:
     def add_fault(self, fault: ReceiverFault) -> None:
         self.faults.append(fault)
 
-    def _jitter(self) -> float:
-        c = self.config
-        if c.jitter_s == 0:
-            return 0.0
-        if self._noise_i >= len(self._noise):
-            self._noise = self.rng.standard_normal(1024).tolist()
-            self._noise_i = 0
-        j = self._noise[self._noise_i] * c.jitter_s
-        self._noise_i += 1
-        m = self._jit_max
-        return m if j > m else (-m if j < -m else j)
-
     def _encode(self, frame: RcFrame) -> bytes:
         if frame is not self._cache_frame and frame != self._cache_frame:
             self._cache_frame = frame
@@ -194,7 +182,18 @@ class Receiver:
 
     def step(self, now: float) -> None:
         c = self.config
-        t_send = now + self._jitter() if c.jitter_s else now
+        if c.jitter_s:
+            # send-time jitter: gaussian, clipped to +-_jit_max (inlined: it runs every frame)
+            i = self._noise_i
+            if i >= len(self._noise):
+                self._noise = self.rng.standard_normal(1024).tolist()
+                i = 0
+            self._noise_i = i + 1
+            j = self._noise[i] * c.jitter_s
+            m = self._jit_max
+            t_send = now + (m if j > m else (-m if j < -m else j))
+        else:
+            t_send = now
         if not self.faults and c.frame_lost_probability <= 0:
             # the common case, no fault can happen: the source's frame, as below when not lost
             self._lost_since = None

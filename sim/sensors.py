@@ -339,15 +339,24 @@ class Barometer:
         self._qpos = physics.data.qpos
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.latest: BaroSample | None = None
+        self._noise: list = []
+        self._ni = 0
 
     def reset(self, rng: np.random.Generator | None = None) -> None:
         if rng is not None:
             self.rng = rng
         self.latest = None
+        self._noise = []
+        self._ni = 0
 
     def step(self, now: float) -> None:
         c = self.config
-        alt = float(self._qpos[2]) + float(self.rng.standard_normal()) * c.altitude_noise_m
+        if self._ni >= len(self._noise):  # draws in batches (one numpy call per sample is slow)
+            self._noise = self.rng.standard_normal(256).tolist()
+            self._ni = 0
+        n = self._noise[self._ni]
+        self._ni += 1
+        alt = float(self._qpos[2]) + n * c.altitude_noise_m
         p = c.floor_pressure_pa * (1.0 - 2.25577e-5 * alt) ** 5.25588
         sample = _new(BaroSample)  # BaroSample(now, p, alt), without the frozen __init__
         d = sample.__dict__

@@ -1,7 +1,7 @@
 """Builds and loads the C twin of sim/airframe_core.py (airframe_core.c) on first use.
 
 The extension is compiled with the system C compiler (`$CC`, else cc/gcc/clang) against this
-interpreter's headers, once per source and interpreter: the result is cached under
+interpreter's headers and the mujoco wheel's, once per source, interpreter and MuJoCo version: the result is cached under
 sim/native/_build/ (or the user cache when the package directory is read-only), keyed by a
 hash of the source, flags and ABI, and written atomically so parallel processes can race.
 No compiler or no headers: `load()` returns None and says why once (the simulator then runs
@@ -51,12 +51,25 @@ def _cache_dirs() -> list[Path]:
     return [SOURCE.parent / "_build", user]
 
 
+def _mujoco_include() -> str:
+    import mujoco
+
+    inc = Path(mujoco.__file__).parent / "include"
+    if not (inc / "mujoco" / "mjmodel.h").is_file():
+        raise NativeBuildError(f"the mujoco package has no headers in {inc}")
+    return str(inc)
+
+
 def _build(cc: str) -> Path:
+    import mujoco
+
     include = sysconfig.get_paths()["include"]
     if not (Path(include) / "Python.h").is_file():
         raise NativeBuildError(f"no Python.h in {include}: install this interpreter's development headers")
+    mj_include = _mujoco_include()
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    key = hashlib.sha256(SOURCE.read_bytes() + " ".join((cc, *CFLAGS, include, suffix)).encode()).hexdigest()[:16]
+    key = hashlib.sha256(SOURCE.read_bytes() + " ".join((cc, *CFLAGS, include, mj_include, mujoco.__version__,
+                                                         suffix)).encode()).hexdigest()[:16]
     name = f"{MODULE}-{key}{suffix}"
     for d in _cache_dirs():
         if (d / name).is_file():
@@ -70,7 +83,7 @@ def _build(cc: str) -> Path:
         except OSError as e:
             errors.append(f"{d}: {e}")
             continue
-        cmd = [cc, *CFLAGS, f"-I{include}", str(SOURCE), "-o", tmp, "-lm"]
+        cmd = [cc, *CFLAGS, f"-I{include}", f"-I{mj_include}", str(SOURCE), "-o", tmp, "-lm"]
         try:
             r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         except (OSError, subprocess.TimeoutExpired) as e:

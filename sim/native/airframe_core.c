@@ -6,14 +6,23 @@
  * -ffp-contract=off (no fused multiply-add, which would change rounding).
  *
  * MuJoCo is reached through pointers the Python bindings hand over (mjModel*, mjData*,
- * the qpos/qvel/ctrl arrays and mj_step from libmujoco), so this file needs no MuJoCo
- * headers and links against nothing. The object keeps references to the Python model and
- * data so the memory outlives it.
+ * the qpos/qvel/ctrl arrays and mj_step from libmujoco), so this file links against
+ * nothing; it includes the wheel's mjmodel.h only to reach opt.disableflags. The object
+ * keeps references to the Python model and data so the memory outlives it.
+ *
+ * One thing here has no Python twin: contact culling. Before each mj_step, when the drone's
+ * bounding sphere is clear of every static collider, the step runs with contacts disabled.
+ * No contact can be found then, so the step is the same bit for bit (the identity test
+ * flies the C core with culling against the Python reference without it); it saves
+ * MuJoCo's collision pass, ~20% of a step in the open.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <mujoco/mjmodel.h>  /* the wheel's own header: only for opt.disableflags (contact culling) */
+
+#define CULL_MAX 64
 
 typedef void (*mj_step_fn)(const void *m, void *d);
 
@@ -25,13 +34,30 @@ typedef struct {
     /* physics */
     double t, dt, half_dt, lin, quad;
     double tmax, vref, k, cmt, avionics, voltage;
+    /* contact culling: the drone's bounding sphere (m) against planes and boxes */
+    int cull, n_planes, n_boxes;
+    double cull_radius;
+    double planes[CULL_MAX][4];          /* unit normal n, offset: n.p - offset = distance */
+    double boxes[CULL_MAX][15];          /* centre(3), rotation row-major(9), half sizes(3) */
+    long long culled_steps;
     long long steps;
     double motor[4];
     /* rate loop: gains, then state */
     double kp_att, max_rate, kp, ki, kd, kp_yaw, ki_yaw, lim, idle;
     double ii[3], prev_p, prev_q;
     int has_prev;
+    /* FC loop: config, input, state (the Python FC reads and writes these as attributes) */
+    double dt0, fs_timeout, fs_disarm_after, fs_throttle;
+    int fs_cut, require_low_first;
+    PyObject *fc_queue, *fc_on_input;
+    int armed, failsafe, flag_failsafe, switch_seen_low;
+    long long failsafe_events;
+    double failsafe_since, last_valid_t, fc_last_t;
+    int has_failsafe_since, has_last_valid_t, has_fc_last_t;
+    double roll_sp, pitch_sp, yaw_rate_sp, throttle;
 } Core;
+
+static void core_reset_fc(Core *self);
 
 static int as_doubles(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t want, double *out, const char *fn) {
     if (nargs != want) {
@@ -72,16 +98,38 @@ static int Core_init(Core *self, PyObject *args, PyObject *kw) {
     for (int i = 0; i < 4; i++) self->motor[i] = 0.0;
     self->lin = self->quad = 0.0;
     self->tmax = self->vref = 1.0; self->k = self->cmt = self->avionics = 0.0; self->voltage = 1.0;
+    self->cull = self->n_planes = self->n_boxes = 0; self->cull_radius = 0.0; self->culled_steps = 0;
     self->kp_att = self->max_rate = self->kp = self->ki = self->kd = 0.0;
     self->kp_yaw = self->ki_yaw = self->lim = self->idle = 0.0;
     self->ii[0] = self->ii[1] = self->ii[2] = 0.0;
     self->has_prev = 0;
+    self->dt0 = 0.002; self->fs_timeout = 0.2; self->fs_cut = 0; self->fs_disarm_after = 10.0;
+    self->fs_throttle = 0.0; self->require_low_first = 1;
+    Py_CLEAR(self->fc_queue);
+    Py_CLEAR(self->fc_on_input);
+    core_reset_fc(self);
+    return 0;
+}
+
+static int Core_traverse(Core *self, visitproc visit, void *arg) {
+    Py_VISIT(self->model);
+    Py_VISIT(self->data);
+    Py_VISIT(self->fc_queue);
+    Py_VISIT(self->fc_on_input);
+    return 0;
+}
+
+static int Core_clear(Core *self) {
+    Py_CLEAR(self->fc_queue);
+    Py_CLEAR(self->fc_on_input);
+    Py_CLEAR(self->model);
+    Py_CLEAR(self->data);
     return 0;
 }
 
 static void Core_dealloc(Core *self) {
-    Py_XDECREF(self->model);
-    Py_XDECREF(self->data);
+    PyObject_GC_UnTrack(self);
+    Core_clear(self);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -149,6 +197,62 @@ static PyObject *Core_current_a(Core *self, PyObject *unused) {
     return PyFloat_FromDouble(core_current_a(self));
 }
 
+/* is the drone's bounding sphere, at qpos[0:3], clear of every static collider? */
+static int core_clear_of_colliders(const Core *self) {
+    const double *p = self->qpos, r = self->cull_radius;
+    for (int i = 0; i < self->n_planes; i++) {
+        const double *pl = self->planes[i];
+        if (pl[0] * p[0] + pl[1] * p[1] + pl[2] * p[2] - pl[3] <= r) return 0;
+    }
+    for (int i = 0; i < self->n_boxes; i++) {
+        const double *b = self->boxes[i], *R = b + 3, *h = b + 12;
+        double dx = p[0] - b[0], dy = p[1] - b[1], dz = p[2] - b[2], out2 = 0.0;
+        for (int a = 0; a < 3; a++) {  /* the point in the box frame: R^T (p - c) */
+            double l = R[a] * dx + R[3 + a] * dy + R[6 + a] * dz;
+            double q = fabs(l) - h[a];
+            if (q > 0) out2 += q * q;
+        }
+        if (out2 <= r * r) return 0;  /* inside or within r of the box */
+    }
+    return 1;
+}
+
+static PyObject *Core_configure_contact_culling(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* (radius, planes, boxes): planes rows (nx, ny, nz, offset), boxes rows of 15; radius <= 0: off */
+    if (nargs != 3) { PyErr_SetString(PyExc_TypeError, "configure_contact_culling() takes 3 arguments"); return NULL; }
+    double r = PyFloat_AsDouble(args[0]);
+    if (r == -1.0 && PyErr_Occurred()) return NULL;
+    PyObject *sets[2] = {args[1], args[2]};
+    int widths[2] = {4, 15}, counts[2] = {0, 0};
+    for (int k = 0; k < 2; k++) {
+        PyObject *rows = PySequence_Fast(sets[k], "planes and boxes must be sequences of rows");
+        if (!rows) return NULL;
+        Py_ssize_t n = PySequence_Fast_GET_SIZE(rows);
+        if (n > CULL_MAX) { Py_DECREF(rows); PyErr_Format(PyExc_ValueError, "at most %d planes and boxes", CULL_MAX); return NULL; }
+        for (Py_ssize_t i = 0; i < n; i++) {
+            PyObject *row = PySequence_Fast(PySequence_Fast_GET_ITEM(rows, i), "a plane or box must be a sequence");
+            if (!row) { Py_DECREF(rows); return NULL; }
+            if (PySequence_Fast_GET_SIZE(row) != widths[k]) {
+                Py_DECREF(row); Py_DECREF(rows);
+                PyErr_Format(PyExc_ValueError, "a %s row needs %d numbers", k ? "box" : "plane", widths[k]);
+                return NULL;
+            }
+            for (int j = 0; j < widths[k]; j++) {
+                double v = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(row, j));
+                if (k) self->boxes[i][j] = v; else self->planes[i][j] = v;
+            }
+            Py_DECREF(row);
+            if (PyErr_Occurred()) { Py_DECREF(rows); return NULL; }
+        }
+        counts[k] = (int)n;
+        Py_DECREF(rows);
+    }
+    self->n_planes = counts[0]; self->n_boxes = counts[1];
+    self->cull_radius = r;
+    self->cull = r > 0;
+    Py_RETURN_NONE;
+}
+
 static PyObject *Core_physics_step(Core *self, PyObject *now_obj) {
     double now = PyFloat_AsDouble(now_obj);
     if (now == -1.0 && PyErr_Occurred()) return NULL;
@@ -163,7 +267,18 @@ static PyObject *Core_physics_step(Core *self, PyObject *now_obj) {
     t += dt;
     long long n = 1;
     while (now > t + half) { t += dt; n++; }
-    for (long long k = 0; k < n; k++) self->mj_step(self->m, self->d);
+    for (long long k = 0; k < n; k++) {
+        if (self->cull && core_clear_of_colliders(self)) {
+            mjModel *mm = (mjModel *)self->m;
+            int flags = mm->opt.disableflags;
+            mm->opt.disableflags = flags | mjDSBL_CONTACT;
+            self->mj_step(self->m, self->d);
+            mm->opt.disableflags = flags;
+            self->culled_steps++;
+        } else {
+            self->mj_step(self->m, self->d);
+        }
+    }
     self->steps += n;
     self->t = t;
     Py_RETURN_NONE;
@@ -194,10 +309,7 @@ static inline double clamp_idle_1(double m, double idle) {
     return m < idle ? idle : (m > 1.0 ? 1.0 : m);
 }
 
-static PyObject *Core_rate_loop(Core *self, PyObject *const *args, Py_ssize_t nargs) {
-    double a[5];
-    if (as_doubles(args, nargs, 5, a, "rate_loop") < 0) return NULL;
-    double dt = a[0], roll_sp = a[1], pitch_sp = a[2], yaw_rate_sp = a[3], thr = a[4];
+static void core_rate_loop(Core *self, double dt, double roll_sp, double pitch_sp, double yaw_rate_sp, double thr) {
     const double *qp = self->qpos, *qv = self->qvel;
     double w = qp[3], x = qp[4], y = qp[5], z = qp[6];
     double p = qv[3], q = qv[4], r = qv[5];
@@ -255,6 +367,123 @@ static PyObject *Core_rate_loop(Core *self, PyObject *const *args, Py_ssize_t na
     out[1] = clamp_idle_1(m2, idle);
     out[2] = clamp_idle_1(m3, idle);
     out[3] = clamp_idle_1(m4, idle);
+}
+
+static PyObject *Core_rate_loop(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    double a[5];
+    if (as_doubles(args, nargs, 5, a, "rate_loop") < 0) return NULL;
+    core_rate_loop(self, a[0], a[1], a[2], a[3], a[4]);
+    Py_RETURN_NONE;
+}
+
+/* --- the flight controller's loop --------------------------------------------------- */
+
+static void core_fc_disarm(Core *self) {
+    self->armed = 0;
+    if (self->require_low_first) self->switch_seen_low = 0;
+    for (int i = 0; i < 4; i++) self->motor[i] = 0.0;
+}
+
+static void core_reset_fc(Core *self) {
+    self->armed = self->failsafe = self->flag_failsafe = 0;
+    self->has_failsafe_since = self->has_last_valid_t = self->has_fc_last_t = 0;
+    self->failsafe_since = self->last_valid_t = self->fc_last_t = 0.0;
+    self->failsafe_events = 0;
+    self->switch_seen_low = !self->require_low_first;
+    self->roll_sp = self->pitch_sp = self->yaw_rate_sp = self->throttle = 0.0;
+    self->ii[0] = self->ii[1] = self->ii[2] = 0.0;
+    self->has_prev = 0;
+    for (int i = 0; i < 4; i++) self->motor[i] = 0.0;
+}
+
+static PyObject *Core_configure_fc(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 6) {
+        PyErr_Format(PyExc_TypeError, "configure_fc() takes 6 arguments (%zd given)", nargs);
+        return NULL;
+    }
+    double rate = PyFloat_AsDouble(args[0]), timeout = PyFloat_AsDouble(args[1]);
+    int cut = PyObject_IsTrue(args[2]);
+    double after = PyFloat_AsDouble(args[3]), thr = PyFloat_AsDouble(args[4]);
+    int low_first = PyObject_IsTrue(args[5]);
+    if (PyErr_Occurred()) return NULL;
+    if (!(rate > 0)) { PyErr_SetString(PyExc_ValueError, "rate_hz must be positive"); return NULL; }
+    self->dt0 = 1.0 / rate;
+    self->fs_timeout = timeout; self->fs_cut = cut; self->fs_disarm_after = after; self->fs_throttle = thr;
+    self->require_low_first = low_first;
+    core_reset_fc(self);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_reset_fc(Core *self, PyObject *unused) {
+    core_reset_fc(self);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_fc_disarm(Core *self, PyObject *unused) {
+    core_fc_disarm(self);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_set_fc_input(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 2) {
+        PyErr_Format(PyExc_TypeError, "set_fc_input() takes 2 arguments (%zd given)", nargs);
+        return NULL;
+    }
+    PyObject *q = args[0] == Py_None ? NULL : args[0], *cb = args[1] == Py_None ? NULL : args[1];
+    if (q && !PySequence_Check(q)) { PyErr_SetString(PyExc_TypeError, "the input queue must be a sequence (a deque)"); return NULL; }
+    if (q && !cb) { PyErr_SetString(PyExc_ValueError, "an input queue needs its on_input callback"); return NULL; }
+    if (cb && !PyCallable_Check(cb)) { PyErr_SetString(PyExc_TypeError, "on_input must be callable"); return NULL; }
+    Py_XINCREF(q); Py_XSETREF(self->fc_queue, q);
+    Py_XINCREF(cb); Py_XSETREF(self->fc_on_input, cb);
+    Py_RETURN_NONE;
+}
+
+/* is the queue's first entry, (available_t, ...), due at now? -1 on error */
+static int queue_head_due(PyObject *q, double now) {
+    Py_ssize_t n = PySequence_Size(q);
+    if (n < 0) return -1;
+    if (n == 0) return 0;
+    PyObject *head = PySequence_GetItem(q, 0);
+    if (!head) return -1;
+    PyObject *t = PySequence_GetItem(head, 0);
+    Py_DECREF(head);
+    if (!t) return -1;
+    double at = PyFloat_AsDouble(t);
+    Py_DECREF(t);
+    if (at == -1.0 && PyErr_Occurred()) return -1;
+    return at <= now;
+}
+
+static PyObject *Core_fc_step(Core *self, PyObject *now_obj) {
+    double now = PyFloat_AsDouble(now_obj);
+    if (now == -1.0 && PyErr_Occurred()) return NULL;
+    int call = 0;
+    if (self->fc_queue) {
+        call = queue_head_due(self->fc_queue, now);
+        if (call < 0) return NULL;
+    } else if (self->fc_on_input) {
+        call = 1;
+    }
+    if (call) {  /* frames decoded here may arm, disarm or set the setpoints */
+        PyObject *r = PyObject_CallOneArg(self->fc_on_input, now_obj);
+        if (!r) return NULL;
+        Py_DECREF(r);
+    }
+    double dt = self->has_fc_last_t ? now - self->fc_last_t : self->dt0;
+    self->fc_last_t = now; self->has_fc_last_t = 1;
+    if (self->armed && (!self->has_last_valid_t || now - self->last_valid_t > self->fs_timeout || self->flag_failsafe)) {
+        if (!self->failsafe) {
+            self->failsafe = 1;
+            self->failsafe_since = now; self->has_failsafe_since = 1;
+            self->failsafe_events++;
+        }
+        if (self->fs_cut || now - self->failsafe_since >= self->fs_disarm_after) core_fc_disarm(self);
+    }
+    if (!self->armed) Py_RETURN_NONE;
+    if (self->failsafe)
+        core_rate_loop(self, dt, 0.0, 0.0, 0.0, self->fs_throttle);
+    else
+        core_rate_loop(self, dt, self->roll_sp, self->pitch_sp, self->yaw_rate_sp, self->throttle);
     Py_RETURN_NONE;
 }
 
@@ -281,16 +510,76 @@ static int Core_set_steps(Core *self, PyObject *v, void *c) {
     return 0;
 }
 static PyObject *Core_get_dt(Core *self, void *c) { return PyFloat_FromDouble(self->dt); }
+static PyObject *Core_get_culled_steps(Core *self, void *c) { return PyLong_FromLongLong(self->culled_steps); }
 static PyObject *Core_get_voltage(Core *self, void *c) { return PyFloat_FromDouble(self->voltage); }
 static PyObject *Core_get_kind(Core *self, void *c) { return PyUnicode_FromString("native"); }
 static PyObject *Core_get_model(Core *self, void *c) { Py_INCREF(self->model); return self->model; }
 static PyObject *Core_get_data(Core *self, void *c) { Py_INCREF(self->data); return self->data; }
 
+#define CORE_DOUBLE(name)                                                             \
+    static PyObject *Core_get_##name(Core *self, void *c) { return PyFloat_FromDouble(self->name); } \
+    static int Core_set_##name(Core *self, PyObject *v, void *c) {                    \
+        if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete " #name); return -1; } \
+        double x = PyFloat_AsDouble(v);                                               \
+        if (x == -1.0 && PyErr_Occurred()) return -1;                                 \
+        self->name = x;                                                               \
+        return 0;                                                                     \
+    }
+#define CORE_OPTIONAL(name)  /* a double or None */                                   \
+    static PyObject *Core_get_##name(Core *self, void *c) {                           \
+        if (!self->has_##name) Py_RETURN_NONE;                                        \
+        return PyFloat_FromDouble(self->name);                                        \
+    }                                                                                 \
+    static int Core_set_##name(Core *self, PyObject *v, void *c) {                    \
+        if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete " #name); return -1; } \
+        if (v == Py_None) { self->has_##name = 0; return 0; }                         \
+        double x = PyFloat_AsDouble(v);                                               \
+        if (x == -1.0 && PyErr_Occurred()) return -1;                                 \
+        self->name = x; self->has_##name = 1;                                         \
+        return 0;                                                                     \
+    }
+#define CORE_BOOL(name)                                                               \
+    static PyObject *Core_get_##name(Core *self, void *c) { return PyBool_FromLong(self->name); } \
+    static int Core_set_##name(Core *self, PyObject *v, void *c) {                    \
+        if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete " #name); return -1; } \
+        int b = PyObject_IsTrue(v);                                                   \
+        if (b < 0) return -1;                                                         \
+        self->name = b;                                                               \
+        return 0;                                                                     \
+    }
+CORE_DOUBLE(roll_sp)
+CORE_DOUBLE(pitch_sp)
+CORE_DOUBLE(yaw_rate_sp)
+CORE_DOUBLE(throttle)
+CORE_OPTIONAL(failsafe_since)
+CORE_OPTIONAL(last_valid_t)
+CORE_OPTIONAL(fc_last_t)
+CORE_BOOL(armed)
+CORE_BOOL(failsafe)
+CORE_BOOL(flag_failsafe)
+CORE_BOOL(switch_seen_low)
+
+static PyObject *Core_get_failsafe_events(Core *self, void *c) { return PyLong_FromLongLong(self->failsafe_events); }
+static int Core_set_failsafe_events(Core *self, PyObject *v, void *c) {
+    if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete failsafe_events"); return -1; }
+    long long n = PyLong_AsLongLong(v);
+    if (n == -1 && PyErr_Occurred()) return -1;
+    self->failsafe_events = n;
+    return 0;
+}
+
+#define GETSET(name, doc) {#name, (getter)Core_get_##name, (setter)Core_set_##name, doc, NULL}
+
 static PyGetSetDef Core_getset[] = {
+    GETSET(roll_sp, "rad"), GETSET(pitch_sp, "rad"), GETSET(yaw_rate_sp, "rad/s, FLU"), GETSET(throttle, "0..1"),
+    GETSET(failsafe_since, "s or None"), GETSET(last_valid_t, "s or None"), GETSET(fc_last_t, "s or None"),
+    GETSET(armed, "bool"), GETSET(failsafe, "bool"), GETSET(flag_failsafe, "bool"),
+    GETSET(switch_seen_low, "bool"), GETSET(failsafe_events, "count"),
     {"integrators", (getter)Core_get_integrators, NULL, "rate-loop integrators (roll, pitch, yaw)", NULL},
     {"t", (getter)Core_get_t, (setter)Core_set_t, "s, the physics state's time", NULL},
     {"steps", (getter)Core_get_steps, (setter)Core_set_steps, "mj_step calls so far", NULL},
     {"dt", (getter)Core_get_dt, NULL, "s, the physics timestep", NULL},
+    {"culled_steps", (getter)Core_get_culled_steps, NULL, "mj_steps run with contacts culled", NULL},
     {"voltage", (getter)Core_get_voltage, NULL, "V, the motor map's battery voltage", NULL},
     {"kind", (getter)Core_get_kind, NULL, "\"native\"", NULL},
     {"model", (getter)Core_get_model, NULL, "the MjModel", NULL},
@@ -306,12 +595,20 @@ static PyMethodDef Core_methods[] = {
     {"set_voltage", (PyCFunction)Core_set_voltage, METH_O, "set_voltage(v): the motor map's battery voltage"},
     {"current_a", (PyCFunction)Core_current_a, METH_NOARGS, "battery current (A)"},
     {"physics_step", (PyCFunction)Core_physics_step, METH_O, "physics_step(now)"},
+    {"configure_contact_culling", (PyCFunction)(void (*)(void))Core_configure_contact_culling, METH_FASTCALL,
+     "configure_contact_culling(radius, planes, boxes)"},
     {"configure_rate_loop", (PyCFunction)(void (*)(void))Core_configure_rate_loop, METH_FASTCALL,
      "configure_rate_loop(attitude_kp, max_rate, kp_rp, ki_rp, kd_rp, kp_yaw, ki_yaw, integrator_limit, idle)"},
     {"reset_rate_loop", (PyCFunction)Core_reset_rate_loop, METH_NOARGS, "zero the integrators, forget the last rates"},
     {"reset_integrators", (PyCFunction)Core_reset_integrators, METH_NOARGS, "zero the integrators"},
     {"rate_loop", (PyCFunction)(void (*)(void))Core_rate_loop, METH_FASTCALL,
      "rate_loop(dt, roll_sp, pitch_sp, yaw_rate_sp, thr)"},
+    {"configure_fc", (PyCFunction)(void (*)(void))Core_configure_fc, METH_FASTCALL,
+     "configure_fc(rate_hz, failsafe_timeout_s, failsafe_cut, failsafe_disarm_after_s, failsafe_throttle, require_switch_low_first)"},
+    {"reset_fc", (PyCFunction)Core_reset_fc, METH_NOARGS, "disarmed, no failsafe, sticks neutral, motors off"},
+    {"fc_disarm", (PyCFunction)Core_fc_disarm, METH_NOARGS, "disarm (motors off)"},
+    {"set_fc_input", (PyCFunction)(void (*)(void))Core_set_fc_input, METH_FASTCALL, "set_fc_input(queue, on_input)"},
+    {"fc_step", (PyCFunction)Core_fc_step, METH_O, "fc_step(now)"},
     {NULL}
 };
 
@@ -319,7 +616,9 @@ static PyTypeObject CoreType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "airframe_core.Core",
     .tp_basicsize = sizeof(Core),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_traverse = (traverseproc)Core_traverse,
+    .tp_clear = (inquiry)Core_clear,
     .tp_doc = "The simulator's hot path in C (see sim/airframe_core.py)",
     .tp_new = PyType_GenericNew,
     .tp_init = (initproc)Core_init,
@@ -367,9 +666,21 @@ static int Disturbance_init(Disturbance *self, PyObject *args, PyObject *kw) {
     return 0;
 }
 
+static int Disturbance_traverse(Disturbance *self, visitproc visit, void *arg) {
+    Py_VISIT(self->keep);
+    Py_VISIT(self->refill);
+    return 0;
+}
+
+static int Disturbance_clear(Disturbance *self) {
+    Py_CLEAR(self->refill);
+    Py_CLEAR(self->keep);
+    return 0;
+}
+
 static void Disturbance_dealloc(Disturbance *self) {
-    Py_XDECREF(self->keep);
-    Py_XDECREF(self->refill);
+    PyObject_GC_UnTrack(self);
+    Disturbance_clear(self);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -459,7 +770,9 @@ static PyTypeObject DisturbanceType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "airframe_core.Disturbance",
     .tp_basicsize = sizeof(Disturbance),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_traverse = (traverseproc)Disturbance_traverse,
+    .tp_clear = (inquiry)Disturbance_clear,
     .tp_doc = "Turbulence and ground effect in C (see sim/disturbances.py)",
     .tp_new = PyType_GenericNew,
     .tp_init = (initproc)Disturbance_init,
@@ -512,8 +825,19 @@ static int Battery_init(Battery *self, PyObject *args, PyObject *kw) {
     return 0;
 }
 
+static int Battery_traverse(Battery *self, visitproc visit, void *arg) {
+    Py_VISIT(self->core);
+    return 0;
+}
+
+static int Battery_clear(Battery *self) {
+    Py_CLEAR(self->core);
+    return 0;
+}
+
 static void Battery_dealloc(Battery *self) {
-    Py_XDECREF(self->core);
+    PyObject_GC_UnTrack(self);
+    Battery_clear(self);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -613,7 +937,9 @@ static PyTypeObject BatteryType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "airframe_core.Battery",
     .tp_basicsize = sizeof(Battery),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_traverse = (traverseproc)Battery_traverse,
+    .tp_clear = (inquiry)Battery_clear,
     .tp_doc = "The battery's step in C (see sim/battery.py)",
     .tp_new = PyType_GenericNew,
     .tp_init = (initproc)Battery_init,

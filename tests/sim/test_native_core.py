@@ -42,19 +42,25 @@ def test_python_reference_when_disabled(monkeypatch):
 
 def _fly(native_core: bool, seed: int, seconds: float, **cfg):
     """A flight that visits every branch of the core: changing sticks, turbulence, gusts and
-    wind, ground effect near the floor, battery sag, a link loss (FC failsafe) and recovery."""
+    wind, ground effect near the floor, battery sag, a link loss (FC failsafe) and recovery,
+    then a drop onto the floor (contacts: the culling must let them through)."""
     sim = Simulator(SimConfig(native=native_core, **cfg), seed=seed)
     u = sim.physics.params.hover_command(16.4)
     assert sim.arm(throttle=2 * u - 1)
     rows = []
-    for k in range(1, int(seconds * 50) + 1):
-        sim.source.set_sticks(0.3 * math.sin(k / 10), 0.2 * math.cos(k / 7), 2 * u - 1 + 0.08 * math.sin(k / 5), 0.1)
+    contacts = 0
+    n = int(seconds * 50)
+    for k in range(1, n + 1):
+        thr = 2 * u - 1 + 0.08 * math.sin(k / 5) if k < 0.8 * n else -0.6  # the last fifth: down
+        sim.source.set_sticks(0.3 * math.sin(k / 10), 0.2 * math.cos(k / 7), thr, 0.1)
         sim.run_until(k * 0.02)
+        contacts += sim.physics.data.ncon
         d = sim.physics.data
         rows.append(np.concatenate([d.qpos, d.qvel, d.act, d.ctrl, d.xfrc_applied[sim.physics.body_id],
                                     sim.physics.motor_commands, sim.fc.integrators,
                                     [sim.battery.voltage, sim.battery.soc, sim.battery.current,
                                      sim.battery.polarization_v, float(sim.fc.failsafe), float(sim.fc.armed)]]))
+    assert contacts > 0, "the flight never touched the floor"
     return np.array(rows), sim
 
 
@@ -72,6 +78,21 @@ def test_same_flight_bit_for_bit(case):
     if case == "gusts_and_failsafe":
         assert sim_b.fc.failsafe_events == 1 and sim_b.fc.armed  # the failsafe branch ran and ended
     assert sim_b.disturbances.turbulence_state == sim_a.disturbances.turbulence_state
+    # contact culling ran in the open and stood aside near the floor
+    assert 0.3 * sim_b.physics.steps < sim_b.physics.core.culled_steps < sim_b.physics.steps
+
+
+@needs_cc
+def test_contact_culling_geometry_of_the_room():
+    from sim.drone import contact_culling_geometry
+
+    m = load_model()
+    radius, planes, boxes = contact_culling_geometry(m, m.body("drone").id)
+    assert 0.15 < radius < 0.3  # 330 mm frame: its colliders reach ~0.17 m from the centre
+    assert planes == [(0.0, 0.0, 1.0, 0.0)] and len(boxes) == 4  # the floor and the four walls
+    lone = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><geom type="sphere" size="1"/><body><freejoint/><geom size=".1"/></body></worldbody></mujoco>')
+    assert contact_culling_geometry(lone, 1)[0] == 0.0  # a shape it does not model: culling off
 
 
 @needs_cc
