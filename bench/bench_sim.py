@@ -149,20 +149,27 @@ def main() -> None:
         pys.append(lockstep_rtf(3 * k, native=False))
     bare, lock, py = (statistics.median(v) for v in (bares, locks, pys))
     sps, rtf = sorted(envs, key=lambda r: r[1])[len(envs) // 2]
+    env_rtfs = [r[1] for r in envs]
+
+    def spread(v: list[float]) -> str:
+        return f"runs {min(v):.0f}..{max(v):.0f}"
+
     sps_c, rtf_c = env_rate(int(300 * k), camera=True)
     ms = render_ms(int(100 * k))
     lat, alt, lon = turbulence_std_cm(15 * k)
     rows = [
-        Row("bare mj_step, same model", bare, "x real time", notes="no FC, sensors or SBUS: the floor of our cost"),
+        Row("bare mj_step, same model", bare, "x real time",
+            notes=f"no FC, sensors or SBUS: the floor of our cost; {spread(bares)} (the shared CPU's speed drifts)"),
         Row("lockstep sim (FC 500 Hz, SBUS 7 ms, battery, disturbances, T265+IMU+baro), no camera", lock,
             "x real time", baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x", goal_met=lock >= 200,
-            notes="C core; median of 5 runs of 6 s; sticks change at 50 Hz"),
+            notes=f"C core; median of 5 runs of 6 s, {spread(locks)}; sticks change at 50 Hz"),
         Row("lockstep sim, Python reference core (same flight, bit for bit)", py, "x real time", baseline=lock,
             baseline_name="C core (measured)", notes="CYBERPILOT_NATIVE=0, or no C compiler"),
         Row("Hover-v0 env steps/s (50 Hz control, gym.make wrappers), no camera", sps, "steps/s", baseline=PYBULLET_HOVER_SPS,
             baseline_name="gym-pybullet-drones HoverAviary, QUOTED"),
         Row("Hover-v0 env real-time factor, no camera", rtf, "x real time", baseline=PYBULLET_HOVER_RTF,
-            baseline_name="gym-pybullet-drones HoverAviary, QUOTED", goal=">= 190x (10x pybullet)", goal_met=rtf >= 190),
+            baseline_name="gym-pybullet-drones HoverAviary, QUOTED", goal=">= 190x (10x pybullet)", goal_met=rtf >= 190,
+            notes=f"median of 5 runs of 600 steps, {spread(env_rtfs)}"),
         Row("Hover-v0 env real-time factor, FPV camera 30 Hz 320x240", rtf_c, "x real time", baseline=PYBULLET_HOVER_RTF,
             baseline_name="gym-pybullet-drones HoverAviary, QUOTED"),
         Row("Hover-v0 env steps/s, FPV camera", sps_c, "steps/s", baseline=PYBULLET_HOVER_SPS,

@@ -56,6 +56,9 @@ def markdown_table(name: str, rows: list[Row]) -> str:
         ratio = f"{r.ratio:.2f}x" if r.ratio is not None else "-"
         met = {True: "yes", False: "NO", None: "-"}[r.goal_met]
         lines.append(f"| {r.metric} | {r.value:.4g} | {r.unit} | {base} | {ratio} | {r.goal or '-'} | {met} |")
+    notes = [f"- {r.metric}: {r.notes}" for r in rows if r.notes]
+    if notes:
+        lines += ["", "Notes:", *notes]
     return "\n".join(lines) + "\n"
 
 
