@@ -1,9 +1,10 @@
 """Builds and loads the C twin of sim/airframe_core.py (airframe_core.c) on first use.
 
 The extension is compiled with the system C compiler (`$CC`, else cc/gcc/clang) against this
-interpreter's headers and the mujoco wheel's, once per source, interpreter and MuJoCo version: the result is cached under
-sim/native/_build/ (or the user cache when the package directory is read-only), keyed by a
-hash of the source, flags and ABI, and written atomically so parallel processes can race.
+interpreter's headers and the mujoco wheel's, about 1 s, once per source, interpreter and
+MuJoCo version: the result is cached under sim/native/_build/ (or the user cache when the
+package directory is read-only), keyed by a hash of all of those, and written atomically so
+parallel processes can race.
 No compiler or no headers: `load()` returns None and says why once (the simulator then runs
 the Python reference, same results, slower), or raises with required=True.
 """
@@ -15,6 +16,7 @@ import hashlib
 import importlib.machinery
 import importlib.util
 import os
+import shlex
 import shutil
 import subprocess
 import sysconfig
@@ -40,7 +42,7 @@ def _compiler() -> str | None:
     cc = os.environ.get("CC")
     if cc:
         return cc
-    for name in ("cc", "gcc", "clang"):
+    for name in ("cc", "gcc", "clang"):  # $CC may carry a wrapper or flags: "ccache gcc"
         if shutil.which(name):
             return name
     return None
@@ -83,7 +85,7 @@ def _build(cc: str) -> Path:
         except OSError as e:
             errors.append(f"{d}: {e}")
             continue
-        cmd = [cc, *CFLAGS, f"-I{include}", f"-I{mj_include}", str(SOURCE), "-o", tmp, "-lm"]
+        cmd = [*shlex.split(cc), *CFLAGS, f"-I{include}", f"-I{mj_include}", str(SOURCE), "-o", tmp, "-lm"]
         try:
             r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         except (OSError, subprocess.TimeoutExpired) as e:

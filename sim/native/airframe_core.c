@@ -71,6 +71,25 @@ static int as_doubles(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t want, 
     return 0;
 }
 
+/* exactly n floats from a sequence into out (out untouched on error) */
+static int seq_as_doubles(PyObject *seq, Py_ssize_t n, double *out, const char *what) {
+    PyObject *fast = PySequence_Fast(seq, what);
+    if (!fast) return -1;
+    if (PySequence_Fast_GET_SIZE(fast) != n) {
+        Py_DECREF(fast);
+        PyErr_Format(PyExc_ValueError, "%s: exactly %zd values needed", what, n);
+        return -1;
+    }
+    double v[16];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        v[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(fast, i));
+        if (v[i] == -1.0 && PyErr_Occurred()) { Py_DECREF(fast); return -1; }
+    }
+    Py_DECREF(fast);
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = v[i];
+    return 0;
+}
+
 static void *as_pointer(PyObject *o, const char *what) {
     void *p = PyLong_AsVoidPtr(o);
     if (p == NULL && !PyErr_Occurred())
@@ -140,20 +159,7 @@ static PyObject *Core_get_motor(Core *self, PyObject *unused) {
 }
 
 static PyObject *Core_set_motor(Core *self, PyObject *seq) {
-    PyObject *fast = PySequence_Fast(seq, "set_motor() takes a sequence of 4 commands");
-    if (!fast) return NULL;
-    if (PySequence_Fast_GET_SIZE(fast) != 4) {
-        Py_DECREF(fast);
-        PyErr_SetString(PyExc_ValueError, "set_motor() takes exactly 4 commands");
-        return NULL;
-    }
-    double u[4];
-    for (int i = 0; i < 4; i++) {
-        u[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(fast, i));
-        if (u[i] == -1.0 && PyErr_Occurred()) { Py_DECREF(fast); return NULL; }
-    }
-    Py_DECREF(fast);
-    for (int i = 0; i < 4; i++) self->motor[i] = u[i];
+    if (seq_as_doubles(seq, 4, self->motor, "set_motor() takes the 4 motor commands") < 0) return NULL;
     Py_RETURN_NONE;
 }
 
@@ -686,20 +692,7 @@ static void Disturbance_dealloc(Disturbance *self) {
 
 /* reset(state): the six turbulence states; the noise rows count as used up */
 static PyObject *Disturbance_reset(Disturbance *self, PyObject *seq) {
-    PyObject *fast = PySequence_Fast(seq, "reset() takes the 6 turbulence states");
-    if (!fast) return NULL;
-    if (PySequence_Fast_GET_SIZE(fast) != 6) {
-        Py_DECREF(fast);
-        PyErr_SetString(PyExc_ValueError, "reset() takes exactly 6 turbulence states");
-        return NULL;
-    }
-    double v[6];
-    for (int i = 0; i < 6; i++) {
-        v[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(fast, i));
-        if (v[i] == -1.0 && PyErr_Occurred()) { Py_DECREF(fast); return NULL; }
-    }
-    Py_DECREF(fast);
-    for (int i = 0; i < 6; i++) self->st[i] = v[i];
+    if (seq_as_doubles(seq, 6, self->st, "reset() takes the 6 turbulence states") < 0) return NULL;
     self->ni = self->rows;
     Py_RETURN_NONE;
 }

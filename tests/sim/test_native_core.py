@@ -4,6 +4,7 @@ for bit, clear errors, and a real build wherever a C compiler exists (so CI's sp
 are the C path's)."""
 
 import math
+import shlex
 import shutil
 
 import mujoco
@@ -19,7 +20,7 @@ from sim.drone import load_model
 from sim.receiver import ReceiverConfig, ReceiverFault
 from sim.simulator import SimConfig, Simulator
 
-HAVE_CC = native._compiler() is not None and shutil.which(native._compiler()) is not None
+HAVE_CC = native._compiler() is not None and shutil.which(shlex.split(native._compiler())[0]) is not None
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler: the native core cannot be built here")
 
 
@@ -128,7 +129,7 @@ def test_native_core_rejects_bad_input():
     with pytest.raises(ValueError, match="timestep must be positive"):
         mod.Core(m, d, m._address, d._address, d.qpos.ctypes.data, d.qvel.ctypes.data, d.ctrl.ctypes.data, 1, 0.0)
     core = native.NativeAirframeCore(mod, m, d)
-    with pytest.raises(ValueError, match="exactly 4"):
+    with pytest.raises(ValueError, match="exactly 4 values"):
         core.set_motor([0.1, 0.2])
     with pytest.raises(TypeError, match="takes 5 arguments"):
         core.rate_loop(0.002, 0.0)
