@@ -6,6 +6,7 @@ Each task's k-th step happens at tick k * period (period = round(1 / (rate_hz * 
 and tasks due at the same tick run in the order given, exactly as LockstepScheduler does;
 `now` is computed the same way (tick * resolution_s), so a run through either is bit for bit
 the same. Falls back to building events lazily in chunks when the hyperperiod is huge.
+With the native module (sim/native) the event loop itself runs in C, same calls, same times.
 """
 
 from __future__ import annotations
@@ -25,6 +26,14 @@ def _fuse(steps: list):
     return ns["fused"]
 
 
+def _native_run_events():
+    """sim/native's run_events (the loop below in C: no Python frame per event), or None."""
+    from sim import native
+
+    module = None if native.disabled_by_env() else native.load()
+    return None if module is None else module.run_events
+
+
 class CompiledLockstep:
     def __init__(self, tasks: list, resolution_s: float = 1e-6, max_events: int = 200_000):
         self.resolution_s = resolution_s
@@ -41,6 +50,7 @@ class CompiledLockstep:
         n_events = sum(hyper // p for p in self.periods)
         self.hyperperiod_ticks = hyper if n_events <= max_events else None
         self._events: list[tuple[int, object]] = []
+        self._steps_at: list[tuple[int, tuple]] = []  # the same events, steps unfused (for C)
         if self.hyperperiod_ticks is not None:
             ev = [(k * p, i) for i, p in enumerate(self.periods) for k in range(hyper // p)]
             ev.sort()
@@ -54,6 +64,8 @@ class CompiledLockstep:
                 if key not in fused:
                     fused[key] = _fuse([self.tasks[i].step for i in key])
                 self._events.append((tick, fused[key]))
+                self._steps_at.append((tick, tuple(self.tasks[i].step for i in key)))
+        self._run_events = _native_run_events() if self._steps_at else None
         self.tick = 0
         self._pos = 0  # index of the next event within the current cycle
         self._cycle_base = 0
@@ -71,10 +83,14 @@ class CompiledLockstep:
             self._run_heap(end_tick)
             return
         res = self.resolution_s
-        events = self._events
-        n = len(events)
         hyper = self.hyperperiod_ticks
         pos, base = self._pos, self._cycle_base
+        if self._run_events is not None:  # the same loop in C
+            self._pos, self._cycle_base = self._run_events(self._steps_at, pos, base, hyper, end_tick, res)
+            self.tick = end_tick
+            return
+        events = self._events
+        n = len(events)
         while True:
             tick, fn = events[pos]
             abs_tick = base + tick

@@ -102,6 +102,11 @@ def _build(cc: str) -> Path:
     raise NativeBuildError("no writable cache directory: " + "; ".join(errors))
 
 
+def disabled_by_env() -> bool:
+    """CYBERPILOT_NATIVE=0: run every Python reference (core, battery, turbulence, loop)."""
+    return os.environ.get("CYBERPILOT_NATIVE", "") == "0"
+
+
 def load(required: bool = False):
     """The compiled module, or None (with one warning saying why) when it cannot be built."""
     global _loaded, _failure

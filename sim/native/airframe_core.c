@@ -941,8 +941,60 @@ static PyTypeObject BatteryType = {
     .tp_getset = Battery_getset,
 };
 
+/* --- the compiled lockstep's event loop (sim/lockstep.py CompiledLockstep.run_until) -- */
+
+/* run_events(events, pos, base, hyper, end_tick, resolution) -> (pos, base)
+ * events: a list of (tick, steps) over one hyperperiod, steps a tuple of callables(now);
+ * runs every event with base + tick <= end_tick, now = (base + tick) * resolution. */
+static PyObject *run_events(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 6) { PyErr_SetString(PyExc_TypeError, "run_events() takes 6 arguments"); return NULL; }
+    PyObject *events = args[0];
+    if (!PyList_Check(events) || PyList_GET_SIZE(events) == 0) {
+        PyErr_SetString(PyExc_TypeError, "events must be a non-empty list of (tick, steps)");
+        return NULL;
+    }
+    Py_ssize_t pos = PyLong_AsSsize_t(args[1]);
+    long long base = PyLong_AsLongLong(args[2]), hyper = PyLong_AsLongLong(args[3]), end = PyLong_AsLongLong(args[4]);
+    double res = PyFloat_AsDouble(args[5]);
+    if (PyErr_Occurred()) return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(events);
+    if (pos < 0 || pos >= n) { PyErr_SetString(PyExc_ValueError, "pos is outside the events"); return NULL; }
+    for (;;) {
+        PyObject *ev = PyList_GET_ITEM(events, pos);
+        if (!PyTuple_Check(ev) || PyTuple_GET_SIZE(ev) != 2 || !PyTuple_Check(PyTuple_GET_ITEM(ev, 1))) {
+            PyErr_SetString(PyExc_TypeError, "an event must be (tick, tuple of steps)");
+            return NULL;
+        }
+        long long tick = PyLong_AsLongLong(PyTuple_GET_ITEM(ev, 0));
+        if (tick == -1 && PyErr_Occurred()) return NULL;
+        long long abs_tick = base + tick;
+        if (abs_tick > end) break;
+        PyObject *now = PyFloat_FromDouble((double)abs_tick * res);
+        if (!now) return NULL;
+        PyObject *steps = PyTuple_GET_ITEM(ev, 1);
+        for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(steps); i++) {
+            PyObject *r = PyObject_CallOneArg(PyTuple_GET_ITEM(steps, i), now);
+            if (!r) {  /* the task's error propagates; the caller keeps its old position */
+                Py_DECREF(now);
+                return NULL;
+            }
+            Py_DECREF(r);
+        }
+        Py_DECREF(now);
+        if (++pos == n) { pos = 0; base += hyper; }
+    }
+    return Py_BuildValue("(nL)", pos, base);
+}
+
+static PyMethodDef module_methods[] = {
+    {"run_events", (PyCFunction)(void (*)(void))run_events, METH_FASTCALL,
+     "run_events(events, pos, base, hyper, end_tick, resolution) -> (pos, base)"},
+    {NULL}
+};
+
 static struct PyModuleDef moduledef = {
-    PyModuleDef_HEAD_INIT, "airframe_core", "The simulator's hot path in C (see sim/airframe_core.py)", -1, NULL
+    PyModuleDef_HEAD_INIT, "airframe_core", "The simulator's hot path in C (see sim/airframe_core.py)", -1,
+    module_methods
 };
 
 PyMODINIT_FUNC PyInit_airframe_core(void) {

@@ -39,6 +39,31 @@ def test_python_reference_when_disabled(monkeypatch):
     assert make_core(m, mujoco.MjData(m)).kind == "python"
     sim = Simulator(SimConfig(), seed=0)
     assert sim.physics.core.kind == "python" and sim.disturbances._native is None
+    assert sim.runner._run_events is None  # the lockstep loop is the Python one too
+
+
+@needs_cc
+def test_c_event_loop_runs_the_same_calls_at_the_same_times():
+    from sim.lockstep import CompiledLockstep
+
+    class Probe:
+        def __init__(self, name, rate_hz, log):
+            self.name, self.rate_hz, self.log = name, rate_hz, log
+
+        def step(self, now):
+            self.log.append((self.name, now))
+
+    logs = []
+    for c_loop in (False, True):
+        log = []
+        runner = CompiledLockstep([Probe("a", 500.0, log), Probe("b", 200.0, log), Probe("c", 1 / 0.007, log)])
+        assert runner._run_events is not None
+        if not c_loop:
+            runner._run_events = None
+        for t_end in (0.0, 0.013, 0.5, 0.5, 1.2345):
+            runner.run_until(t_end)
+        logs.append(log)
+    assert logs[0] == logs[1] and len(logs[0]) > 1000
 
 
 def _fly(native_core: bool, seed: int, seconds: float, **cfg):
@@ -159,3 +184,21 @@ def test_no_compiler_falls_back_with_a_warning(monkeypatch):
         native.load(required=True)
     m = load_model()
     assert make_core(m, mujoco.MjData(m)).kind == "python"
+
+
+@needs_cc
+def test_c_event_loop_lets_a_task_error_through():
+    from sim.lockstep import CompiledLockstep
+
+    class Failing:
+        name, rate_hz = "failing", 100.0
+
+        def step(self, now):
+            if now > 0.05:
+                raise ValueError(f"broke at {now}")
+
+    runner = CompiledLockstep([Failing()])
+    assert runner._run_events is not None
+    runner.run_until(0.05)
+    with pytest.raises(ValueError, match="broke at 0.06"):
+        runner.run_until(1.0)
