@@ -37,7 +37,6 @@ from sim.simulator import SimConfig, Simulator
 OBS_SIZE = 17
 ROOM_HALF_M = 2.9  # m, inside the walls
 _TILT_MAX = math.radians(80)
-_np_sqrt = np.sqrt
 
 
 class CyberPilotEnv(gym.Env):
@@ -68,7 +67,7 @@ class CyberPilotEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float32)
         self._cells = cfg.battery.cells
         self._steps = 0
-        self._prev_action = np.zeros(4)
+        self._prev_action = (0.0, 0.0, 0.0, 0.0)
 
     # --- setpoints -------------------------------------------------------------------
 
@@ -94,35 +93,34 @@ class CyberPilotEnv(gym.Env):
         self.sim.arm(throttle=thr)
         self._steps = 0
         self.t = 0.0
-        self._prev_action = np.array([0.0, 0.0, thr, 0.0])
+        self._prev_action = (0.0, 0.0, thr, 0.0)
         return self._obs(), self._info({})
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)
         # np.clip(a, -1, 1) on the 4 floats (NaN passes through, as np.clip)
         roll, pitch, thr, yaw = [(-1.0 if v < -1.0 else (1.0 if v > 1.0 else v)) for v in a.tolist()]
-        a = np.array((roll, pitch, thr, yaw))
         sim = self.sim
         sim.source.set_sticks(roll, pitch, thr, yaw)
         self._steps += 1
         self.t = self._steps * self.control_dt
         sim.run_until(self.t)
-        obs = self._obs()
-        qp = sim.physics.data.qpos.tolist()
-        v = obs[12:15]
-        e_pos = float(_np_sqrt(v.dot(v)))  # np.linalg.norm(v), without its checks
-        v = obs[9:12]
-        e_rates = float(_np_sqrt(v.dot(v)))
-        v = a - self._prev_action
-        e_act = float(_np_sqrt(v.dot(v)))
+        values = self._obs_values()
+        obs = np.array(values, dtype=np.float32)
+        # the terms from the observation as the agent sees it (float32), in Python floats
+        ex, ey, ez, eyaw = (float(v) for v in obs[12:16])
+        p, q, r = (float(v) for v in obs[9:12])
+        pr, pp, pt, py = self._prev_action
+        dr, dp, dt, dy = roll - pr, pitch - pp, thr - pt, yaw - py
         terms = {
             "alive": 1.0,
-            "position": -e_pos,
-            "yaw": -0.1 * abs(float(obs[15])),
-            "rates": -0.01 * e_rates,
-            "action_change": -0.05 * e_act,
+            "position": -math.sqrt(ex * ex + ey * ey + ez * ez),
+            "yaw": -0.1 * abs(eyaw),
+            "rates": -0.01 * math.sqrt(p * p + q * q + r * r),
+            "action_change": -0.05 * math.sqrt(dr * dr + dp * dp + dt * dt + dy * dy),
         }
-        self._prev_action = a
+        self._prev_action = (roll, pitch, thr, yaw)
+        qp = sim.physics.data.qpos.tolist()
         tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qp[4] ** 2 + qp[5] ** 2))))
         z = qp[2]
         crashed = z < 0.08 or tilt > _TILT_MAX
@@ -134,6 +132,10 @@ class CyberPilotEnv(gym.Env):
         return obs, reward, terminated, False, info
 
     def _obs(self) -> np.ndarray:
+        return np.array(self._obs_values(), dtype=np.float32)
+
+    def _obs_values(self) -> tuple[float, ...]:
+        """The observation's 17 values in float64 (see the module docstring)."""
         sim = self.sim
         d = sim.physics.data
         qp = d.qpos.tolist()
@@ -149,10 +151,8 @@ class CyberPilotEnv(gym.Env):
         roll, pitch, yaw = euler_from_quat(qp[3], qp[4], qp[5], qp[6])
         sp, yaw_sp = self.setpoint(self.t if hasattr(self, "t") else 0.0)
         eyaw = math.atan2(math.sin(yaw_sp - yaw), math.cos(yaw_sp - yaw))
-        # float64 values cast once to float32 (as the slice assignments into a float32 array did)
-        return np.array((px, py, pz, vx, vy, vz, roll, pitch, yaw, qv[3], qv[4], qv[5],
-                         sp[0] - px, sp[1] - py, sp[2] - pz, eyaw, sim.battery.voltage / (3.7 * self._cells)),
-                        dtype=np.float32)
+        return (px, py, pz, vx, vy, vz, roll, pitch, yaw, qv[3], qv[4], qv[5],
+                sp[0] - px, sp[1] - py, sp[2] - pz, eyaw, sim.battery.voltage / (3.7 * self._cells))
 
     def _info(self, terms: dict) -> dict:
         sim = self.sim

@@ -104,7 +104,10 @@ def us_to_normalized(us):
 
 
 def normalized_to_us(value):
-    """Normalized stick [-1, 1] -> microseconds (clipped to 988..2012)."""
+    """Normalized stick [-1, 1] -> microseconds (clipped to 988..2012; NaN -> 988, stick low)."""
+    if type(value) is float:  # the per-frame path: min(1.0, max(-1.0, value)), spelled out
+        v = value if value > -1.0 else -1.0
+        return US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
     v = np.clip(value, -1.0, 1.0) if isinstance(value, np.ndarray) else min(1.0, max(-1.0, value))
     return US_MID + v * US_HALF_RANGE
 
