@@ -1,13 +1,16 @@
-"""The simulator's hot path: the flight controller's inner rate loop and mixer, the motor map
-(command -> commanded thrust at the battery's voltage) and the MuJoCo step, run at 500 Hz.
+"""The simulator's hot path, run at 500 Hz: the flight controller's loop (RC failsafe timer,
+attitude and rate loops, mixer), the motor map (command -> commanded thrust at the battery's
+voltage, and the current drawn) and the MuJoCo step.
 
 It exists twice with one interface: `PyAirframeCore` here is the reference, readable and
 always available; sim/native/airframe_core.c is the same code in C, compiled and loaded by
-`sim.native` when a C compiler is present (about 3x less per-tick overhead: see
-bench/bench_sim.py). They perform the same floating-point operations in the same order, so a
-flight is the same bit for bit through either (tests/sim/test_native_core.py); change both
-together. Everything around the core (SBUS decoding, arming, failsafe, battery, sensors)
-stays in Python, where the rates are lower.
+`sim.native` when a C compiler is present (the whole sim about 2x faster: see
+bench/bench_sim.py). The C file also holds the twins of `Battery.step` (sim/battery.py),
+`Disturbances._step` (sim/disturbances.py) and the lockstep's event loop (sim/lockstep.py).
+Each twin performs the same floating-point operations in the same order, so a flight is the
+same bit for bit either way (tests/sim/test_native_core.py); change both together. SBUS
+decoding, arming, the setpoints, gusts and the sensors stay in Python, where the rates are
+lower.
 
 Units: commands 0..1 (ESC signal, PX4 quad-X order), times s, angles rad, rates rad/s (body
 FLU, MuJoCo's free-joint convention), thrust N.
