@@ -242,6 +242,19 @@ def new_session_id() -> int:
     return int.from_bytes(os.urandom(4), "little")
 
 
+def bind_udp(host: str, port: int, purpose: str, hint: str = "") -> socket.socket:
+    """A non-blocking UDP socket bound to (host, port) (port 0: any free one). On failure the
+    OSError says what it was for: "cannot <purpose> on udp host:port: <reason>[; <hint>]"."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setblocking(False)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        sock.close()
+        raise OSError(f"cannot {purpose} on udp {host}:{port}: {e.strerror}{'; ' + hint if hint else ''}") from e
+    return sock
+
+
 class CommandSender:
     """High-level side: sends StickCommands to the mid-level and reads its status replies."""
 
@@ -249,9 +262,7 @@ class CommandSender:
         self.address = (host, port)
         self.session = new_session_id() if session is None else session
         self.seq = 0
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        self.sock.bind((host, 0))
+        self.sock = bind_udp(host, 0, "send commands")
         self.latest_status: MidLevelStatus | None = None
 
     def send(self, channels_us: tuple[float, ...] | list[float], t: float, mask: int = STICK_MASK) -> None:
@@ -301,14 +312,8 @@ class CommandListener:
 
     def __init__(self, gate: CommandGate, port: int = DEFAULT_COMMAND_PORT, host: str = "127.0.0.1"):
         self.gate = gate
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        try:
-            self.sock.bind((host, port))
-        except OSError as e:
-            self.sock.close()
-            raise OSError(f"cannot listen for commands on udp {host}:{port}: {e.strerror}; "
-                          f"is another mid-level running? pick another --command-port") from e
+        self.sock = bind_udp(host, port, "listen for commands",
+                             "is another mid-level running? pick another --command-port")
         self.port = self.sock.getsockname()[1]
         self.peer: tuple[str, int] | None = None
 

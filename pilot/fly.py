@@ -10,12 +10,11 @@ differ. Nothing here imports the simulator or torch.
 
 from __future__ import annotations
 
-import socket
 import struct
 import threading
 from dataclasses import dataclass
 
-from pilot.command_link import DEFAULT_COMMAND_PORT, CommandSender
+from pilot.command_link import DEFAULT_COMMAND_PORT, CommandSender, bind_udp
 from pilot.communication import CommunicationTask
 from pilot.control import CascadePid, ControlTask, Controller
 from pilot.planner import Mission, PlannerTask
@@ -34,13 +33,7 @@ class UdpPoseSource:
     another size, or with non-finite values, is dropped and counted in `rejected`."""
 
     def __init__(self, port: int, host: str = "127.0.0.1"):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        try:
-            self.sock.bind((host, port))
-        except OSError as e:
-            self.sock.close()
-            raise OSError(f"cannot receive poses on udp {host}:{port}: {e.strerror}") from e
+        self.sock = bind_udp(host, port, "receive poses")
         self.port = self.sock.getsockname()[1]
         self.rejected = 0
         self._pose: Pose | None = None
