@@ -29,7 +29,10 @@ def _figure(rows: int, title: str):
     return plt, fig, axes
 
 
-def _save(plt, fig, path) -> Path:
+def _save(plt, fig, path, axes, xlabel: str = "t [s]") -> Path:
+    """Legend on the top axes, the time label on the bottom one, then write the PNG."""
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel(xlabel)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -51,9 +54,7 @@ def plot_tracking(log: FlightLog, path, title: str = "setpoint and position (T26
         ax.plot(log.t, tru * k, lw=0.8, alpha=0.7, label="truth")
         ax.set_ylabel(f"{name} [{unit}]")
         _shade_engaged(ax, log)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    return _save(plt, fig, path)
+    return _save(plt, fig, path, axes)
 
 
 def plot_errors(log: FlightLog, path, title: str = "tracking error") -> Path:
@@ -67,9 +68,7 @@ def plot_errors(log: FlightLog, path, title: str = "tracking error") -> Path:
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_ylabel(f"e_{_AXES[i][0].split()[0]} [{units[i]}]")
         _shade_engaged(ax, log)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    return _save(plt, fig, path)
+    return _save(plt, fig, path, axes)
 
 
 def plot_sticks(log: FlightLog, path, title: str = "SBUS stick commands at the flight controller") -> Path:
@@ -81,11 +80,9 @@ def plot_sticks(log: FlightLog, path, title: str = "SBUS stick commands at the f
         ax.axhline(1500.0, color="k", ls="--", lw=0.8, label="neutral (1500 us)")
         ax.set_ylabel(f"{names[i]} [us]")
         _shade_engaged(ax, log)
-    axes[0].legend(loc="upper right", fontsize=8)
     axes[4].plot(log.t, log.voltage, color="tab:red", lw=1.0)
     axes[4].set_ylabel("battery [V]")
-    axes[-1].set_xlabel("t [s]  (shaded: the cyber pilot has authority)")
-    return _save(plt, fig, path)
+    return _save(plt, fig, path, axes, "t [s]  (shaded: the cyber pilot has authority)")
 
 
 def plot_flight(log: FlightLog, out_dir, prefix: str = "") -> list[Path]:
