@@ -104,12 +104,9 @@ class PyAirframeCore:
         self.steps += n
         self.t = t
 
-    def configure_contact_culling(self, radius_m: float, planes, boxes) -> None:
-        """The C core skips MuJoCo's collision pass while the drone's bounding sphere is clear
-        of every static collider (the same step bit for bit, faster). The reference always
-        runs it: that both agree is what shows the culling exact."""
-
-    culled_steps = 0
+    # The C core also has configure_contact_culling() and culled_steps: it skips MuJoCo's
+    # collision pass while the drone's bounding sphere is clear of every static collider. The
+    # reference always runs it; that both agree is what shows the culling exact.
 
     # --- the flight controller's loop (sim/flight_controller.py keeps frames and arming) ---
 

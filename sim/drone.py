@@ -188,7 +188,8 @@ class DronePhysics:
         self.core.configure_motors(p.thrust_max_n, p.voltage_ref_v, p.thrust_curve_k, p.current_max_total_a,
                                    p.avionics_current_a)
         self.current_a = self.core.current_a
-        self.core.configure_contact_culling(*contact_culling_geometry(self.model, self.body_id))
+        if self.core.kind == "native":  # the reference always runs the collision pass
+            self.core.configure_contact_culling(*contact_culling_geometry(self.model, self.body_id))
 
     @property
     def motor_commands(self) -> list[float]:

@@ -137,7 +137,6 @@ class FlightController:
         core.configure_fc(c.rate_hz, c.failsafe_timeout_s, c.failsafe_action == "cut", c.failsafe_disarm_after_s,
                           c.failsafe_throttle, c.require_switch_low_first)
         self.step = core.fc_step  # the scheduler calls straight into the core
-        self._timed = None
         self.input = input
         m = c.channel_map
         self._ir, self._ip, self._it, self._iy = m.roll, m.pitch, m.throttle, m.yaw
@@ -166,11 +165,8 @@ class FlightController:
     def input(self, src) -> None:
         self._input = src
         # the sim's own link: the core peeks at its queue and calls back only when bytes are due
-        self._timed = src._timed if isinstance(src, TimedByteChannel) else None
-        if self._timed is not None:
-            self._core.set_fc_input(self._timed, self._feed_due)
-        else:
-            self._core.set_fc_input(None, self._read_input if src is not None else None)
+        timed = src._timed if isinstance(src, TimedByteChannel) else None
+        self._core.set_fc_input(timed, self._read_input if src is not None else None)
 
     def feed_sbus(self, data: bytes, t: float | None) -> int:
         """Feed raw SBUS bytes that arrived at t (s); returns the number of frames decoded."""
@@ -203,26 +199,10 @@ class FlightController:
             core.failsafe = False  # valid frames again: the pilot has the sticks back
             core.failsafe_since = None
         k = 1.0 / US_HALF_RANGE
-        # _clip1(v) spelled out: this runs for every frame
-        v = (ch[self._ir] - US_MID) * k
-        core.roll_sp = (1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) * self._max_angle
-        v = (ch[self._ip] - US_MID) * k
-        core.pitch_sp = (1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) * self._max_angle
-        v = (ch[self._iy] - US_MID) * k
-        core.yaw_rate_sp = -(1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) * self._max_yaw_rate
-        v = (thr_us - US_MID) * k
-        core.throttle = 0.5 * ((1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) + 1.0)
-
-    def _feed_due(self, now: float) -> None:
-        """Feed every chunk of the timed link due at `now` (as read_until(now) would)."""
-        q = self._timed
-        parse = self.parser.feed
-        on_frame = self._on_frame
-        while q and q[0][0] <= now:  # feed_sbus, inlined: this runs for every frame
-            _, t, data = q.popleft()
-            t = now if t is None else t
-            for rx in parse(data, t):
-                on_frame(rx.frame, rx.t if rx.t is not None else t)
+        core.roll_sp = _clip1((ch[self._ir] - US_MID) * k) * self._max_angle
+        core.pitch_sp = _clip1((ch[self._ip] - US_MID) * k) * self._max_angle
+        core.yaw_rate_sp = -_clip1((ch[self._iy] - US_MID) * k) * self._max_yaw_rate
+        core.throttle = 0.5 * (_clip1((thr_us - US_MID) * k) + 1.0)
 
     def _read_input(self, now: float) -> None:
         src = self.input

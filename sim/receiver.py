@@ -194,23 +194,7 @@ class Receiver:
             t_send = now + (m if j > m else (-m if j < -m else j))
         else:
             t_send = now
-        if not self.faults and c.frame_lost_probability <= 0:
-            # the common case, no fault can happen: the source's frame, as below when not lost
-            self._lost_since = None
-            self.in_failsafe = False
-            frame = self._last_good = self._get(now)
-            self.out.write_at(self._encode(frame), t_send + FRAME_WIRE_TIME_S, t_send)
-            self.frames_sent += 1
-            return
-        link_lost = bool(self.faults) and self._active("link_loss", now)
-        lost = link_lost or (bool(self.faults) and self._active("frame_lost", now))
-        if not lost and c.frame_lost_probability > 0:
-            if self._burst_left > 0:
-                self._burst_left -= 1
-                lost = True
-            elif self.rng.random() < c.frame_lost_probability:
-                self._burst_left = int(self.rng.geometric(1.0 / c.frame_lost_mean_burst)) - 1
-                lost = True
+        lost = self._frame_lost(now)
         if lost:
             self.frames_lost += 1
             if self._lost_since is None:
@@ -221,7 +205,7 @@ class Receiver:
             self._lost_since = None
             self.in_failsafe = False
 
-        if bool(self.faults) and self._active("unplugged", now):
+        if self.faults and self._active("unplugged", now):
             return  # cable out: nothing on the wire
         if self.in_failsafe:
             if c.failsafe_mode == "no_pulses":
@@ -233,8 +217,20 @@ class Receiver:
                 return  # nothing received yet: a real receiver sends nothing before first link
             frame = replace(self._last_good, frame_lost=True)
         else:
-            frame = self._get(now)
-            self._last_good = frame
-        data = self._encode(frame)
-        self.out.write_at(data, t_send + FRAME_WIRE_TIME_S, t_send)
+            frame = self._last_good = self._get(now)
+        self.out.write_at(self._encode(frame), t_send + FRAME_WIRE_TIME_S, t_send)
         self.frames_sent += 1
+
+    def _frame_lost(self, now: float) -> bool:
+        """Is this frame lost: a scheduled link loss or frame-lost fault, or a random burst."""
+        c = self.config
+        if self.faults and (self._active("link_loss", now) or self._active("frame_lost", now)):
+            return True
+        if c.frame_lost_probability > 0:
+            if self._burst_left > 0:
+                self._burst_left -= 1
+                return True
+            if self.rng.random() < c.frame_lost_probability:
+                self._burst_left = int(self.rng.geometric(1.0 / c.frame_lost_mean_burst)) - 1
+                return True
+        return False
