@@ -38,6 +38,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from deploy.contract import ACTION_NAMES
+from pilot.checks import require_positive
 from pilot.control import Controller
 from pilot.shared import Pose, Setpoint, SharedState, Sticks
 
@@ -111,11 +112,8 @@ class GuardConfig:
                                  "increasing and within [-1, 1] (normalized sticks)")
             if not self.rate_limit_per_s[i] > 0:
                 raise ValueError(f"GuardConfig.rate_limit_per_s[{n}] must be > 0 stick/s, got {self.rate_limit_per_s[i]}")
-        for name in ("deadline_s", "stick_max_angle_deg", "max_command_tilt_deg", "max_tilt_deg",
-                     "max_position_error_m"):  # fmt: skip
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"GuardConfig.{name} must be a finite number > 0, got {v!r}")
+        require_positive(self, "deadline_s", "stick_max_angle_deg", "max_command_tilt_deg", "max_tilt_deg",
+                         "max_position_error_m")
         if not (isinstance(self.max_saturated_ticks, int) and self.max_saturated_ticks >= 0):
             raise ValueError(f"GuardConfig.max_saturated_ticks must be an integer >= 0, got {self.max_saturated_ticks!r}")
         if not self.tilt_filter_s >= 0:

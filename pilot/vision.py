@@ -40,6 +40,7 @@ from typing import Any, Callable, Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
+from pilot.checks import require_positive
 from pilot.frames import heading_axes, t265_to_heading, wrap_angle
 from pilot.shared import Pose, Setpoint, SharedState
 
@@ -582,10 +583,7 @@ class MarkerApproachMission:
     search_yaw_rate_rad_s: float = 0.3
 
     def __post_init__(self) -> None:
-        for name in ("standoff_m", "speed_m_s", "yaw_rate_rad_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"MarkerApproachMission.{name} must be positive, got {v!r}")
+        require_positive(self, "standoff_m", "speed_m_s", "yaw_rate_rad_s")
         if not 0.0 <= self.smoothing < 1.0:
             raise ValueError(f"MarkerApproachMission.smoothing must be in [0, 1), got {self.smoothing}")
         if not math.isfinite(self.search_yaw_rate_rad_s):

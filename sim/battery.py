@@ -13,6 +13,8 @@ import math
 from bisect import bisect_right
 from dataclasses import dataclass
 
+from pilot.checks import require_non_negative
+
 # Resting voltage of one LiPo cell vs state of charge (0..1), V: typical discharge curve at
 # low rate (manufacturer curves of 1-2 Ah cells; 3.7 V nominal around 30-60 %).
 LIPO_CELL_OCV = (
@@ -48,9 +50,7 @@ class BatteryConfig:
             raise ValueError(f"BatteryConfig.capacity_ah must be positive, got {self.capacity_ah}")
         if not 0.0 <= self.initial_soc <= 1.0:
             raise ValueError(f"BatteryConfig.initial_soc must be in 0..1, got {self.initial_soc}")
-        for name in ("series_resistance_ohm", "polarization_resistance_ohm"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"BatteryConfig.{name} must be >= 0, got {getattr(self, name)}")
+        require_non_negative(self, "series_resistance_ohm", "polarization_resistance_ohm")
         if self.polarization_time_constant_s <= 0:
             raise ValueError(f"BatteryConfig.polarization_time_constant_s must be positive, got {self.polarization_time_constant_s}")
         if self.rate_hz <= 0:

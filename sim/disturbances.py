@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pilot.checks import require_non_negative
+
 NOISE_ROWS = 512  # white-noise rows drawn at a time (one row per step)
 
 
@@ -57,10 +59,8 @@ class DisturbanceConfig:
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:
             raise ValueError(f"DisturbanceConfig.rate_hz must be positive, got {self.rate_hz}")
-        for name in ("turbulence_force_xy_n", "turbulence_force_z_n", "turbulence_torque_rp_n_m",
-                     "turbulence_torque_yaw_n_m", "gust_rate_hz", "gust_speed_m_s"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"DisturbanceConfig.{name} must be >= 0, got {getattr(self, name)}")
+        require_non_negative(self, "turbulence_force_xy_n", "turbulence_force_z_n", "turbulence_torque_rp_n_m",
+                             "turbulence_torque_yaw_n_m", "gust_rate_hz", "gust_speed_m_s")
         if not 0 < self.turbulence_cutoff_hz < self.rate_hz / 2:
             raise ValueError(f"turbulence_cutoff_hz must be in (0, rate_hz/2 = {self.rate_hz / 2}), got {self.turbulence_cutoff_hz}")
         if self.gust_duration_s <= 0:

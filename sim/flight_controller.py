@@ -24,10 +24,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from pilot.checks import require_positive
 from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap
 from pilot.rc.frame import RcFrame
 from pilot.rc.sbus import SbusParser
-
 from sim.link import TimedByteChannel
 
 FailsafeAction = Literal["level_descend", "cut"]
@@ -87,9 +87,7 @@ class FlightControllerConfig:
             raise ValueError(f"max_angle_deg must be in (0, 90), got {self.max_angle_deg}")
         if self.rate_hz < 500:
             raise ValueError(f"rate_hz must be >= 500 (inner rate loop), got {self.rate_hz}")
-        for name in ("max_yaw_rate_deg_s", "max_rate_deg_s", "failsafe_timeout_s", "failsafe_disarm_after_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        require_positive(self, "max_yaw_rate_deg_s", "max_rate_deg_s", "failsafe_timeout_s", "failsafe_disarm_after_s")
         if self.failsafe_action not in ("level_descend", "cut"):
             raise ValueError(f"failsafe_action must be 'level_descend' or 'cut', got {self.failsafe_action!r}")
         if not 0.0 <= self.failsafe_throttle <= 1.0:

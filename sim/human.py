@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pilot.checks import require_non_negative, require_positive
 from pilot.control import CascadeConfig, CascadePid, PidConfig
 from pilot.shared import Pose, Setpoint, Sticks
 
@@ -62,13 +63,9 @@ class HumanModel:
     expert: CascadeConfig = field(default_factory=lambda: HUMAN_EXPERT)
 
     def __post_init__(self) -> None:
-        for name in ("delay_s", "extra_delay_s", "tremor_std_low_skill", "tremor_std_high_skill",
-                     "gain_error_std", "offset_std"):  # fmt: skip
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"HumanModel.{name} must be >= 0, got {getattr(self, name)!r}")
-        for name in ("bandwidth_hz", "tremor_hz"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"HumanModel.{name} must be > 0 Hz, got {getattr(self, name)!r}")
+        require_non_negative(self, "delay_s", "extra_delay_s", "tremor_std_low_skill", "tremor_std_high_skill",
+                             "gain_error_std", "offset_std")
+        require_positive(self, "bandwidth_hz", "tremor_hz")
 
 
 class SyntheticHuman:

@@ -26,9 +26,10 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from pilot.checks import require_positive
 from pilot.command_link import Authority, CommandGate, LoopbackLink
 from pilot.communication import CommunicationTask
-from pilot.control import CascadeConfig, CascadePid, ControlTask, Controller
+from pilot.control import CascadeConfig, CascadePid, Controller, ControlTask
 from pilot.frames import wrap_angle
 from pilot.inertial import GnssTask, InertialTask
 from pilot.midlevel.relay import MidLevel
@@ -134,10 +135,8 @@ class StackConfig:
             raise ValueError(f"StackConfig.engage_at_s must be >= 0 s or None, got {self.engage_at_s!r}")
         if self.takeback_at_s is not None and self.engage_at_s is not None and self.takeback_at_s <= self.engage_at_s:
             raise ValueError(f"StackConfig.takeback_at_s ({self.takeback_at_s}) must come after engage_at_s ({self.engage_at_s})")
-        for name in ("pose_hz", "inertial_hz", "gnss_hz", "planner_hz", "control_hz", "communication_hz",
-                     "human_hz", "midlevel_poll_hz"):  # fmt: skip
-            if not getattr(self, name) > 0:
-                raise ValueError(f"StackConfig.{name} must be > 0 Hz, got {getattr(self, name)!r}")
+        require_positive(self, "pose_hz", "inertial_hz", "gnss_hz", "planner_hz", "control_hz", "communication_hz",
+                         "human_hz", "midlevel_poll_hz")
 
     def get_mission(self) -> Mission:
         return mission_by_name(self.mission) if isinstance(self.mission, str) else self.mission

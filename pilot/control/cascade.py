@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from pilot.checks import require_positive
 from pilot.control.pid import Pid, PidConfig
 from pilot.frames import heading_to_t265, t265_to_heading, wrap_angle
 from pilot.shared import Pose, Setpoint, Sticks
@@ -78,12 +79,9 @@ class CascadeConfig:
     gravity_m_s2: float = 9.81
 
     def __post_init__(self) -> None:
-        for name in ("position_kp_horizontal", "position_kp_vertical", "max_speed_horizontal_m_s",
-                     "max_speed_vertical_m_s", "stick_max_angle_deg", "yaw_kp", "max_yaw_rate_deg_s",
-                     "stick_max_yaw_rate_deg_s", "gravity_m_s2"):  # fmt: skip
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"CascadeConfig.{name} must be a finite number > 0, got {v!r}")
+        require_positive(self, "position_kp_horizontal", "position_kp_vertical", "max_speed_horizontal_m_s",
+                         "max_speed_vertical_m_s", "stick_max_angle_deg", "yaw_kp", "max_yaw_rate_deg_s",
+                         "stick_max_yaw_rate_deg_s", "gravity_m_s2")
         if not -1.0 <= self.hover_throttle <= 1.0:
             raise ValueError(f"CascadeConfig.hover_throttle must be a stick value in [-1, 1], got {self.hover_throttle!r}")
         if not 0 < self.max_tilt_deg <= min(self.stick_max_angle_deg, 60.0):

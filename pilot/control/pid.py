@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from pilot.checks import require_non_negative
+
 
 @dataclass(frozen=True)
 class PidConfig:
@@ -38,10 +40,7 @@ class PidConfig:
     back_calculation_gain: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("kp", "ki", "kd", "back_calculation_gain"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"PidConfig.{name} must be a finite number >= 0, got {v!r}")
+        require_non_negative(self, "kp", "ki", "kd", "back_calculation_gain")
         if not self.output_min < self.output_max:
             raise ValueError(f"PidConfig.output_min ({self.output_min}) must be below output_max ({self.output_max})")
         lo, hi = self.integral_limits
