@@ -24,11 +24,12 @@ from pathlib import Path
 def record_episode(out: Path, human, mission: str, seed: int, duration_s: float | None, camera: bool,
                    engage_at_s: float | None = None, takeback_at_s: float | None = None,
                    extra_metadata: dict | None = None, recorder_kwargs: dict | None = None,
-                   live: bool = False, profile: str = "clean") -> dict:
+                   live: bool = False, profile: str = "clean", gusts=None) -> dict:
     """Fly one episode with `human` (a sim.human.HumanPilot) and record it to `out`.
     live: a person flies: the sim keeps to the wall clock and shows the FPV camera
     (sim.joystick.LiveView; needs camera=True). profile: the sim's realism profile
-    (sim.realism: "clean" or "paper"). Returns a summary (duration, crash,
+    (sim.realism: "clean" or "paper"). gusts: a sim.suite.Gusts, set after the profile (None:
+    still air). Returns a summary (duration, crash,
     messages per topic, file size). A JoystickError mid-flight propagates after the file is
     finished (it holds the flight up to that moment)."""
     from pilot.recorder import Recorder
@@ -40,6 +41,8 @@ def record_episode(out: Path, human, mission: str, seed: int, duration_s: float 
 
     sim_cfg = apply_profile(SimConfig(camera=CameraConfig(width=128, height=96, rate_hz=30.0) if camera else None),
                             profile)
+    if gusts is not None:
+        sim_cfg = gusts.apply(sim_cfg)
     cfg = StackConfig(mission=mission, seed=seed, duration_s=duration_s, engage_at_s=engage_at_s,
                       takeback_at_s=takeback_at_s, sim=sim_cfg, randomize=True, plan_from_start=True)
     fcc = sim_cfg.flight_controller
@@ -49,7 +52,8 @@ def record_episode(out: Path, human, mission: str, seed: int, duration_s: float 
         "takeback_at_s": takeback_at_s, "controller": "pid", "channel_map": fcc.channel_map.name,
         "arm_channel": fcc.arm_channel + 1, "engage_channel": cfg.switch.engage_channel,
         "camera": {"width": 128, "height": 96, "rate_hz": 30.0} if camera else None,
-        "task": f"fly the {mission} mission", "profile": profile, **(extra_metadata or {}),
+        "task": f"fly the {mission} mission", "profile": profile,
+        **({} if gusts is None else {"gusts": vars(gusts)}), **(extra_metadata or {}),
     }
     t0 = time.perf_counter()
     with Recorder(out, metadata, clock="sim", **(recorder_kwargs or {})) as rec:
@@ -97,6 +101,8 @@ def refused_option(args) -> str | None:
         return "--pilot playback needs --replay RUN.mcap (the recorded flight whose sticks to replay)"
     if args.episodes < 1:
         return f"--episodes must be >= 1, got {args.episodes}"
+    if args.suite and args.mission is not None:
+        return "--mission: --suite flies the suite's missions in turn (sim.suite)"
     if args.takeover_every < 0:
         return f"--takeover-every must be >= 0 (0: never), got {args.takeover_every}"
     return None
@@ -141,10 +147,15 @@ def _cmd_record(args) -> int:
                 cal.save(args.calibration)
                 say(f"calibration saved to {args.calibration}")
         results = []
+        from sim.suite import SUITE
+
         for k in range(args.episodes):
             seed = args.seed + k
             engage = takeback = None
-            duration = args.duration
+            # --suite: episode k flies suite mission k mod 6, with its duration and gusts
+            suite = SUITE[k % len(SUITE)] if args.suite else None
+            mission = suite.mission if suite else (args.mission or "circle")
+            duration = args.duration if args.duration is not None or suite is None else suite.duration_s
             if args.takeover_every and (k + 1) % args.takeover_every == 0:
                 d = duration or 30.0
                 duration, engage, takeback = d, d / 3.0, 2.0 * d / 3.0
@@ -155,10 +166,11 @@ def _cmd_record(args) -> int:
             live = args.pilot == "joystick"
             if live and not args.camera:
                 say("--no-camera: flying blind (no FPV window); the sim still runs at real time")
-            r = record_episode(path, human, args.mission, seed, duration, args.camera, engage, takeback,
-                               extra_metadata={"episode": k}, live=live, profile=args.profile)
+            r = record_episode(path, human, mission, seed, duration, args.camera, engage, takeback,
+                               extra_metadata={"episode": k, **({"suite_mission": suite.name} if suite else {})},
+                               live=live, profile=args.profile, gusts=suite.gusts if suite else None)
             results.append(r)
-            say(f"episode {k + 1}/{args.episodes} seed {seed}: {r['sim_s']:.1f} s flown "
+            say(f"episode {k + 1}/{args.episodes} {suite.name if suite else mission} seed {seed}: {r['sim_s']:.1f} s flown "
                 f"({'CRASHED' if r['crashed'] else 'ok'}) in {r['wall_s']:.1f} s, "
                 f"{sum(r['messages'].values())} messages, {r['bytes'] / 1e6:.2f} MB -> {path}")
         (out / "record_summary.json").write_text(json.dumps(results, indent=2, default=str))
@@ -176,7 +188,10 @@ def _cmd_record(args) -> int:
 def configure(p: argparse.ArgumentParser) -> None:
     """The `record` parser (sim/commands.py declares the command)."""
     p.add_argument("--pilot", choices=("joystick", "synthetic", "playback"), default="synthetic")
-    p.add_argument("--mission", default="circle", help="pilot.highlevel.planner mission name (hover, circle, ...)")
+    p.add_argument("--mission", default=None, help="pilot.highlevel.planner mission name (hover, circle, ...; "
+                   "default circle)")
+    p.add_argument("--suite", action="store_true", help="episode k flies mission k mod 6 of the mission suite "
+                   "(sim.suite), with its duration and gusts")
     p.add_argument("--episodes", type=int, default=1)
     p.add_argument("--out", required=True, help="folder for episode_NNN.mcap")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode k uses seed + k)")

@@ -47,15 +47,22 @@ def configure_export(e: argparse.ArgumentParser) -> None:
 
 def configure_eval(v: argparse.ArgumentParser) -> None:
     """The `eval` parser (train/commands.py declares the command)."""
-    v.add_argument("--policy", default=None, help="checkpoint folder or MODEL.onnx (omit: baselines only)")
-    v.add_argument("--mission", default="circle")
+    v.add_argument("--policy", nargs="+", action="extend", default=None, metavar="MODEL",
+                   help="checkpoint folder or MODEL.onnx (omit: baselines only); with --suite it may be repeated or "
+                        "take several, one row each")
+    v.add_argument("--suite", nargs="*", default=None, metavar="MISSION",
+                   help="fly the mission suite (sim.suite: circle, circle_0.5, circle_1, figure_eight_0.5, "
+                        "takeoff_circle_land, hover_gusts), or only the suite missions named")
+    v.add_argument("--mission", default=None, help="the mission to fly (default circle; not with --suite)")
     v.add_argument("--episodes", type=int, default=10)
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--out", default=None, help="folder for report.json, report.md and plots")
     v.add_argument("--dataset", default=None, help="the demonstrations' dataset (adds their own tracking)")
-    v.add_argument("--bound", type=float, default=0.3, help="m: success bound on the 3-D position error")
+    v.add_argument("--bound", type=float, default=None,
+                   help="m: success bound on the 3-D position error (default 0.3; with --suite: each mission's own)")
     v.add_argument("--engage-at", type=float, default=2.0, help="s: when channel 8 goes high")
-    v.add_argument("--duration", type=float, default=None, help="s of sim time per episode (default: the mission's)")
+    v.add_argument("--duration", type=float, default=None,
+                   help="s of sim time per episode (default: the mission's; with --suite: for every mission)")
     v.add_argument("--no-trim", action="store_true",
                    help="with --policy: fly the bare policy, without its integral trim (the one an .onnx contract "
                         "carries, else deploy.trim.IntegralTrim)")
@@ -145,12 +152,18 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         print("cyberpilot eval: --no-trim is about the policy's trim; give --policy (without it only the baselines fly)",
               file=sys.stderr)
         return 2
+    if args.suite is not None:
+        return _cmd_suite(args)
+    if args.policy is not None and len(args.policy) > 1:
+        print(f"cyberpilot eval: {len(args.policy)} policies given; one mission evaluates one --policy (several "
+              f"fly side by side with --suite)", file=sys.stderr)
+        return 2
     try:
-        cfg = EvalConfig(mission=args.mission, episodes=args.episodes, seed=args.seed, bound_m=args.bound,
-                         profile=args.profile,
+        cfg = EvalConfig(mission=args.mission or EvalConfig.mission, episodes=args.episodes, seed=args.seed,
+                         bound_m=EvalConfig.bound_m if args.bound is None else args.bound, profile=args.profile,
                          engage_at_s=args.engage_at, duration_s=args.duration, with_pid=not args.no_pid,
                          with_demonstrator=not args.no_demonstrator, trim=not args.no_trim)  # fmt: skip
-        report = evaluate(args.policy, cfg, out_dir=args.out, dataset=args.dataset)
+        report = evaluate(args.policy[0] if args.policy else None, cfg, out_dir=args.out, dataset=args.dataset)
     except (CheckpointError, ContractError, DatasetError, ValueError, OSError) as e:
         print(f"cyberpilot eval: {e}", file=sys.stderr)
         return 1
@@ -160,6 +173,43 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             return 1
         raise
     print(json.dumps(report["rows"], indent=1) if args.json else markdown_report(report))
+    return 0
+
+
+def _cmd_suite(args: argparse.Namespace) -> int:
+    """`eval --suite [MISSION ...]`: train.suite.fly_suite over every row."""
+    from deploy.contract import ContractError
+    from train.evaluate import Progress
+    from train.suite import SuiteConfig, default_rows, fly_suite
+    from train.trainer import CheckpointError
+
+    for flag, given in (("--mission", args.mission is not None), ("--dataset", args.dataset is not None)):
+        if given:
+            print(f"cyberpilot eval: {flag} is for one mission; --suite flies the suite's own missions "
+                  f"(name them after --suite to fly fewer)", file=sys.stderr)
+            return 2
+    if args.no_pid and args.no_demonstrator and not args.policy:
+        print("cyberpilot eval: --suite with --no-pid and --no-demonstrator and no --policy has nothing to fly",
+              file=sys.stderr)
+        return 2
+    try:
+        cfg = SuiteConfig(missions=tuple(args.suite), episodes=args.episodes, seed=args.seed,
+                          engage_at_s=args.engage_at, profile=args.profile, duration_s=args.duration,
+                          bound_m=args.bound)  # fmt: skip
+        rows = default_rows(args.policy or (), trim=not args.no_trim, with_pid=not args.no_pid,
+                            with_demonstrator=not args.no_demonstrator)  # fmt: skip
+        report = fly_suite(rows, cfg, Progress("eval --suite"))
+        if args.out is not None:
+            report.write(args.out)
+    except (CheckpointError, ContractError, ValueError, OSError) as e:
+        print(f"cyberpilot eval: {e}", file=sys.stderr)
+        return 1
+    except Exception as e:  # deploy.runtime.PolicyLoadError and friends
+        if type(e).__name__ == "PolicyLoadError":
+            print(f"cyberpilot eval: {e}", file=sys.stderr)
+            return 1
+        raise
+    print(json.dumps(report.to_json(per_episode=False), indent=1) if args.json else report.table())
     return 0
 
 

@@ -74,6 +74,8 @@ class EvalConfig:
     # the sim's realism profile (sim.realism): "paper" (as rough as the paper's drone: T265
     # noise and latency, propeller turbulence, motor spread, a used battery) or "clean"
     profile: str = "paper"
+    # 1-cosine gusts on top of the profile (sim.suite.Gusts; None: still air)
+    gusts: object | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.episodes, int) and self.episodes >= 1):
@@ -106,9 +108,17 @@ class Episode:
     log: object = field(default=None, repr=False)
 
 
+_LADDER = ("policy", "pid", "human")  # deploy.guard.Rung values, most trusted-by-default first
+
+
 def _guard_events(controller) -> int:
+    """The guard's fallbacks: events down the ladder (policy -> PID -> human); the engage
+    (human -> policy) is none."""
     ev = getattr(controller, "events", None)
-    return len(ev) if isinstance(ev, list) else 0
+    if not isinstance(ev, list):
+        return 0
+    return sum(1 for e in ev if getattr(e, "from_", None) not in _LADDER or getattr(e, "to", None) not in _LADDER
+               or _LADDER.index(e.to) > _LADDER.index(e.from_))
 
 
 def _episode_metrics(log, seed: int, window: np.ndarray, bound_m: float, fallbacks: int) -> Episode:
@@ -137,7 +147,7 @@ class Progress:
 
 
 def _fly_controller_episode(make_controller, cfg: EvalConfig, progress, label: str, k: int) -> Episode:
-    ep = _fly_controller_once(make_controller, cfg, cfg.seed + k)
+    ep = fly_controller_episode(make_controller, cfg, cfg.seed + k)
     if progress is not None:
         progress(f"{label} {k + 1}/{cfg.episodes}: seed {ep.seed} {'ok' if ep.success else 'FAIL'} "
                  f"rmse {ep.rmse_3d_cm:.2f} cm max {ep.max_error_3d_cm:.2f} cm")
@@ -160,10 +170,13 @@ def _sim_config(cfg: EvalConfig):
     from sim.realism import apply_profile
     from sim.simulator import SimConfig
 
-    return apply_profile(SimConfig(), cfg.profile)
+    sim = apply_profile(SimConfig(), cfg.profile)
+    return sim if cfg.gusts is None else cfg.gusts.apply(sim)
 
 
-def _fly_controller_once(make_controller, cfg: EvalConfig, seed: int) -> Episode:
+def fly_controller_episode(make_controller, cfg: EvalConfig, seed: int) -> Episode:
+    """One episode (seed) of cfg.mission with a fresh controller from make_controller() (None:
+    the PID expert), engaged at cfg.engage_at_s."""
     from pilot.midlevel.command_link import Authority
     from sim.stack import SimStack, StackConfig
 
@@ -187,17 +200,23 @@ def _fly_controller_once(make_controller, cfg: EvalConfig, seed: int) -> Episode
     return _episode_metrics(log, seed, window, cfg.bound_m, lost + _guard_events(ctrl))
 
 
-def _fly_demonstrator_episode(cfg: EvalConfig, progress, k: int) -> Episode:
+def fly_demonstrator_episode(cfg: EvalConfig, seed: int) -> Episode:
+    """One episode (seed) of cfg.mission flown by the synthetic human itself (channel 8 low,
+    the planner from the first pose)."""
     from sim.human import SyntheticHuman
     from sim.stack import SimStack, StackConfig
 
-    seed = cfg.seed + k
     stack = SimStack(StackConfig(mission=cfg.mission, seed=seed, randomize=True, engage_at_s=None,
                                  plan_from_start=True, duration_s=cfg.duration_s, sim=_sim_config(cfg)),
                      human=SyntheticHuman(cfg.demonstrator_skill))  # fmt: skip
     log = stack.run()
     stack.close()
-    ep = _episode_metrics(log, seed, log.t >= cfg.skip_s, cfg.bound_m, 0)
+    return _episode_metrics(log, seed, log.t >= cfg.skip_s, cfg.bound_m, 0)
+
+
+def _fly_demonstrator_episode(cfg: EvalConfig, progress, k: int) -> Episode:
+    seed = cfg.seed + k
+    ep = fly_demonstrator_episode(cfg, seed)
     if progress is not None:
         progress(f"demonstrator {k + 1}/{cfg.episodes}: seed {seed} rmse {ep.rmse_3d_cm:.2f} cm")
     return ep
@@ -260,14 +279,28 @@ class PolicyFactory:
 
     kind: "onnx" (deploy.runtime.OnnxPolicy) or "checkpoint" (train.torch_controller);
     contract_trim: the integral trim the ONNX contract carries (the drone wraps the policy in
-    exactly this); trim: wrap in deploy.trim.IntegralTrim with default gains otherwise."""
+    exactly this); trim: wrap in deploy.trim.IntegralTrim with default gains otherwise;
+    guarded: fly it as the drone does, under deploy.guard.GuardedController (default
+    GuardConfig, the deadline on a modelled 1 ms latency: lockstep) with the PID expert as
+    fallback, so a breach is a counted fallback instead of an error or a crash."""
 
     path: str
     kind: str
     trim: bool = False
     contract_trim: dict | None = None
+    guarded: bool = False
 
     def __call__(self):
+        ctrl = self._policy()
+        if not self.guarded:
+            return ctrl
+        from deploy.guard import GuardedController
+        from deploy.watchdog import InferenceTiming
+        from pilot.highlevel.control import CascadePid
+
+        return GuardedController(ctrl, CascadePid(), timing=InferenceTiming(clock="modelled"))
+
+    def _policy(self):
         from deploy.trim import IntegralTrim, trim_from_contract
 
         if self.kind == "onnx":
@@ -286,26 +319,28 @@ class PolicyFactory:
 
     @property
     def label(self) -> str:
-        return self.kind + ("+trim" if self.trim or self.contract_trim is not None else "")
+        return self.kind + ("+trim" if self.trim or self.contract_trim is not None else "") + \
+            ("+guard" if self.guarded else "")
 
 
-def make_policy_factory(policy_path: str | Path, trim: bool = False) -> tuple[PolicyFactory, str]:
+def make_policy_factory(policy_path: str | Path, trim: bool = False, guarded: bool = False) -> tuple[PolicyFactory, str]:
     """A factory of fresh controllers for a checkpoint folder or an .onnx file, and its kind.
-    The model is loaded once here, so a bad model is an error before any flight."""
+    The model is loaded once here, so a bad model is an error before any flight. guarded: see
+    PolicyFactory."""
     p = Path(policy_path)
     if p.suffix == ".onnx":
         from deploy.runtime import OnnxPolicy
 
         contract = OnnxPolicy(p).contract
         if trim and contract.trim is not None:
-            factory = PolicyFactory(str(p), "onnx", contract_trim=contract.trim)
+            factory = PolicyFactory(str(p), "onnx", contract_trim=contract.trim, guarded=guarded)
         else:
-            factory = PolicyFactory(str(p), "onnx", trim=trim)
+            factory = PolicyFactory(str(p), "onnx", trim=trim, guarded=guarded)
     else:
         from train.trainer import load_checkpoint
 
         load_checkpoint(p)
-        factory = PolicyFactory(str(p), "checkpoint", trim=trim)
+        factory = PolicyFactory(str(p), "checkpoint", trim=trim, guarded=guarded)
     return factory, factory.label
 
 

@@ -220,13 +220,31 @@ def test_planner_task_holds_until_engaged_then_anchors_at_the_pose():
     assert state.value("setpoint") == Setpoint((1.5, 2.0, 3.0), 0.1)  # back to hold on disengage
 
 
-@pytest.mark.parametrize("mission", [CircleMission(speed_m_s=1.0, laps=None), FigureEightMission(laps=None)])
+def test_ramped_figure_eight_at_a_mean_speed():
+    """The suite's figure eight: mean speed 0.5 m/s along the path, from rest, back to rest."""
+    m = FigureEightMission.at_mean_speed(0.5, laps=2.0, ramp_s=1.0)
+    assert m.period_s == pytest.approx(3.0486 / 0.5, rel=1e-4)  # path length of the 1 x 0.5 m eight: 3.049 m
+    seg = m.build(START)
+    assert seg.sample(0.0, None).velocity == (0.0, 0.0, 0.0)
+    t_end = 2 * m.period_s + 1.0  # the trapezoid: each ramp costs half its length twice
+    assert not seg.done(t_end - 0.01, None) and seg.done(t_end, None)
+    np.testing.assert_allclose(seg.sample(t_end, None).position, START.position, atol=1e-9)
+    assert seg.sample(t_end + 1.0, None).velocity == (0.0, 0.0, 0.0)
+    t = np.linspace(1.0, 1.0 + m.period_s, 20001)  # one whole eight at cruise: 0.5 m/s mean
+    p = positions(seg, t)
+    travelled = np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))
+    assert travelled / (t[-1] - t[0]) == pytest.approx(0.5, rel=1e-3)
+    assert mission_by_name("figure_eight_0.5") == m
+
+
+@pytest.mark.parametrize("mission", [CircleMission(speed_m_s=1.0, laps=None), FigureEightMission(laps=None),
+                                     FigureEightMission(period_s=6.0, laps=2.0, ramp_s=1.0)])
 def test_feed_forward_is_the_trajectorys_derivatives(mission):
     """velocity and acceleration feed-forward are the derivatives of the position, so the
     control task can carry a 20 Hz sample to its own instant (Setpoint.ahead)."""
     seg = mission.build(Setpoint((0.3, 1.0, -0.2), 0.4))
     h = 1e-4
-    for t in (1.0, 2.3, 4.7):
+    for t in (0.5, 1.7, 2.3, 4.7, 12.5):  # not 1.0: the ramped eight's acceleration steps there
         p0, p1, p2 = (np.array(seg.sample(t + k * h, None).position) for k in (-1, 0, 1))
         sp = seg.sample(t, None)
         assert np.allclose(sp.velocity, (p2 - p0) / (2 * h), atol=1e-6)

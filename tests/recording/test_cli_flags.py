@@ -43,7 +43,24 @@ def test_record_options_shape_the_episodes(tmp_path, capsys):
     assert rough.topic("/pose/state") != recs[0].topic("/pose/state")  # the same seed flies differently
 
 
+def test_record_suite_cycles_through_the_suite_missions(tmp_path, capsys):
+    from sim.suite import SUITE
+
+    out = tmp_path / "suite"
+    rc, o = run(capsys, "record", "--suite", "--episodes", "7", "--duration", "0.5", "--no-camera", "--out", str(out))
+    assert rc == 0, o.err
+    recs = [read_recording(out / f"episode_{k:03d}.mcap") for k in range(7)]
+    names = [m.name for m in SUITE]
+    assert [r.config["suite_mission"] for r in recs] == names + names[:1]  # --suite: episode k flies mission k mod 6
+    assert [r.config["mission"] for r in recs] == [m.mission for m in SUITE] + ["circle"]
+    assert recs[5].config["gusts"] == {"rate_hz": 0.2, "speed_m_s": 3.0, "duration_s": 1.5}  # hover_gusts' weather
+    assert "gusts" not in recs[0].config
+    summary = json.loads((out / "record_summary.json").read_text())
+    assert [s["sim_s"] for s in summary] == [pytest.approx(0.5, abs=0.02)] * 7  # --duration wins over the suite's
+
+
 RECORD_REFUSED = [
+    (("--suite", "--mission", "hover"), "--mission: --suite flies the suite's missions in turn"),
     (("--replay", "a.mcap"), "--replay: only for --pilot playback"),
     (("--pilot", "playback", "--skill", "0.5", "--replay", "a.mcap"), "--skill: only for --pilot synthetic"),
     (("--pilot", "playback"), "--pilot playback needs --replay"),

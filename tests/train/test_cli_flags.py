@@ -144,3 +144,51 @@ def test_demo_options_make_its_config(capsys):
     assert demo_config_from_args(p.parse_args(["--profile", "paper"])).profile == "paper"
     rc, o = run(capsys, "demo", "--eval-episodes", "0")
     assert rc == 2 and "--eval-episodes must be >= 1" in o.err
+
+
+SUITE = ("--suite", "hover_gusts", "--episodes", "1", "--duration", "4.5", "--json")
+
+
+def test_eval_suite_options(pilot_onnx, tmp_path, capsys):
+    nan = tmp_path / "nan.onnx"
+    assert main(["policy-synth", "nan", str(nan)]) == 0
+    base = evaluate(capsys, *SUITE, "--policy", str(pilot_onnx), "--policy", str(nan), "--out", str(tmp_path / "s"))
+    assert list(base["rows"]) == ["pilot", "nan", "pid_expert", "demonstrator"]  # --policy repeated
+    assert list(base["results"]) == ["hover_gusts"]  # --suite NAME: only that mission
+    assert "onnx+trim+guard" in base["rows"]["pilot"]
+    assert base["results"]["hover_gusts"]["nan"]["fallback_events"] >= 1
+    report = json.loads((tmp_path / "s" / "report.json").read_text())  # --out
+    assert report["results"] == base["results"] and (tmp_path / "s" / "suite.png").is_file()
+    pid = base["results"]["hover_gusts"]["pid_expert"]
+
+    def pid_with(*extra):
+        return evaluate(capsys, *SUITE, "--no-demonstrator", *extra)["results"]["hover_gusts"]["pid_expert"]
+
+    several = evaluate(capsys, *SUITE, "--policy", str(pilot_onnx), str(nan), "--no-pid", "--no-demonstrator")
+    assert list(several["rows"]) == ["pilot", "nan"]  # --policy A B; --no-pid, --no-demonstrator
+    assert several["results"]["hover_gusts"]["pilot"] == base["results"]["hover_gusts"]["pilot"]
+    assert pid_with("--seed", "3")["rmse_3d_cm"] != pid["rmse_3d_cm"]  # --seed
+    assert pid_with("--engage-at", "1.5")["rmse_3d_cm"] != pid["rmse_3d_cm"]  # --engage-at
+    assert pid_with("--duration", "5")["rmse_3d_cm"] != pid["rmse_3d_cm"]  # --duration
+    assert pid_with("--episodes", "2")["episodes"] == 2  # --episodes
+    assert pid_with("--bound", "0.001")["success_rate"] == 0.0 < pid["success_rate"]  # --bound: 1 mm
+    assert pid_with("--profile", "clean")["rmse_3d_cm"] < pid["rmse_3d_cm"]  # --profile
+    assert "trim" not in evaluate(capsys, *SUITE, "--policy", str(pilot_onnx), "--no-trim", "--no-pid",
+                                  "--no-demonstrator")["rows"]["pilot"]  # --no-trim
+    all_missions = evaluate(capsys, "--suite", "--episodes", "1", "--duration", "3.5", "--no-demonstrator", "--json")
+    assert list(all_missions["results"]) == ["circle", "circle_0.5", "circle_1", "figure_eight_0.5",
+                                             "takeoff_circle_land", "hover_gusts"]  # --suite alone: all
+    rc, o = run(capsys, "eval", *SUITE[:-1], "--no-demonstrator")  # Markdown
+    assert rc == 0 and o.out.startswith("# Mission suite: 1 missions x 1 rows")
+
+
+@pytest.mark.parametrize("argv, rc_want, words", [
+    (("--suite", "--mission", "circle"), 2, "--mission is for one mission"),
+    (("--suite", "--dataset", "x"), 2, "--dataset is for one mission"),
+    (("--suite", "--no-pid", "--no-demonstrator"), 2, "nothing to fly"),
+    (("--suite", "nope"), 1, "no suite mission 'nope'"),
+    (("--policy", "a.onnx", "b.onnx"), 2, "2 policies given; one mission evaluates one --policy"),
+])
+def test_eval_suite_refuses(argv, rc_want, words, capsys):
+    rc, o = run(capsys, "eval", *argv)
+    assert rc == rc_want and words in o.err

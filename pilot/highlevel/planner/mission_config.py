@@ -91,6 +91,11 @@ BUILTIN_MISSIONS: dict[str, Mission] = {
     "hover": HoverMission(),
     "circle": CircleMission(),  # the paper's: r 0.5 m, 0.1 m/s, orthogonal to the heading
     "figure_eight": FigureEightMission(),
+    # faster variants (the mission suite, sim.suite): a 1 s speed ramp so the start is a
+    # smooth acceleration, not a 0.5-1 m/s step in the setpoint's velocity
+    "circle_0.5": CircleMission(speed_m_s=0.5, laps=2.0, ramp_s=1.0),  # 6.3 s per lap
+    "circle_1": CircleMission(speed_m_s=1.0, laps=3.0, ramp_s=1.0),  # 3.1 s per lap, 2 m/s^2 centripetal
+    "figure_eight_0.5": FigureEightMission.at_mean_speed(0.5, laps=2.0, ramp_s=1.0),  # 6.1 s per eight
     "takeoff": TakeoffMission(),
     "landing": LandingMission(),
     "takeoff_circle_land": SequenceMission((TakeoffMission(), HoverMission(3.0), CircleMission(),

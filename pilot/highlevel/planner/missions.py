@@ -126,22 +126,42 @@ class _Circle:
 @dataclass(frozen=True)
 class FigureEightMission:
     """A figure eight (Lissajous 1:2) in the same vertical plane as the circle, centred on the
-    start: lateral = width/2 sin(w t), altitude = height/2 sin(2 w t); heading held."""
+    start: lateral = width/2 sin(theta), altitude = height/2 sin(2 theta), theta = w t at
+    cruise (w = 2 pi / period_s); heading held. With ramp_s > 0 theta follows a trapezoidal
+    rate profile (speed up from rest and stop again, like the circle's ramp)."""
 
     # m: lateral extent (right-left of the start heading)
     width_m: float = 1.0
     # m: vertical extent
     height_m: float = 0.5
-    # s per figure eight
+    # s per figure eight (at cruise)
     period_s: float = 30.0
     # eights to fly, then hold at the start (None: forever)
     laps: float | None = 1.0
+    # s: phase-rate ramp at the start and at the end (0: full speed from t = 0)
+    ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("FigureEightMission.width_m", self.width_m)
         _positive("FigureEightMission.height_m", self.height_m)
         _positive("FigureEightMission.period_s", self.period_s)
         _optional_positive("FigureEightMission.laps", self.laps)
+        _positive("FigureEightMission.ramp_s", self.ramp_s, allow_zero=True)
+
+    @property
+    def path_length_m(self) -> float:
+        """m: length of one figure eight (numerically, 4096 chords: to 1e-6 relative)."""
+        th = np.linspace(0.0, 2.0 * math.pi, 4097)
+        x, y = self.width_m / 2.0 * np.sin(th), self.height_m / 2.0 * np.sin(2.0 * th)
+        return float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+
+    @classmethod
+    def at_mean_speed(cls, speed_m_s: float, width_m: float = 1.0, height_m: float = 0.5, laps: float | None = 1.0,
+                      ramp_s: float = 0.0) -> "FigureEightMission":
+        """The figure eight whose period makes its mean speed along the path speed_m_s (m/s)."""
+        _positive("FigureEightMission.at_mean_speed speed_m_s", speed_m_s)
+        shape = cls(width_m=width_m, height_m=height_m)
+        return cls(width_m, height_m, shape.path_length_m / speed_m_s, laps, ramp_s)
 
     def build(self, start: Setpoint) -> Segment:
         return _FigureEight(self, np.array(start.position), start.yaw)
@@ -151,12 +171,35 @@ class _FigureEight:
     def __init__(self, m: FigureEightMission, start: np.ndarray, yaw: float):
         self.m, self.start, self.yaw = m, start, yaw
         self.right = heading_axes(yaw)[0]
-        self.t_end = math.inf if m.laps is None else m.laps * m.period_s
+        self.w = 2.0 * math.pi / m.period_s  # rad/s at cruise
+        self.phase_total = math.inf if m.laps is None else 2.0 * math.pi * m.laps
+        if m.ramp_s > 0:
+            self.t_end = trapezoid_duration(self.phase_total, self.w, m.ramp_s)
+        else:
+            self.t_end = math.inf if m.laps is None else m.laps * m.period_s
+
+    def _phase(self, t: float) -> tuple[float, float, float]:
+        """theta (rad), its rate (rad/s) and its rate's rate (rad/s^2) on the ramped profile."""
+        theta, rate = trapezoid(t, self.phase_total, self.w, self.m.ramp_s)
+        accel = self.w / self.m.ramp_s  # the profile's constant rate change in its ramps
+        if t <= 0.0 or t >= self.t_end:
+            return theta, 0.0, 0.0
+        if rate < self.w and t < self.t_end / 2.0:
+            return theta, rate, accel
+        if rate < self.w:
+            return theta, rate, -accel
+        return theta, rate, 0.0
 
     def sample(self, t: float, pose: Pose | None) -> Setpoint:
-        t = min(max(t, 0.0), self.t_end)
-        w = 2.0 * math.pi / self.m.period_s
         a, b = self.m.width_m / 2.0, self.m.height_m / 2.0
+        if self.m.ramp_s > 0:
+            th, rate, rate_dot = self._phase(t)
+            dir1 = a * math.cos(th) * self.right + 2 * b * math.cos(2 * th) * UP  # d position / d theta
+            dir2 = -a * math.sin(th) * self.right - 4 * b * math.sin(2 * th) * UP  # d2 position / d theta2
+            p = self.start + a * math.sin(th) * self.right + b * math.sin(2 * th) * UP
+            return Setpoint(tuple(p), self.yaw, tuple(rate * dir1), acceleration=tuple(rate * rate * dir2 + rate_dot * dir1))
+        t = min(max(t, 0.0), self.t_end)
+        w = self.w
         p = self.start + a * math.sin(w * t) * self.right + b * math.sin(2 * w * t) * UP
         moving = t < self.t_end
         v = (a * w * math.cos(w * t) * self.right + 2 * b * w * math.cos(2 * w * t) * UP) if moving else np.zeros(3)
