@@ -30,7 +30,7 @@ from typing import Literal
 from pilot.checks import require_positive
 from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap
 from pilot.rc.frame import RcFrame
-from pilot.rc.sbus import SbusParser
+from pilot.rc.sbus import BYTE_TIME_S, SbusParser, decode_frame
 from sim.link import TimedByteChannel
 
 FailsafeAction = Literal["level_descend", "cut"]
@@ -145,20 +145,30 @@ class FlightController:
         self.step = core.fc_step if c.loop_skip_probability <= 0 else self._step_with_skips
         self.rng = None
         self.skipped_loops = 0
-        self.input = input
         m = c.channel_map
         self._ir, self._ip, self._it, self._iy = m.roll, m.pitch, m.throttle, m.yaw
         self._max_angle = math.radians(c.max_angle_deg)
         self._max_yaw_rate = math.radians(c.max_yaw_rate_deg_s)
+        # the C core decodes lone whole frames itself (the "wire", see _sync_wire)
+        self._wire = getattr(core, "kind", None) == "native"
+        if self._wire:
+            core.configure_frames(c.arm_channel, self._ir, self._ip, self._it, self._iy, c.arm_threshold_us,
+                                  c.disarm_threshold_us, c.throttle_arm_max_us, self._max_angle, self._max_yaw_rate,
+                                  BYTE_TIME_S)
+        self._parser: SbusParser | None = None
+        self.input = input
         self.reset()
 
     def reset(self, rng=None) -> None:
         """rng: the numpy Generator the loop skips are drawn from (kept when None)."""
         if rng is not None:
             self.rng = rng
-        self.parser = SbusParser(gap_s=self.config.parser_gap_s)
-        self.last_frame: RcFrame | None = None
-        self.frames = 0
+        if self._wire:
+            self._core.wire_take()  # what C took belongs to the parser being replaced
+            self._core.parser_idle = False
+        self._parser = SbusParser(gap_s=self.config.parser_gap_s)
+        self._last_frame: RcFrame | None = None
+        self._frames = 0
         self.skipped_loops = 0
         self._u: list = []
         self._ui = 0
@@ -177,6 +187,44 @@ class FlightController:
             return  # the loop missed its cycle: the core's last time stays, so the next dt spans both
         self._core.fc_step(now)
 
+    # --- the wire: frames the C core decoded itself -------------------------------------
+    #
+    # With the C core and a TimedByteChannel input, the core's fc_step pops each lone, whole,
+    # valid frame due while the parser is locked with nothing buffered (the steady state) and
+    # applies it as feed_sbus would (SbusParser.feed's one-frame path, then _on_frame), without
+    # a Python call. It keeps count; _sync_wire folds that into the parser and into frames /
+    # last_frame whenever they are read, and before any Python read of the input.
+
+    def _sync_wire(self) -> None:
+        if not self._wire:
+            return
+        took = self._core.wire_take()
+        if took is None:
+            return
+        n, last_end_t, slots_left, raw = took
+        frame = decode_frame(raw)
+        _parser_took_lone_frames(self._parser, n, last_end_t, slots_left, raw, frame)
+        self._frames += n
+        self._last_frame = frame
+
+    @property
+    def parser(self) -> SbusParser:
+        """The SBUS stream parser (pilot.rc.sbus), with every frame the core decoded counted in."""
+        self._sync_wire()
+        return self._parser
+
+    @property
+    def frames(self) -> int:
+        """Frames decoded since reset."""
+        self._sync_wire()
+        return self._frames
+
+    @property
+    def last_frame(self) -> RcFrame | None:
+        """The last frame decoded (None: none since reset)."""
+        self._sync_wire()
+        return self._last_frame
+
     @property
     def integrators(self) -> tuple[float, float, float]:
         """Rate-loop integrators (roll, pitch, yaw), motor command."""
@@ -192,21 +240,30 @@ class FlightController:
     def input(self, src) -> None:
         self._input = src
         # the sim's own link: the core peeks at its queue and calls back only when bytes are due
+        # (or, on the wire, takes lone whole frames itself)
         timed = src._timed if isinstance(src, TimedByteChannel) else None
+        self._sync_wire()
         self._core.set_fc_input(timed, self._read_input if src is not None else None)
+        if self._wire:
+            self._core.wire_on = timed is not None
+            self._core.parser_idle = self._parser is not None and _parser_idle(self._parser)
 
     def feed_sbus(self, data: bytes, t: float | None) -> int:
         """Feed raw SBUS bytes that arrived at t (s); returns the number of frames decoded."""
-        frames = self.parser.feed(data, t)
+        self._sync_wire()
+        frames = self._parser.feed(data, t)
         for rx in frames:
             self._on_frame(rx.frame, rx.t if rx.t is not None else t)
+        if self._wire:
+            self._core.parser_idle = _parser_idle(self._parser)
         return len(frames)
 
     def _on_frame(self, frame: RcFrame, t: float | None) -> None:
+        # the reference of the core's core_on_frame (sim/native/airframe_core.c): change both together
         c = self.config
         core = self._core
-        self.frames += 1
-        self.last_frame = frame
+        self._frames += 1
+        self._last_frame = frame
         core.flag_failsafe = frame.failsafe
         if frame.failsafe:
             return  # a "hold" receiver's failsafe frame: its values are not pilot input
@@ -248,3 +305,27 @@ class FlightController:
 
 def _clip1(v: float) -> float:
     return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
+
+
+def _parser_idle(p: SbusParser) -> bool:
+    """Is the parser locked with nothing buffered or pending, so that feeding it one whole
+    valid frame takes SbusParser.feed's one-frame path (the only one the C core reproduces)?"""
+    return p._locked and not p._buf and not p._gaps and not p._gap_read_end and p._gap_read is None
+
+
+def _parser_took_lone_frames(p: SbusParser, n: int, last_end_t: float, slots_left: int, raw: bytes,
+                             frame: RcFrame) -> None:
+    """Leave an idle parser as n feed(frame_bytes, t) calls would have (each a lone whole
+    valid frame; the last one `raw`, decoded as `frame`): an idle gap before each only ends an
+    empty buffer, so the one-frame path moves the stream offset, the line's last byte time,
+    the telemetry-slot count and the frame count, and clears the byte clock.
+    tests/sim/test_native_core.py checks this against the parser fed for real."""
+    from pilot.rc.sbus import FRAME_LEN
+
+    p._gap_read = None
+    p._base += n * FRAME_LEN
+    p._last_end_t = last_end_t
+    p._clock.clear()
+    p._slots_left = slots_left
+    p.stats.frames += n
+    p._last_raw, p._last_frame = raw, frame

@@ -65,7 +65,7 @@ class Simulator:
         fcc = c.flight_controller
         self.source = source if source is not None else StickSource(fcc.channel_map, fcc.arm_channel)
         self.link = TimedByteChannel()
-        self.receiver = Receiver(self.source, c.receiver, out=self.link)
+        self.receiver = Receiver(self.source, c.receiver, out=self.link, native=self.physics.core.kind == "native")
         self.fc = FlightController(self.physics, fcc, input=self.link if fc_input is None else fc_input)
         self.battery = Battery(c.battery, load=self.physics)
         self.disturbances = Disturbances(self.physics, c.disturbances)

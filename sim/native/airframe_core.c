@@ -55,6 +55,18 @@ typedef struct {
     double failsafe_since, last_valid_t, fc_last_t;
     int has_failsafe_since, has_last_valid_t, has_fc_last_t;
     double roll_sp, pitch_sp, yaw_rate_sp, throttle;
+    /* the FC's SBUS intake for the common case (sim/flight_controller.py "wire"): a lone, whole,
+     * valid 25-byte chunk while the Python parser is locked with nothing buffered is decoded
+     * here, as SbusParser.feed and FlightController._on_frame would; anything else goes to the
+     * Python path (on_input), which first folds what C took into the parser (wire_take) */
+    PyObject *fc_popleft;          /* the input queue's popleft */
+    int wire_on, parser_idle;
+    int arm_ch, ch_roll, ch_pitch, ch_thr, ch_yaw;
+    double arm_thr_us, disarm_thr_us, thr_arm_max_us, max_angle, max_yaw_rate, byte_time_s;
+    long long wire_frames;         /* frames taken in C since the last wire_take() */
+    double wire_last_end_t;        /* s, the parser's estimate of the last byte's arrival */
+    int wire_slots;                /* SBUS2 telemetry slots that may follow the last frame */
+    PyObject *wire_last_raw;       /* bytes of the last frame taken in C, or NULL */
 } Core;
 
 static void core_reset_fc(Core *self);
@@ -126,6 +138,13 @@ static int Core_init(Core *self, PyObject *args, PyObject *kw) {
     self->fs_throttle = 0.0; self->require_low_first = 1;
     Py_CLEAR(self->fc_queue);
     Py_CLEAR(self->fc_on_input);
+    Py_CLEAR(self->fc_popleft);
+    Py_CLEAR(self->wire_last_raw);
+    self->wire_on = self->parser_idle = 0;
+    self->wire_frames = 0; self->wire_last_end_t = 0.0; self->wire_slots = 0;
+    self->arm_ch = 4; self->ch_roll = 0; self->ch_pitch = 1; self->ch_thr = 2; self->ch_yaw = 3;
+    self->arm_thr_us = 1800.0; self->disarm_thr_us = 1200.0; self->thr_arm_max_us = 1050.0;
+    self->max_angle = self->max_yaw_rate = 0.0; self->byte_time_s = 120e-6;
     core_reset_fc(self);
     return 0;
 }
@@ -135,12 +154,16 @@ static int Core_traverse(Core *self, visitproc visit, void *arg) {
     Py_VISIT(self->data);
     Py_VISIT(self->fc_queue);
     Py_VISIT(self->fc_on_input);
+    Py_VISIT(self->fc_popleft);
+    Py_VISIT(self->wire_last_raw);
     return 0;
 }
 
 static int Core_clear(Core *self) {
     Py_CLEAR(self->fc_queue);
     Py_CLEAR(self->fc_on_input);
+    Py_CLEAR(self->fc_popleft);
+    Py_CLEAR(self->wire_last_raw);
     Py_CLEAR(self->model);
     Py_CLEAR(self->data);
     return 0;
@@ -439,8 +462,14 @@ static PyObject *Core_set_fc_input(Core *self, PyObject *const *args, Py_ssize_t
     if (q && !PySequence_Check(q)) { PyErr_SetString(PyExc_TypeError, "the input queue must be a sequence (a deque)"); return NULL; }
     if (q && !cb) { PyErr_SetString(PyExc_ValueError, "an input queue needs its on_input callback"); return NULL; }
     if (cb && !PyCallable_Check(cb)) { PyErr_SetString(PyExc_TypeError, "on_input must be callable"); return NULL; }
+    PyObject *popleft = NULL;
+    if (q && PyObject_HasAttrString(q, "popleft")) {
+        popleft = PyObject_GetAttrString(q, "popleft");
+        if (!popleft) return NULL;
+    }
     Py_XINCREF(q); Py_XSETREF(self->fc_queue, q);
     Py_XINCREF(cb); Py_XSETREF(self->fc_on_input, cb);
+    Py_XSETREF(self->fc_popleft, popleft);
     Py_RETURN_NONE;
 }
 
@@ -460,13 +489,95 @@ static int queue_head_due(PyObject *q, double now) {
     return at <= now;
 }
 
+/* SBUS (pilot/rc/sbus.py): header, footer (0x00 or SBUS2) and the reserved flag bits */
+static inline int sbus_footer_is_sbus2(unsigned char f) { return f == 0x04 || f == 0x14 || f == 0x24 || f == 0x34; }
+static inline int sbus_valid(const unsigned char *b) {
+    return b[0] == 0x0F && (b[24] == 0x00 || sbus_footer_is_sbus2(b[24])) && !(b[23] & 0xF0);
+}
+
+static inline double clip1(double v) { return v > 1.0 ? 1.0 : (v < -1.0 ? -1.0 : v); }
+
+/* FlightController._on_frame for a decoded frame: channels us, the failsafe flag, t (s) */
+static void core_on_frame(Core *self, const double *ch, int failsafe_flag, double t) {
+    self->flag_failsafe = failsafe_flag;
+    if (failsafe_flag) return;  /* a "hold" receiver's failsafe frame: its values are not pilot input */
+    self->last_valid_t = t; self->has_last_valid_t = 1;
+    double aux = ch[self->arm_ch], thr_us = ch[self->ch_thr];
+    if (aux < self->disarm_thr_us) {
+        if (self->armed) core_fc_disarm(self);
+        self->switch_seen_low = 1;
+    } else if (aux > self->arm_thr_us && !self->armed && self->switch_seen_low && !self->failsafe) {
+        if (thr_us < self->thr_arm_max_us) {
+            self->armed = 1;
+            self->ii[0] = self->ii[1] = self->ii[2] = 0.0;
+        }
+    }
+    if (self->failsafe) {
+        self->failsafe = 0;
+        self->has_failsafe_since = 0;
+    }
+    const double k = 1.0 / 512.0;  /* 1 / US_HALF_RANGE */
+    self->roll_sp = clip1((ch[self->ch_roll] - 1500.0) * k) * self->max_angle;
+    self->pitch_sp = clip1((ch[self->ch_pitch] - 1500.0) * k) * self->max_angle;
+    self->yaw_rate_sp = -clip1((ch[self->ch_yaw] - 1500.0) * k) * self->max_yaw_rate;
+    self->throttle = 0.5 * (clip1((thr_us - 1500.0) * k) + 1.0);
+}
+
+/* The queue's head, if C can take it: a (available_t, first_byte_t, data) entry due at now
+ * with data one valid frame. 1: taken (popped and applied), 0: not for C, -1: error. */
+static int core_wire_take_head(Core *self, double now) {
+    PyObject *head = PySequence_GetItem(self->fc_queue, 0);
+    if (!head) return -1;
+    int ok = PyTuple_Check(head) && PyTuple_GET_SIZE(head) == 3 && PyBytes_Check(PyTuple_GET_ITEM(head, 2))
+             && PyBytes_GET_SIZE(PyTuple_GET_ITEM(head, 2)) == 25;
+    if (ok) ok = sbus_valid((const unsigned char *)PyBytes_AS_STRING(PyTuple_GET_ITEM(head, 2)));
+    double t = now;
+    if (ok) {
+        PyObject *first = PyTuple_GET_ITEM(head, 1);
+        if (first != Py_None) {
+            if (!PyFloat_Check(first)) ok = 0;
+            else t = PyFloat_AS_DOUBLE(first);
+        }
+    }
+    if (!ok) { Py_DECREF(head); return 0; }
+    PyObject *data = PyTuple_GET_ITEM(head, 2);
+    Py_INCREF(data);
+    Py_DECREF(head);
+    PyObject *popped = PyObject_CallNoArgs(self->fc_popleft);
+    if (!popped) { Py_DECREF(data); return -1; }
+    Py_DECREF(popped);
+    const unsigned char *b = (const unsigned char *)PyBytes_AS_STRING(data);
+    /* SbusParser.feed(data, t): a gap before it only ends an empty buffer (nothing to drop) */
+    self->wire_last_end_t = t + 24.0 * self->byte_time_s;  /* t + (len(data) - 1) * BYTE_TIME_S */
+    self->wire_slots = sbus_footer_is_sbus2(b[24]) ? 8 : 0;
+    self->wire_frames++;
+    Py_XSETREF(self->wire_last_raw, data);
+    /* decode: 16 x 11 bits, least significant first; us = raw * 5/8 + 880 */
+    double ch[16];
+    unsigned int acc = 0; int bits = 0, byte = 1;
+    for (int i = 0; i < 16; i++) {
+        while (bits < 11) { acc |= (unsigned int)b[byte++] << bits; bits += 8; }
+        ch[i] = (double)(acc & 0x7FF) * 0.625 + 880.0;
+        acc >>= 11; bits -= 11;
+    }
+    core_on_frame(self, ch, (b[23] & 0x08) != 0, t);
+    return 1;
+}
+
 static PyObject *Core_fc_step(Core *self, PyObject *now_obj) {
     double now = PyFloat_AsDouble(now_obj);
     if (now == -1.0 && PyErr_Occurred()) return NULL;
     int call = 0;
     if (self->fc_queue) {
-        call = queue_head_due(self->fc_queue, now);
-        if (call < 0) return NULL;
+        for (;;) {
+            call = queue_head_due(self->fc_queue, now);
+            if (call < 0) return NULL;
+            if (!call || !self->wire_on || !self->parser_idle || !self->fc_popleft) break;
+            int took = core_wire_take_head(self, now);
+            if (took < 0) return NULL;
+            if (!took) break;  /* the Python path reads this chunk and the rest */
+            call = 0;
+        }
     } else if (self->fc_on_input) {
         call = 1;
     }
@@ -491,6 +602,39 @@ static PyObject *Core_fc_step(Core *self, PyObject *now_obj) {
     else
         core_rate_loop(self, dt, self->roll_sp, self->pitch_sp, self->yaw_rate_sp, self->throttle);
     Py_RETURN_NONE;
+}
+
+/* configure_frames(arm_channel, roll, pitch, throttle, yaw, arm_us, disarm_us, throttle_arm_max_us,
+ *                  max_angle_rad, max_yaw_rate_rad_s, byte_time_s): what the C intake needs */
+static PyObject *Core_configure_frames(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 11) {
+        PyErr_Format(PyExc_TypeError, "configure_frames() takes 11 arguments (%zd given)", nargs);
+        return NULL;
+    }
+    long idx[5];
+    for (int i = 0; i < 5; i++) {
+        idx[i] = PyLong_AsLong(args[i]);
+        if (idx[i] == -1 && PyErr_Occurred()) return NULL;
+        if (idx[i] < 0 || idx[i] > 15) { PyErr_SetString(PyExc_ValueError, "channel indices must be 0..15"); return NULL; }
+    }
+    double a[6];
+    if (as_doubles(args + 5, 6, 6, a, "configure_frames") < 0) return NULL;
+    self->arm_ch = (int)idx[0]; self->ch_roll = (int)idx[1]; self->ch_pitch = (int)idx[2];
+    self->ch_thr = (int)idx[3]; self->ch_yaw = (int)idx[4];
+    self->arm_thr_us = a[0]; self->disarm_thr_us = a[1]; self->thr_arm_max_us = a[2];
+    self->max_angle = a[3]; self->max_yaw_rate = a[4]; self->byte_time_s = a[5];
+    Py_RETURN_NONE;
+}
+
+/* wire_take() -> None, or (frames, last_end_t, slots_left, last_raw) taken in C since the last call */
+static PyObject *Core_wire_take(Core *self, PyObject *unused) {
+    if (!self->wire_frames) Py_RETURN_NONE;
+    PyObject *r = Py_BuildValue("(LdiO)", self->wire_frames, self->wire_last_end_t, self->wire_slots,
+                                self->wire_last_raw);
+    if (!r) return NULL;
+    self->wire_frames = 0;
+    Py_CLEAR(self->wire_last_raw);
+    return r;
 }
 
 /* --- attributes ----------------------------------------------------------------------- */
@@ -564,6 +708,8 @@ CORE_BOOL(armed)
 CORE_BOOL(failsafe)
 CORE_BOOL(flag_failsafe)
 CORE_BOOL(switch_seen_low)
+CORE_BOOL(wire_on)
+CORE_BOOL(parser_idle)
 
 static PyObject *Core_get_failsafe_events(Core *self, void *c) { return PyLong_FromLongLong(self->failsafe_events); }
 static int Core_set_failsafe_events(Core *self, PyObject *v, void *c) {
@@ -581,6 +727,8 @@ static PyGetSetDef Core_getset[] = {
     GETSET(failsafe_since, "s or None"), GETSET(last_valid_t, "s or None"), GETSET(fc_last_t, "s or None"),
     GETSET(armed, "bool"), GETSET(failsafe, "bool"), GETSET(flag_failsafe, "bool"),
     GETSET(switch_seen_low, "bool"), GETSET(failsafe_events, "count"),
+    GETSET(wire_on, "bool: lone whole frames on the input queue are decoded in C"),
+    GETSET(parser_idle, "bool: the Python parser is locked with nothing buffered (C may take frames)"),
     {"integrators", (getter)Core_get_integrators, NULL, "rate-loop integrators (roll, pitch, yaw)", NULL},
     {"t", (getter)Core_get_t, (setter)Core_set_t, "s, the physics state's time", NULL},
     {"steps", (getter)Core_get_steps, (setter)Core_set_steps, "mj_step calls so far", NULL},
@@ -615,6 +763,10 @@ static PyMethodDef Core_methods[] = {
     {"fc_disarm", (PyCFunction)Core_fc_disarm, METH_NOARGS, "disarm (motors off)"},
     {"set_fc_input", (PyCFunction)(void (*)(void))Core_set_fc_input, METH_FASTCALL, "set_fc_input(queue, on_input)"},
     {"fc_step", (PyCFunction)Core_fc_step, METH_O, "fc_step(now)"},
+    {"configure_frames", (PyCFunction)(void (*)(void))Core_configure_frames, METH_FASTCALL,
+     "configure_frames(arm_channel, roll, pitch, throttle, yaw, arm_us, disarm_us, throttle_arm_max_us, max_angle, max_yaw_rate, byte_time_s)"},
+    {"wire_take", (PyCFunction)Core_wire_take, METH_NOARGS,
+     "None, or (frames, last_end_t, slots_left, last_raw) of the frames C took since the last call"},
     {NULL}
 };
 
@@ -941,6 +1093,258 @@ static PyTypeObject BatteryType = {
     .tp_getset = Battery_getset,
 };
 
+/* --- the RC receiver's step (sim/receiver.py Receiver.step) ------------------------- */
+
+/* The common case in C: no faults, no random frame loss, a StickSource whose 16 channels (us)
+ * sit in a numpy array; every other case (and a non-finite channel, which the reference
+ * rejects) runs the Python reference step, which shares this object's state. */
+typedef struct {
+    PyObject_HEAD
+    PyObject *keep;                /* objects owning the memory below, kept alive */
+    PyObject *refill;              /* callable: the next jitter noise (sets noise_n, noise_i) */
+    PyObject *fallback;            /* callable(now): the reference step */
+    PyObject *frame_cls;           /* RcFrame: last_good is built from the channels when read */
+    PyObject *out, *out_append;    /* the TimedByteChannel and its queue's append */
+    const double *src;             /* the source's 16 channels (us), or NULL */
+    const double *noise; Py_ssize_t noise_len, noise_n, noise_i;
+    double jitter_s, jit_max, wire_time_s;
+    int footer, fast;
+    /* state (the Python Receiver reads and writes these as attributes) */
+    long long frames_sent;
+    int in_failsafe, has_lost_since;
+    double lost_since;
+    PyObject *last_good;           /* an RcFrame, or NULL (none, or not built yet) */
+    double last_good_ch[16];
+    int last_good_pending;         /* the last good frame is last_good_ch, not built yet */
+} Receiver;
+
+static PyObject *s_bytes_written;
+
+/* Receiver(keep, refill, fallback, frame_cls, out, out_append, src_ptr or None, noise_ptr,
+ *          noise_len, jitter_s, jit_max, wire_time_s, footer) */
+static int Receiver_init(Receiver *self, PyObject *args, PyObject *kw) {
+    PyObject *keep, *refill, *fallback, *frame_cls, *out, *append, *psrc, *pnoise;
+    Py_ssize_t nlen;
+    int footer;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOndddi", &keep, &refill, &fallback, &frame_cls, &out, &append, &psrc,
+                          &pnoise, &nlen, &self->jitter_s, &self->jit_max, &self->wire_time_s, &footer))
+        return -1;
+    if (!PyCallable_Check(refill) || !PyCallable_Check(fallback) || !PyCallable_Check(frame_cls)
+        || (append != Py_None && !PyCallable_Check(append))) {
+        PyErr_SetString(PyExc_TypeError, "refill, fallback, frame_cls and out_append (or None) must be callable");
+        return -1;
+    }
+    if ((psrc == Py_None) != (append == Py_None)) {
+        PyErr_SetString(PyExc_ValueError, "the source channels and out_append come together (or neither)");
+        return -1;
+    }
+    if (nlen < 1) { PyErr_SetString(PyExc_ValueError, "noise_len must be >= 1"); return -1; }
+    if (footer < 0 || footer > 255) { PyErr_SetString(PyExc_ValueError, "footer must be a byte"); return -1; }
+    self->src = NULL;
+    if (psrc != Py_None) { self->src = as_pointer(psrc, "source channels"); if (!self->src) return -1; }
+    self->noise = as_pointer(pnoise, "noise"); if (!self->noise) return -1;
+    Py_INCREF(keep); Py_XSETREF(self->keep, keep);
+    Py_INCREF(refill); Py_XSETREF(self->refill, refill);
+    Py_INCREF(fallback); Py_XSETREF(self->fallback, fallback);
+    Py_INCREF(frame_cls); Py_XSETREF(self->frame_cls, frame_cls);
+    Py_INCREF(out); Py_XSETREF(self->out, out);
+    if (append != Py_None) { Py_INCREF(append); Py_XSETREF(self->out_append, append); }
+    else Py_CLEAR(self->out_append);
+    self->noise_len = nlen; self->noise_n = self->noise_i = 0;
+    self->footer = footer; self->fast = self->src != NULL;
+    self->frames_sent = 0; self->in_failsafe = self->has_lost_since = 0; self->lost_since = 0.0;
+    Py_CLEAR(self->last_good); self->last_good_pending = 0;
+    return 0;
+}
+
+static int Receiver_traverse(Receiver *self, visitproc visit, void *arg) {
+    Py_VISIT(self->keep); Py_VISIT(self->refill); Py_VISIT(self->fallback); Py_VISIT(self->frame_cls);
+    Py_VISIT(self->out); Py_VISIT(self->out_append); Py_VISIT(self->last_good);
+    return 0;
+}
+
+static int Receiver_clear(Receiver *self) {
+    Py_CLEAR(self->keep); Py_CLEAR(self->refill); Py_CLEAR(self->fallback); Py_CLEAR(self->frame_cls);
+    Py_CLEAR(self->out); Py_CLEAR(self->out_append); Py_CLEAR(self->last_good);
+    return 0;
+}
+
+static void Receiver_dealloc(Receiver *self) {
+    PyObject_GC_UnTrack(self);
+    Receiver_clear(self);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* encode_frame(RcFrame(channels), footer) with no flags set: 25 SBUS bytes */
+static void sbus_encode(const double *us, int footer, unsigned char *b) {
+    b[0] = 0x0F;
+    for (int i = 1; i < 23; i++) b[i] = 0;
+    int bit = 0;
+    for (int i = 0; i < 16; i++, bit += 11) {
+        double v = nearbyint((us[i] - 880.0) / 0.625);  /* round(): ties to even, as Python's */
+        unsigned int raw = v < 0 ? 0u : (v > 2047.0 ? 2047u : (unsigned int)v);
+        int byte = 1 + bit / 8, shift = bit % 8;
+        unsigned int w = raw << shift;  /* at most 3 bytes wide */
+        b[byte] |= (unsigned char)(w & 0xFF);
+        b[byte + 1] |= (unsigned char)((w >> 8) & 0xFF);
+        if (w >> 16) b[byte + 2] |= (unsigned char)(w >> 16);
+    }
+    b[23] = 0;
+    b[24] = (unsigned char)footer;
+}
+
+static PyObject *Receiver_step(Receiver *self, PyObject *now_obj) {
+    if (!self->fast || !self->src || !self->out_append) return PyObject_CallOneArg(self->fallback, now_obj);
+    const double *src = self->src;
+    for (int i = 0; i < 16; i++)
+        if (!isfinite(src[i])) return PyObject_CallOneArg(self->fallback, now_obj);  /* it raises */
+    double now = PyFloat_AsDouble(now_obj);
+    if (now == -1.0 && PyErr_Occurred()) return NULL;
+    double t_send = now;
+    if (self->jitter_s != 0.0) {  /* send-time jitter: gaussian, clipped to +-jit_max */
+        Py_ssize_t i = self->noise_i;
+        if (i >= self->noise_n) {
+            PyObject *r = PyObject_CallNoArgs(self->refill);
+            if (!r) return NULL;
+            Py_DECREF(r);
+            i = self->noise_i;
+            if (i >= self->noise_n) { PyErr_SetString(PyExc_RuntimeError, "the jitter refill left no noise"); return NULL; }
+        }
+        self->noise_i = i + 1;
+        double j = self->noise[i] * self->jitter_s, m = self->jit_max;
+        t_send = now + (j > m ? m : (j < -m ? -m : j));
+    }
+    /* no frame lost: the loss timer stops, no failsafe; the source's frame is the last good one */
+    self->has_lost_since = 0;
+    self->in_failsafe = 0;
+    for (int i = 0; i < 16; i++) self->last_good_ch[i] = src[i];
+    Py_CLEAR(self->last_good);
+    self->last_good_pending = 1;
+    unsigned char b[25];
+    sbus_encode(src, self->footer, b);
+    PyObject *item = Py_BuildValue("(ddy#)", t_send + self->wire_time_s, t_send, (const char *)b, (Py_ssize_t)25);
+    if (!item) return NULL;
+    PyObject *r = PyObject_CallOneArg(self->out_append, item);
+    Py_DECREF(item);
+    if (!r) return NULL;
+    Py_DECREF(r);
+    /* out.bytes_written += 25 (TimedByteChannel.write_at's count) */
+    PyObject *n = PyObject_GetAttr(self->out, s_bytes_written);
+    if (!n) return NULL;
+    PyObject *k = PyLong_FromLong(25);
+    PyObject *n2 = k ? PyNumber_Add(n, k) : NULL;
+    Py_XDECREF(k);
+    Py_DECREF(n);
+    if (!n2) return NULL;
+    int rc = PyObject_SetAttr(self->out, s_bytes_written, n2);
+    Py_DECREF(n2);
+    if (rc < 0) return NULL;
+    self->frames_sent++;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Receiver_get_last_good(Receiver *self, void *c) {
+    if (!self->last_good && self->last_good_pending) {  /* build the RcFrame the C step skipped */
+        PyObject *tup = PyTuple_New(16);
+        if (!tup) return NULL;
+        for (int i = 0; i < 16; i++) {
+            PyObject *v = PyFloat_FromDouble(self->last_good_ch[i]);
+            if (!v) { Py_DECREF(tup); return NULL; }
+            PyTuple_SET_ITEM(tup, i, v);
+        }
+        PyObject *f = PyObject_CallOneArg(self->frame_cls, tup);
+        Py_DECREF(tup);
+        if (!f) return NULL;
+        self->last_good = f;
+        self->last_good_pending = 0;
+    }
+    if (!self->last_good) Py_RETURN_NONE;
+    Py_INCREF(self->last_good);
+    return self->last_good;
+}
+static int Receiver_set_last_good(Receiver *self, PyObject *v, void *c) {
+    if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete last_good"); return -1; }
+    self->last_good_pending = 0;
+    if (v == Py_None) { Py_CLEAR(self->last_good); return 0; }
+    Py_INCREF(v); Py_XSETREF(self->last_good, v);
+    return 0;
+}
+
+static PyObject *Receiver_get_lost_since(Receiver *self, void *c) {
+    if (!self->has_lost_since) Py_RETURN_NONE;
+    return PyFloat_FromDouble(self->lost_since);
+}
+static int Receiver_set_lost_since(Receiver *self, PyObject *v, void *c) {
+    if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete lost_since"); return -1; }
+    if (v == Py_None) { self->has_lost_since = 0; return 0; }
+    double x = PyFloat_AsDouble(v);
+    if (x == -1.0 && PyErr_Occurred()) return -1;
+    self->lost_since = x; self->has_lost_since = 1;
+    return 0;
+}
+
+#define RX_INT(name, type, conv_from, conv_to)                                        \
+    static PyObject *Receiver_get_##name(Receiver *self, void *c) { return conv_to(self->name); } \
+    static int Receiver_set_##name(Receiver *self, PyObject *v, void *c) {            \
+        if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete " #name); return -1; } \
+        type x = (type)conv_from(v);                                                  \
+        if (x == (type)-1 && PyErr_Occurred()) return -1;                             \
+        self->name = x;                                                               \
+        return 0;                                                                     \
+    }
+RX_INT(frames_sent, long long, PyLong_AsLongLong, PyLong_FromLongLong)
+RX_INT(noise_n, Py_ssize_t, PyLong_AsSsize_t, PyLong_FromSsize_t)
+RX_INT(noise_i, Py_ssize_t, PyLong_AsSsize_t, PyLong_FromSsize_t)
+
+static PyObject *Receiver_get_in_failsafe(Receiver *self, void *c) { return PyBool_FromLong(self->in_failsafe); }
+static int Receiver_set_in_failsafe(Receiver *self, PyObject *v, void *c) {
+    if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete in_failsafe"); return -1; }
+    int b = PyObject_IsTrue(v);
+    if (b < 0) return -1;
+    self->in_failsafe = b;
+    return 0;
+}
+static PyObject *Receiver_get_fast(Receiver *self, void *c) { return PyBool_FromLong(self->fast && self->src); }
+static int Receiver_set_fast(Receiver *self, PyObject *v, void *c) {
+    if (!v) { PyErr_SetString(PyExc_AttributeError, "cannot delete fast"); return -1; }
+    int b = PyObject_IsTrue(v);
+    if (b < 0) return -1;
+    self->fast = b;
+    return 0;
+}
+
+static PyGetSetDef Receiver_getset[] = {
+    {"frames_sent", (getter)Receiver_get_frames_sent, (setter)Receiver_set_frames_sent, "frames written", NULL},
+    {"noise_n", (getter)Receiver_get_noise_n, (setter)Receiver_set_noise_n, "jitter noise values held", NULL},
+    {"noise_i", (getter)Receiver_get_noise_i, (setter)Receiver_set_noise_i, "the next jitter noise value", NULL},
+    {"in_failsafe", (getter)Receiver_get_in_failsafe, (setter)Receiver_set_in_failsafe, "bool", NULL},
+    {"lost_since", (getter)Receiver_get_lost_since, (setter)Receiver_set_lost_since, "s or None", NULL},
+    {"last_good", (getter)Receiver_get_last_good, (setter)Receiver_set_last_good, "RcFrame or None", NULL},
+    {"fast", (getter)Receiver_get_fast, (setter)Receiver_set_fast,
+     "bool: the step runs in C (else the reference step)", NULL},
+    {NULL}
+};
+
+static PyMethodDef Receiver_methods[] = {
+    {"step", (PyCFunction)Receiver_step, METH_O, "step(now)"},
+    {NULL}
+};
+
+static PyTypeObject ReceiverType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "airframe_core.Receiver",
+    .tp_basicsize = sizeof(Receiver),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_traverse = (traverseproc)Receiver_traverse,
+    .tp_clear = (inquiry)Receiver_clear,
+    .tp_doc = "The RC receiver's step in C (see sim/receiver.py)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Receiver_init,
+    .tp_dealloc = (destructor)Receiver_dealloc,
+    .tp_methods = Receiver_methods,
+    .tp_getset = Receiver_getset,
+};
+
 /* --- the compiled lockstep's event loop (sim/lockstep.py CompiledLockstep.run_until) -- */
 
 /* run_events(events, pos, base, hyper, end_tick, resolution) -> (pos, base)
@@ -998,8 +1402,11 @@ static struct PyModuleDef moduledef = {
 };
 
 PyMODINIT_FUNC PyInit_airframe_core(void) {
-    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&DisturbanceType) < 0 || PyType_Ready(&BatteryType) < 0)
+    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&DisturbanceType) < 0 || PyType_Ready(&BatteryType) < 0
+        || PyType_Ready(&ReceiverType) < 0)
         return NULL;
+    s_bytes_written = PyUnicode_InternFromString("bytes_written");
+    if (!s_bytes_written) return NULL;
     PyObject *mod = PyModule_Create(&moduledef);
     if (!mod) return NULL;
     Py_INCREF(&CoreType);
@@ -1017,6 +1424,12 @@ PyMODINIT_FUNC PyInit_airframe_core(void) {
     Py_INCREF(&DisturbanceType);
     if (PyModule_AddObject(mod, "Disturbance", (PyObject *)&DisturbanceType) < 0) {
         Py_DECREF(&DisturbanceType);
+        Py_DECREF(mod);
+        return NULL;
+    }
+    Py_INCREF(&ReceiverType);
+    if (PyModule_AddObject(mod, "Receiver", (PyObject *)&ReceiverType) < 0) {
+        Py_DECREF(&ReceiverType);
         Py_DECREF(mod);
         return NULL;
     }
