@@ -48,6 +48,7 @@ from sim.simulator import SimConfig, Simulator
 OBS_SIZE = 17
 ROOM_HALF_M = 2.9  # m, inside the walls
 _TILT_MAX = math.radians(80)
+_SETPOINT_CACHE_MAX = 200_000  # setpoints kept per env (a 32 s episode at 50 Hz samples 1601)
 
 # task -> (mission, start position m world, held yaw rad world)
 TASKS = {
@@ -97,12 +98,23 @@ class CyberPilotEnv(gym.Env):
         self._prev_action = (0.0, 0.0, 0.0, 0.0)
         mission, start, self._yaw_sp = TASKS[task]
         self._segment = mission.build(Setpoint(_to_mission_frame(start), 0.0))
+        # t (s) -> setpoint: every episode samples the same times, and a circle's sample costs
+        # more than the rest of a step
+        self._setpoints: dict[float, tuple[tuple[float, float, float], float]] = {}
 
     # --- setpoints -------------------------------------------------------------------
 
     def setpoint(self, t: float) -> tuple[tuple[float, float, float], float]:
         """Position (m, world) and yaw (rad, world) setpoint at time t (s): the planner's."""
         return _from_mission_frame(self._segment.sample(t, None).position), self._yaw_sp
+
+    def _setpoint_cached(self, t: float) -> tuple[tuple[float, float, float], float]:
+        sp = self._setpoints.get(t)
+        if sp is None:
+            sp = self.setpoint(t)
+            if len(self._setpoints) < _SETPOINT_CACHE_MAX:
+                self._setpoints[t] = sp
+        return sp
 
     # --- gym API -----------------------------------------------------------------------
 
@@ -122,19 +134,18 @@ class CyberPilotEnv(gym.Env):
         return self._obs(), self._info({})
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64)
         # np.clip(a, -1, 1) on the 4 floats (NaN passes through, as np.clip)
-        roll, pitch, thr, yaw = [(-1.0 if v < -1.0 else (1.0 if v > 1.0 else v)) for v in a.tolist()]
+        roll, pitch, thr, yaw = [(-1.0 if v < -1.0 else (1.0 if v > 1.0 else v))
+                                 for v in np.asarray(action, dtype=np.float64).tolist()]
         sim = self.sim
         sim.source.set_sticks(roll, pitch, thr, yaw)
         self._steps += 1
         self.t = self._steps * self.control_dt
         sim.run_until(self.t)
-        values = self._obs_values()
-        obs = np.array(values, dtype=np.float32)
+        qp = sim.physics.data.qpos.tolist()
+        obs = np.array(self._obs_values(qp), dtype=np.float32)
         # the terms from the observation as the agent sees it (float32), in Python floats
-        ex, ey, ez, eyaw = (float(v) for v in obs[12:16])
-        p, q, r = (float(v) for v in obs[9:12])
+        p, q, r, ex, ey, ez, eyaw = obs[9:16].tolist()
         pr, pp, pt, py = self._prev_action
         dr, dp, dt, dy = roll - pr, pitch - pp, thr - pt, yaw - py
         terms = {
@@ -145,26 +156,32 @@ class CyberPilotEnv(gym.Env):
             "action_change": -0.05 * math.sqrt(dr * dr + dp * dp + dt * dt + dy * dy),
         }
         self._prev_action = (roll, pitch, thr, yaw)
-        qp = sim.physics.data.qpos.tolist()
         tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qp[4] ** 2 + qp[5] ** 2))))
         z = qp[2]
         crashed = z < 0.08 or tilt > _TILT_MAX
         left_room = abs(qp[0]) > ROOM_HALF_M or abs(qp[1]) > ROOM_HALF_M or z > 2.9
-        terminated = bool(crashed or left_room or not sim.fc.armed)
+        armed = sim.fc.armed
+        terminated = bool(crashed or left_room or not armed)
         reward = float(sum(terms.values()))
-        info = self._info(terms)
-        info.update(crashed=bool(crashed), left_room=bool(left_room))
+        info = {
+            "reward_terms": terms,
+            "t": self.t,
+            "armed": armed,
+            "failsafe": sim.fc.failsafe,
+            "battery_v": sim.battery.voltage,
+            "motor_commands": tuple(sim.physics.motor_commands),
+            "crashed": bool(crashed),
+            "left_room": bool(left_room),
+        }  # _info's keys, then the step's own
         return obs, reward, terminated, False, info
 
     def _obs(self) -> np.ndarray:
-        return np.array(self._obs_values(), dtype=np.float32)
+        return np.array(self._obs_values(self.sim.physics.data.qpos.tolist()), dtype=np.float32)
 
-    def _obs_values(self) -> tuple[float, ...]:
-        """The observation's 17 values in float64 (see the module docstring)."""
+    def _obs_values(self, qp: list[float]) -> tuple[float, ...]:
+        """The observation's 17 values in float64 (see the module docstring); qp: qpos as floats."""
         sim = self.sim
-        d = sim.physics.data
-        qp = d.qpos.tolist()
-        qv = d.qvel.tolist()
+        qv = sim.physics.data.qvel.tolist()
         if self.obs_source == "t265" and sim.t265.latest is not None:
             s = sim.t265.latest
             ref = sim.t265.reference
@@ -174,7 +191,7 @@ class CyberPilotEnv(gym.Env):
             px, py, pz = qp[0:3]
             vx, vy, vz = qv[0:3]
         roll, pitch, yaw = euler_from_quat(qp[3], qp[4], qp[5], qp[6])
-        sp, yaw_sp = self.setpoint(self.t if hasattr(self, "t") else 0.0)
+        sp, yaw_sp = self._setpoint_cached(self.t if hasattr(self, "t") else 0.0)
         eyaw = math.atan2(math.sin(yaw_sp - yaw), math.cos(yaw_sp - yaw))
         return (px, py, pz, vx, vy, vz, roll, pitch, yaw, qv[3], qv[4], qv[5],
                 sp[0] - px, sp[1] - py, sp[2] - pz, eyaw, sim.battery.voltage / (3.7 * self._cells))
