@@ -134,16 +134,22 @@ class CyberPilotEnv(gym.Env):
         return self._obs(), self._info({})
 
     def step(self, action):
+        obs = np.empty(OBS_SIZE, dtype=np.float32)
+        reward, terminated, info = self._step_into(np.asarray(action, dtype=np.float64).tolist(), obs)
+        return obs, reward, terminated, False, info
+
+    def _step_into(self, action: list[float], obs: np.ndarray) -> tuple[float, bool, dict]:
+        """One step; action: the 4 sticks as floats; writes the observation into obs (float32
+        [17], e.g. a row of a vector env's batch) and returns (reward, terminated, info)."""
         # np.clip(a, -1, 1) on the 4 floats (NaN passes through, as np.clip)
-        roll, pitch, thr, yaw = [(-1.0 if v < -1.0 else (1.0 if v > 1.0 else v))
-                                 for v in np.asarray(action, dtype=np.float64).tolist()]
+        roll, pitch, thr, yaw = [(-1.0 if v < -1.0 else (1.0 if v > 1.0 else v)) for v in action]
         sim = self.sim
         sim.source.set_sticks(roll, pitch, thr, yaw)
         self._steps += 1
         self.t = self._steps * self.control_dt
         sim.run_until(self.t)
         qp = sim.physics.data.qpos.tolist()
-        obs = np.array(self._obs_values(qp), dtype=np.float32)
+        obs[:] = self._obs_values(qp)  # float64 -> float32, rounded as np.array(values, float32)
         # the terms from the observation as the agent sees it (float32), in Python floats
         p, q, r, ex, ey, ez, eyaw = obs[9:16].tolist()
         pr, pp, pt, py = self._prev_action
@@ -173,7 +179,7 @@ class CyberPilotEnv(gym.Env):
             "crashed": bool(crashed),
             "left_room": bool(left_room),
         }  # _info's keys, then the step's own
-        return obs, reward, terminated, False, info
+        return reward, terminated, info
 
     def _obs(self) -> np.ndarray:
         return np.array(self._obs_values(self.sim.physics.data.qpos.tolist()), dtype=np.float32)
@@ -235,8 +241,11 @@ CIRCLE_STEPS = 1600  # 32 s at 50 Hz: one lap
 
 
 def register_envs() -> None:
-    """Register the ids (idempotent)."""
+    """Register the ids (idempotent). gym.make_vec(id, num_envs=N) gives sim/vector_env.py's
+    vector env (the vector_entry_point); vectorization_mode="sync"/"async" Gymnasium's own."""
     if HOVER_ID not in gym.registry:
-        gym.register(id=HOVER_ID, entry_point="sim.envs:HoverEnv", max_episode_steps=HOVER_STEPS)
+        gym.register(id=HOVER_ID, entry_point="sim.envs:HoverEnv", max_episode_steps=HOVER_STEPS,
+                     vector_entry_point="sim.vector_env:hover_vector_env")
     if CIRCLE_ID not in gym.registry:
-        gym.register(id=CIRCLE_ID, entry_point="sim.envs:CircleEnv", max_episode_steps=CIRCLE_STEPS)
+        gym.register(id=CIRCLE_ID, entry_point="sim.envs:CircleEnv", max_episode_steps=CIRCLE_STEPS,
+                     vector_entry_point="sim.vector_env:circle_vector_env")
