@@ -1,5 +1,5 @@
-"""Simulator speed: lockstep sim and Gymnasium env real-time factors, rendering cost, and the
-turbulence calibration figure. Baselines: bare mj_step of the same model and the Python
+"""Simulator speed: lockstep sim, Gymnasium env and vector env real-time factors, rendering
+cost, and the turbulence calibration figure. Baselines: bare mj_step of the same model and the Python
 reference core (both measured in this run, interleaved with the others). Peer simulators
 (gym-pybullet-drones, PyFlyt, RotorPy) are not measured by this bench yet, and no figure of
 theirs is quoted: an earlier version compared against a quoted 19x for HoverAviary, which a
@@ -22,7 +22,27 @@ from bench.common import Row, write_result
 
 
 
-def bare_mj_step(seconds: float) -> float:
+VECTOR_ENVS = (1, 8, 64)  # vector env sizes measured
+
+
+class _Clocks:
+    """Wall time and this thread's CPU time over the timed sections. On a shared machine the
+    CPU time is what the code itself cost (time slices the scheduler gave to other processes
+    are not in it), so ratios in CPU time move less with the load than wall-clock ones."""
+
+    def __init__(self) -> None:
+        self.wall = self.cpu = 0.0
+
+    def start(self) -> None:
+        self._w, self._c = time.perf_counter(), time.thread_time()
+
+    def stop(self) -> None:
+        self.wall += time.perf_counter() - self._w
+        self.cpu += time.thread_time() - self._c
+
+
+def bare_mj_step_clocks(seconds: float) -> tuple[float, float]:
+    """Real-time factor of bare mj_step on the same model: (wall clock, thread CPU time)."""
     import mujoco
 
     from sim.drone import load_model
@@ -31,10 +51,12 @@ def bare_mj_step(seconds: float) -> float:
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("hover").id)
     n = int(seconds / m.opt.timestep)
-    t = time.perf_counter()
+    c = _Clocks()
+    c.start()
     for _ in range(n):
         mujoco.mj_step(m, d)
-    return seconds / (time.perf_counter() - t)
+    c.stop()
+    return seconds / c.wall, seconds / c.cpu
 
 
 def _altitude_hold(z: float, vz: float, hover: float) -> float:
@@ -65,9 +87,10 @@ def lockstep_rtf(seconds: float, native: bool | None = None) -> float:
     return seconds / wall
 
 
-def env_rate(steps: int, camera: bool) -> tuple[float, float]:
+def env_rate(steps: int, camera: bool) -> tuple[float, float, float]:
     """gym.make's env (with its wrappers) flown by an altitude hold on the observation; only
-    env.step is timed (resets are counted in when an episode ends)."""
+    env.step is timed (resets are counted in when an episode ends). Returns (steps/s,
+    real-time factor, real-time factor in thread CPU time)."""
     import gymnasium as gym
 
     from sim.camera import CameraConfig
@@ -79,20 +102,50 @@ def env_rate(steps: int, camera: bool) -> tuple[float, float]:
     env = gym.make("CyberPilot/Hover-v0", **kw)
     obs, info = env.reset(seed=0)
     hover = 2 * env.unwrapped.sim.physics.params.hover_command(16.4) - 1
-    wall = 0.0
+    clocks = _Clocks()
     n = 0
     while n < steps:
         # obs: 2 = z, 5 = vz (see sim/envs.py)
         a = np.array([0.0, 0.0, _altitude_hold(float(obs[2]), float(obs[5]), hover), 0.0], dtype=np.float32)
-        t = time.perf_counter()
+        clocks.start()
         obs, r, term, trunc, info = env.step(a)
         n += 1
         if term or trunc:
             obs, info = env.reset()
-        wall += time.perf_counter() - t
+        clocks.stop()
     dt = env.unwrapped.control_dt
     env.close()
-    return n / wall, n * dt / wall
+    return n / clocks.wall, n * dt / clocks.wall, n * dt / clocks.cpu
+
+
+def vector_env_rate(num_envs: int, steps: int, mode: str | None = None) -> tuple[float, float, float]:
+    """gym.make_vec's vector env (sim/vector_env.py: N envs in one process; mode "sync":
+    Gymnasium's SyncVectorEnv over gym.make'd envs instead) flown by the same altitude hold
+    per env; only step() is timed. Returns (env steps/s summed over the envs, summed
+    real-time factor, the same in thread CPU time)."""
+    import gymnasium as gym
+
+    envs = gym.make_vec("CyberPilot/Hover-v0", num_envs=num_envs, vectorization_mode=mode)
+    control_dt = (envs.envs[0].unwrapped if mode == "sync" else envs.unwrapped.envs[0]).control_dt
+    obs, info = envs.reset(seed=0)
+    hover = 2 * _hover_command_16v4() - 1
+    a = np.zeros((num_envs, 4), dtype=np.float32)
+    clocks = _Clocks()
+    for _ in range(steps):
+        a[:, 2] = hover + 0.5 * (1.0 - obs[:, 2]) - 0.3 * obs[:, 5]  # obs: 2 = z, 5 = vz
+        clocks.start()
+        obs, r, term, trunc, info = envs.step(a)
+        clocks.stop()
+    envs.close()
+    n = num_envs * steps
+    return n / clocks.wall, n * control_dt / clocks.wall, n * control_dt / clocks.cpu
+
+
+def _hover_command_16v4() -> float:
+    """The motor command that hovers at 16.4 V (4S at mid charge)."""
+    from sim.drone import AirframeParams, load_model
+
+    return AirframeParams.from_model(load_model()).hover_command(16.4)
 
 
 def render_ms(frames: int) -> float:
@@ -140,20 +193,31 @@ def main() -> None:
     k = 0.3 if args.quick else 1.0
     # the CPUs are shared and their speed drifts: the runs are interleaved, bare mj_step with
     # the others, and each figure is the median of its runs
-    bares, locks, pys, envs = [], [], [], []
+    bares, bares_cpu, locks, pys, envs = [], [], [], [], []
     for _ in range(5):
-        bares.append(bare_mj_step(4 * k))
+        b_wall, b_cpu = bare_mj_step_clocks(4 * k)
+        bares.append(b_wall)
+        bares_cpu.append(b_cpu)
         locks.append(lockstep_rtf(6 * k))
         envs.append(env_rate(int(600 * k), camera=False))
         pys.append(lockstep_rtf(3 * k, native=False))
-    bare, lock, py = (statistics.median(v) for v in (bares, locks, pys))
-    sps, rtf = sorted(envs, key=lambda r: r[1])[len(envs) // 2]
+    bare, bare_cpu, lock, py = (statistics.median(v) for v in (bares, bares_cpu, locks, pys))
+    sps, rtf, _ = sorted(envs, key=lambda r: r[1])[len(envs) // 2]
     env_rtfs = [r[1] for r in envs]
+    rtf_cpu = statistics.median(r[2] for r in envs)
+    # the env against bare mj_step run by run (each pair measured back to back), in CPU time
+    env_ratios_cpu = [r[2] / b for r, b in zip(envs, bares_cpu)]
 
     def spread(v: list[float]) -> str:
         return f"runs {min(v):.0f}..{max(v):.0f}"
 
-    sps_c, rtf_c = env_rate(int(300 * k), camera=True)
+    vec = {}
+    for n_envs in VECTOR_ENVS:  # (bare mj_step right before each, so each ratio has its own baseline)
+        vec[n_envs] = (*bare_mj_step_clocks(4 * k), *vector_env_rate(n_envs, max(10, int(6400 * k) // n_envs)))
+    sync_bare, sync_bare_cpu = bare_mj_step_clocks(4 * k)
+    sync_n = 8
+    _, sync_rtf, sync_rtf_cpu = vector_env_rate(sync_n, max(10, int(6400 * k) // sync_n), mode="sync")
+    sps_c, rtf_c, _ = env_rate(int(300 * k), camera=True)
     ms = render_ms(int(100 * k))
     lat, alt, lon = turbulence_std_cm(15 * k)
     rows = [
@@ -168,6 +232,26 @@ def main() -> None:
         Row("Hover-v0 env real-time factor, no camera", rtf, "x real time", baseline=bare,
             baseline_name="bare mj_step (measured)", goal=">= 0.6x bare mj_step", goal_met=rtf >= 0.6 * bare,
             notes=f"median of 5 runs of 600 steps, {spread(env_rtfs)}"),
+        Row("Hover-v0 env real-time factor, no camera, thread CPU time", rtf_cpu, "x real time", baseline=bare_cpu,
+            baseline_name="bare mj_step, thread CPU time (measured)", goal=">= 0.6x bare mj_step",
+            goal_met=rtf_cpu >= 0.6 * bare_cpu,
+            notes="the same runs timed in this thread's CPU time (robust to the shared CPU's time slicing); "
+                  f"run-by-run ratios {min(env_ratios_cpu):.2f}..{max(env_ratios_cpu):.2f}"),
+        *[row for n_envs, (vbare, vbare_cpu, vsps, vrtf, vrtf_cpu) in vec.items() for row in (
+            Row(f"vector env (gym.make_vec Hover-v0, one process), {n_envs} envs: env steps/s summed", vsps, "steps/s"),
+            Row(f"vector env (gym.make_vec Hover-v0, one process), {n_envs} envs: summed real-time factor", vrtf,
+                "x real time", baseline=vbare, baseline_name="bare mj_step (measured just before)",
+                notes="sim/vector_env.py: the envs step one after another on one core (summed = per env x N)"
+                if n_envs == VECTOR_ENVS[0] else ""),
+            Row(f"vector env, {n_envs} envs: summed real-time factor, thread CPU time", vrtf_cpu, "x real time",
+                baseline=vbare_cpu, baseline_name="bare mj_step, thread CPU time (measured just before)"),
+        )],
+        Row(f"Gymnasium SyncVectorEnv over gym.make Hover-v0, {sync_n} envs: summed real-time factor", sync_rtf,
+            "x real time", baseline=sync_bare, baseline_name="bare mj_step (measured just before)",
+            notes="gym.make_vec(..., vectorization_mode='sync'): the baseline for the vector env of the same size"),
+        Row(f"vector env vs SyncVectorEnv, {sync_n} envs, thread CPU time", vec[sync_n][4], "x real time",
+            baseline=sync_rtf_cpu, baseline_name="SyncVectorEnv, thread CPU time (measured)")
+        if sync_n in vec else None,
         Row("Hover-v0 env real-time factor, FPV camera 30 Hz 320x240", rtf_c, "x real time", baseline=bare,
             baseline_name="bare mj_step (measured)"),
         Row("Hover-v0 env steps/s, FPV camera", sps_c, "steps/s"),
@@ -179,9 +263,10 @@ def main() -> None:
         Row("turbulence calibration: hover error std, longitudinal (T265 z)", lon, "cm", baseline=0.42,
             baseline_name="paper circle, z"),
     ]
+    rows = [r for r in rows if r is not None]
     # ratio for calibration rows is not "better": keep it as a plain comparison
     write_result("sim", rows, {"quick": args.quick, "physics_hz": 500, "fc_hz": 500, "sbus_period_s": 0.007,
-                               "env_control_hz": 50})
+                               "env_control_hz": 50, "vector_envs": list(VECTOR_ENVS)})
 
 
 if __name__ == "__main__":

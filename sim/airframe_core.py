@@ -8,9 +8,11 @@ always available; sim/native/airframe_core.c is the same code in C, compiled and
 bench/bench_sim.py). The C file also holds the twins of `Battery.step` (sim/battery.py),
 `Disturbances._step` (sim/disturbances.py) and the lockstep's event loop (sim/lockstep.py).
 Each twin performs the same floating-point operations in the same order, so a flight is the
-same bit for bit either way (tests/sim/test_native_core.py); change both together. SBUS
-decoding, arming, the setpoints, gusts and the sensors stay in Python, where the rates are
-lower.
+same bit for bit either way (tests/sim/test_native_core.py); change both together. The C
+file also has the steady-state SBUS wire, twins of `Receiver._step` (sim/receiver.py) and of
+the FC's intake of a lone whole frame (`SbusParser.feed` then `FlightController._on_frame`,
+sim/flight_controller.py; tests/sim/test_sbus_wire.py). Every other SBUS case, gusts and the
+sensors stay in Python, where they are rare or the rates are lower.
 
 Units: commands 0..1 (ESC signal, PX4 quad-X order), times s, angles rad, rates rad/s (body
 FLU, MuJoCo's free-joint convention), thrust N.

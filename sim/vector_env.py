@@ -123,13 +123,11 @@ class CyberPilotVectorEnv(VectorEnv):
         keys = [k for k in first if k not in _STEP_ONLY] + (list(_STEP_ONLY) if stepped else [])
         for key in keys:
             holders = have if key not in _STEP_ONLY else stepped
-            mask = np.zeros(n, dtype=np.bool_)
-            mask[holders] = True
             if key == "reward_terms":
                 out[key] = self._batch_terms([infos[i][key] for i in holders], holders)
             else:
                 out[key] = _batch_values([infos[i][key] for i in holders], holders, n)
-            out[f"_{key}"] = mask
+            out[f"_{key}"] = _mask(holders, n)
         return out
 
     def _batch_terms(self, terms: list[dict], holders: list[int]) -> dict:
@@ -138,12 +136,11 @@ class CyberPilotVectorEnv(VectorEnv):
             return {}
         n = self.num_envs
         idx = [i for i, _ in with_terms]
+        ts = [t for _, t in with_terms]
         out: dict = {}
-        for name in with_terms[0][1]:
-            mask = np.zeros(n, dtype=np.bool_)
-            mask[idx] = True
-            out[name] = _batch_values([t[name] for _, t in with_terms], idx, n)
-            out[f"_{name}"] = mask
+        for name in ts[0]:
+            out[name] = _batch_values([t[name] for t in ts], idx, n)
+            out[f"_{name}"] = _mask(idx, n)
         return out
 
     def render(self):
@@ -157,17 +154,27 @@ class CyberPilotVectorEnv(VectorEnv):
         return f"CyberPilotVectorEnv({self.envs[0].task}, num_envs={self.num_envs})"
 
 
+def _mask(idx: list[int], n: int) -> np.ndarray:
+    if len(idx) == n:  # every env (the usual case)
+        return np.ones(n, dtype=np.bool_)
+    mask = np.zeros(n, dtype=np.bool_)
+    mask[idx] = True
+    return mask
+
+
 def _batch_values(values: list, idx: list[int], n: int) -> np.ndarray:
     """One info key's values at rows idx of an (n,) array typed as _add_info types it: by the
     first value (int, float, bool or a numpy number: that dtype; anything else: objects)."""
     v0 = values[0]
     if type(v0) in (int, float, bool) or issubclass(type(v0), np.number):
+        if len(idx) == n:
+            return np.array(values, dtype=type(v0))
         arr = np.zeros(n, dtype=type(v0))
         arr[idx] = values
-    else:
-        arr = np.full(n, fill_value=None, dtype=object)
-        for i, v in zip(idx, values):
-            arr[i] = v
+        return arr
+    arr = np.full(n, fill_value=None, dtype=object)
+    for i, v in zip(idx, values):
+        arr[i] = v
     return arr
 
 
