@@ -30,7 +30,7 @@ from typing import Literal
 from pilot.checks import require_positive
 from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap
 from pilot.rc.frame import RcFrame
-from pilot.rc.sbus import BYTE_TIME_S, SbusParser, decode_frame
+from pilot.rc.sbus import BYTE_TIME_S, FRAME_LEN, SbusParser, decode_frame
 from sim.link import TimedByteChannel
 
 FailsafeAction = Literal["level_descend", "cut"]
@@ -209,7 +209,8 @@ class FlightController:
 
     @property
     def parser(self) -> SbusParser:
-        """The SBUS stream parser (pilot.rc.sbus), with every frame the core decoded counted in."""
+        """The SBUS stream parser (pilot.rc.sbus), with every frame the core decoded counted in.
+        Feed it through feed_sbus (which tells the core whether it may take frames again)."""
         self._sync_wire()
         return self._parser
 
@@ -319,9 +320,7 @@ def _parser_took_lone_frames(p: SbusParser, n: int, last_end_t: float, slots_lef
     valid frame; the last one `raw`, decoded as `frame`): an idle gap before each only ends an
     empty buffer, so the one-frame path moves the stream offset, the line's last byte time,
     the telemetry-slot count and the frame count, and clears the byte clock.
-    tests/sim/test_native_core.py checks this against the parser fed for real."""
-    from pilot.rc.sbus import FRAME_LEN
-
+    tests/sim/test_sbus_wire.py checks this against the parser fed for real."""
     p._gap_read = None
     p._base += n * FRAME_LEN
     p._last_end_t = last_end_t

@@ -31,6 +31,7 @@ def test_native_core_builds_and_is_the_default():
     assert sim.physics.core.kind == "native"
     assert type(sim.battery._s).__name__ == "Battery"  # the battery steps in C too
     assert sim.disturbances._native is not None
+    assert type(sim.receiver._s).__name__ == "Receiver" and sim.receiver._s.fast and sim.fc._wire  # the SBUS wire
 
 
 def test_python_reference_when_disabled(monkeypatch):
@@ -40,6 +41,7 @@ def test_python_reference_when_disabled(monkeypatch):
     sim = Simulator(SimConfig(), seed=0)
     assert sim.physics.core.kind == "python" and sim.disturbances._native is None
     assert sim.runner._run_events is None  # the lockstep loop is the Python one too
+    assert sim.receiver.step == sim.receiver._step and not sim.fc._wire  # and the SBUS wire
 
 
 @needs_cc
