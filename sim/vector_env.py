@@ -50,6 +50,7 @@ class CyberPilotVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._obs = np.zeros((num_envs, OBS_SIZE), dtype=np.float32)
+        self._rows = list(self._obs)  # each env's row (a view), made once
         self._elapsed = [0] * num_envs  # steps since each env's reset (TimeLimit's count)
         self._autoreset = [False] * num_envs
         self._has_reset = False
@@ -91,28 +92,34 @@ class CyberPilotVectorEnv(VectorEnv):
             raise ValueError(f"actions must have shape ({n}, 4), got {acts.shape}")
         acts = acts.tolist()
         obs = self._obs
-        rewards = np.zeros(n, dtype=np.float64)
-        terms = np.zeros(n, dtype=np.bool_)
-        truncs = np.zeros(n, dtype=np.bool_)
+        rows = self._rows
+        rewards = [0.0] * n
+        terms = [False] * n
+        truncs = [False] * n
         infos: list[dict | None] = [None] * n
         limit = self.max_episode_steps
+        elapsed, autoreset = self._elapsed, self._autoreset
         for i, env in enumerate(self.envs):
-            if self._autoreset[i]:  # next-step autoreset: this step is the reset
+            if autoreset[i]:  # next-step autoreset: this step is the reset
                 obs[i], infos[i] = env.reset()
-                self._elapsed[i] = 0
-                self._autoreset[i] = False
+                elapsed[i] = 0
+                autoreset[i] = False
                 continue
-            rewards[i], term, infos[i] = env._step_into(acts[i], obs[i])
-            self._elapsed[i] += 1
-            trunc = limit is not None and self._elapsed[i] >= limit
+            rewards[i], term, infos[i] = env._step_into(acts[i], rows[i])
+            elapsed[i] += 1
+            trunc = limit is not None and elapsed[i] >= limit
             terms[i], truncs[i] = term, trunc
-            self._autoreset[i] = term or trunc
-        return obs.copy(), rewards, terms, truncs, self._batch_infos(infos)
+            autoreset[i] = term or trunc
+        return (obs.copy(), np.array(rewards, dtype=np.float64), np.array(terms, dtype=np.bool_),
+                np.array(truncs, dtype=np.bool_), self._batch_infos(infos))
 
     def _batch_infos(self, infos: list[dict | None]) -> dict:
         """The sub-envs' infos batched as VectorEnv._add_info batches them (arrays by key, a
         "_key" mask of the envs that have it, nested dicts batched the same way), one array
         per key instead of one update per env and key."""
+        fast = _batch_step_infos(infos)
+        if fast is not None:
+            return fast
         have = [i for i, info in enumerate(infos) if info is not None]
         if not have:
             return {}
@@ -152,6 +159,44 @@ class CyberPilotVectorEnv(VectorEnv):
 
     def __repr__(self) -> str:
         return f"CyberPilotVectorEnv({self.envs[0].task}, num_envs={self.num_envs})"
+
+
+_STEP_INFO_TYPES = (("t", float), ("armed", bool), ("failsafe", bool), ("battery_v", float),
+                    ("motor_commands", tuple), ("crashed", bool), ("left_room", bool))
+
+
+def _batch_step_infos(infos: list[dict | None]) -> dict | None:
+    """_batch_infos when every env stepped and the first env's info has the step's keys, in
+    order, with the types CyberPilotEnv gives them (None otherwise: the general path). The
+    floats, the bools and the masks are each the rows of one block."""
+    first = infos[0]
+    if first is None or any(info is None or "crashed" not in info for info in infos):
+        return None
+    keys = list(first)
+    if keys[0] != "reward_terms" or keys[1:] != [k for k, _ in _STEP_INFO_TYPES]:
+        return None
+    names = list(first["reward_terms"])
+    if not names or any(type(first[k]) is not t for k, t in _STEP_INFO_TYPES) \
+            or any(type(v) is not float for v in first["reward_terms"].values()):
+        return None
+    n = len(infos)
+    floats = np.array([[info["t"], info["battery_v"], *[info["reward_terms"][k] for k in names]] for info in infos],
+                      dtype=np.float64).T.copy()
+    bools = np.array([[info["armed"], info["failsafe"], info["crashed"], info["left_room"]] for info in infos],
+                     dtype=np.bool_).T.copy()
+    motors = np.full(n, fill_value=None, dtype=object)
+    for i, info in enumerate(infos):
+        motors[i] = info["motor_commands"]
+    masks = np.ones((len(names) + len(_STEP_INFO_TYPES) + 1, n), dtype=np.bool_)
+    terms: dict = {}
+    for j, name in enumerate(names):
+        terms[name], terms[f"_{name}"] = floats[2 + j], masks[1 + len(_STEP_INFO_TYPES) + j]
+    values = {"t": floats[0], "battery_v": floats[1], "armed": bools[0], "failsafe": bools[1], "crashed": bools[2],
+              "left_room": bools[3], "motor_commands": motors}
+    out: dict = {"reward_terms": terms, "_reward_terms": masks[0]}
+    for j, (key, _) in enumerate(_STEP_INFO_TYPES):
+        out[key], out[f"_{key}"] = values[key], masks[1 + j]
+    return out
 
 
 def _mask(idx: list[int], n: int) -> np.ndarray:
