@@ -48,13 +48,16 @@ from sim.simulator import SimConfig, Simulator
 OBS_SIZE = 17
 ROOM_HALF_M = 2.9  # m, inside the walls
 _TILT_MAX = math.radians(80)
-_SETPOINT_CACHE_MAX = 200_000  # setpoints kept per env (a 32 s episode at 50 Hz samples 1601)
+_SETPOINT_CACHE_MAX = 200_000  # setpoints kept per task (a 32 s episode at 50 Hz samples 1601)
 
 # task -> (mission, start position m world, held yaw rad world)
 TASKS = {
     "hover": (HoverMission(), (0.0, 0.0, 1.0), 0.0),
     "circle": (CircleMission(radius_m=0.5, speed_m_s=0.1, laps=None), (0.0, 0.5, 1.2), 0.0),
 }
+# task -> {t (s): setpoint}: every env of a task plans the same mission from the same start, so
+# all of them (a vector env's too) share one table; a circle's sample costs more than a step
+_SETPOINTS: dict[str, dict[float, tuple[tuple[float, float, float], float]]] = {task: {} for task in TASKS}
 
 
 def _to_mission_frame(p_world) -> tuple[float, float, float]:
@@ -98,9 +101,7 @@ class CyberPilotEnv(gym.Env):
         self._prev_action = (0.0, 0.0, 0.0, 0.0)
         mission, start, self._yaw_sp = TASKS[task]
         self._segment = mission.build(Setpoint(_to_mission_frame(start), 0.0))
-        # t (s) -> setpoint: every episode samples the same times, and a circle's sample costs
-        # more than the rest of a step
-        self._setpoints: dict[float, tuple[tuple[float, float, float], float]] = {}
+        self._setpoints = _SETPOINTS[task]
 
     # --- setpoints -------------------------------------------------------------------
 
