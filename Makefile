@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench peers clean
 
 setup:
 	@scripts/setup.sh dev,sim,train
@@ -18,7 +18,13 @@ test: setup
 	@scripts/test.sh $(PY) $(ARGS)
 
 bench: setup
+	@scripts/setup_peers.sh || echo "bench: a peer did not install; bench_sim's row for it says so" >&2
 	$(PY) -m bench.run_all $(ARGS)
+
+# the peer simulators bench_sim measures beside ours, each in its own venv under .venv-peers/
+# (from PyPI; pybullet may build from source: minutes the first time). Not part of `make test`.
+peers:
+	@scripts/setup_peers.sh
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -13,11 +13,13 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+import sys
 import time
 
 import numpy as np
 
 import sim  # noqa: F401
+from bench import peers
 from bench.common import Row, write_result
 
 
@@ -136,7 +138,12 @@ def turbulence_std_cm(seconds: float) -> list[float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs (noisier)")
+    ap.add_argument("--peers", action=argparse.BooleanOptionalAction, default=None,
+                    help="measure the peer simulators too (bench/peers.py; default: when scripts/setup_peers.sh "
+                         "has installed one)")
     args = ap.parse_args()
+    if args.peers is None:
+        args.peers = peers.any_installed()
     k = 0.3 if args.quick else 1.0
     # the CPUs are shared and their speed drifts: the runs are interleaved, bare mj_step with
     # the others, and each figure is the median of its runs
@@ -179,9 +186,13 @@ def main() -> None:
         Row("turbulence calibration: hover error std, longitudinal (T265 z)", lon, "cm", baseline=0.42,
             baseline_name="paper circle, z"),
     ]
+    report = peers.peer_rows(bare, lock, rtf, scale=k) if args.peers else peers.PeerReport([], [])
+    rows += report.rows
     # ratio for calibration rows is not "better": keep it as a plain comparison
     write_result("sim", rows, {"quick": args.quick, "physics_hz": 500, "fc_hz": 500, "sbus_period_s": 0.007,
-                               "env_control_hz": 50})
+                               "env_control_hz": 50, "peers": args.peers})
+    if report.failures:
+        sys.exit("bench_sim: peer measurements failed: " + "; ".join(report.failures))
 
 
 if __name__ == "__main__":

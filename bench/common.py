@@ -16,10 +16,11 @@ RESULTS_DIR = Path(__file__).resolve().parent / "results"
 @dataclass
 class Row:
     """One measured figure. ratio = value / baseline (or baseline / value when lower is
-    better), so ratio > 1 always means 'better than the baseline'."""
+    better), so ratio > 1 always means 'better than the baseline'. value None: not measured
+    (the notes say why), never a quoted stand-in."""
 
     metric: str
-    value: float
+    value: float | None
     unit: str
     baseline: float | None = None
     baseline_name: str = ""
@@ -30,7 +31,7 @@ class Row:
     ratio: float | None = field(default=None)
 
     def __post_init__(self) -> None:
-        if self.baseline is not None and self.baseline > 0 and self.value > 0:
+        if self.baseline is not None and self.baseline > 0 and self.value is not None and self.value > 0:
             self.ratio = self.value / self.baseline if self.higher_is_better else self.baseline / self.value
 
 
@@ -55,7 +56,8 @@ def markdown_table(name: str, rows: list[Row]) -> str:
         base = f"{r.baseline:.4g} ({r.baseline_name})" if r.baseline is not None else "-"
         ratio = f"{r.ratio:.2f}x" if r.ratio is not None else "-"
         met = {True: "yes", False: "NO", None: "-"}[r.goal_met]
-        lines.append(f"| {r.metric} | {r.value:.4g} | {r.unit} | {base} | {ratio} | {r.goal or '-'} | {met} |")
+        value = f"{r.value:.4g}" if r.value is not None else "-"
+        lines.append(f"| {r.metric} | {value} | {r.unit} | {base} | {ratio} | {r.goal or '-'} | {met} |")
     notes = [f"- {r.metric}: {r.notes}" for r in rows if r.notes]
     if notes:
         lines += ["", "Notes:", *notes]
