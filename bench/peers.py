@@ -18,6 +18,8 @@ The JSON a peer script prints (one object on the last line of stdout):
     physics_dt_s: float           the physics integrator's step, s
     inner_loop_dt_s: float        the peer's own low-level controller's period, s
     wall_s: list[float]           wall seconds of each timed run (the median is used)
+    cpu_s: list[float]            the process's CPU seconds in each timed run (cpu/wall < 1: the
+                                  shared machine starved it)
     resets: list[int]             env resets inside each timed run
 """
 
@@ -70,6 +72,7 @@ class PeerRun:
     physics_dt_s: float
     inner_loop_dt_s: float
     wall_s: tuple[float, ...]
+    cpu_s: tuple[float, ...]
     resets: tuple[int, ...]
 
     @property
@@ -80,6 +83,11 @@ class PeerRun:
     @property
     def rtf(self) -> float:
         return statistics.median(self.rtfs)
+
+    @property
+    def cpu_share(self) -> float:
+        """Process CPU seconds per wall second over all timed runs (about 1 on an idle core)."""
+        return sum(self.cpu_s) / sum(self.wall_s)
 
 
 def parse_peer_json(text: str) -> PeerRun:
@@ -100,15 +108,16 @@ def parse_peer_json(text: str) -> PeerRun:
             num_envs=int(doc["num_envs"]), steps=int(doc["steps"]),
             control_dt_s=float(doc["control_dt_s"]), physics_dt_s=float(doc["physics_dt_s"]),
             inner_loop_dt_s=float(doc["inner_loop_dt_s"]),
-            wall_s=tuple(float(w) for w in doc["wall_s"]), resets=tuple(int(r) for r in doc["resets"]),
+            wall_s=tuple(float(w) for w in doc["wall_s"]), cpu_s=tuple(float(c) for c in doc["cpu_s"]),
+            resets=tuple(int(r) for r in doc["resets"]),
         )
     except KeyError as e:
         raise PeerError(f"the peer script's JSON has no {e.args[0]!r} field") from None
     except (TypeError, ValueError) as e:
         raise PeerError(f"the peer script's JSON has a field of the wrong type: {e}") from None
-    if run.num_envs < 1 or run.steps < 1 or not run.wall_s or len(run.resets) != len(run.wall_s):
+    if run.num_envs < 1 or run.steps < 1 or not run.wall_s or not len(run.wall_s) == len(run.cpu_s) == len(run.resets):
         raise PeerError(f"the peer script's JSON is inconsistent: num_envs={run.num_envs}, steps={run.steps}, "
-                        f"{len(run.wall_s)} wall times, {len(run.resets)} reset counts")
+                        f"{len(run.wall_s)} wall times, {len(run.cpu_s)} CPU times, {len(run.resets)} reset counts")
     for name in ("control_dt_s", "physics_dt_s", "inner_loop_dt_s"):
         if not (math.isfinite(getattr(run, name)) and getattr(run, name) > 0):
             raise PeerError(f"the peer script's {name} is {getattr(run, name)}, not a positive time")
@@ -185,7 +194,8 @@ def peer_row(spec: PeerSpec, run: PeerRun, bare_rtf: float, lockstep_rtf: float,
            f"Hover-v0 env {env_rtf / rtf:.2f}x"
     runs = ", ".join(f"{r:.3g}" for r in run.rtfs)
     notes = (f"{run.peer} {run.version}, {run.env}; real time = {run.num_envs} env(s) x {run.steps} steps x "
-             f"{run.control_dt_s:.4g} s / wall; median of {len(run.wall_s)} runs ({runs}), resets {list(run.resets)}; "
+             f"{run.control_dt_s:.4g} s / wall; median of {len(run.wall_s)} runs ({runs}), resets {list(run.resets)}, "
+             f"CPU/wall {run.cpu_share:.2f}; "
              f"physics step {run.physics_dt_s * 1e3:.3g} ms, its controller every {run.inner_loop_dt_s * 1e3:.3g} ms. "
              f"{spec.comparable}. {ours}")
     return Row(spec.metric, rtf, "x real time", baseline=env_rtf, baseline_name="our Hover-v0 env (measured)",

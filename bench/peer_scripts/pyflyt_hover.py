@@ -24,20 +24,20 @@ ENV_ID = "PyFlyt/QuadX-Hover-v4"
 FIXED_ACTION = (0.0, 0.0, 0.0, 0.6)
 
 
-def run(steps: int) -> tuple[float, int, gym.Env]:
-    """Wall seconds of `steps` env steps (resets included) and the number of resets."""
+def run(steps: int) -> tuple[float, float, int, gym.Env]:
+    """Wall and process CPU seconds of `steps` env steps (resets included), the number of resets."""
     env = gym.make(ENV_ID)
     env.reset(seed=0)
     action = np.array(FIXED_ACTION, dtype=np.float64)
     resets = 0
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     for _ in range(steps):
         _, _, term, trunc, _ = env.step(action)
         if term or trunc:
             env.reset()
             resets += 1
-    wall = time.perf_counter() - t
-    return wall, resets, env
+    wall, cpu = time.perf_counter() - t, time.process_time() - cpu
+    return wall, cpu, resets, env
 
 
 def main() -> None:
@@ -45,10 +45,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000, help="agent steps per timed run")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs (a fresh env each)")
     args = ap.parse_args()
-    walls, resets = [], []
+    walls, cpus, resets = [], [], []
     for _ in range(args.repeats):
-        wall, n_resets, env = run(args.steps)
+        wall, cpu, n_resets, env = run(args.steps)
         walls.append(wall)
+        cpus.append(cpu)
         resets.append(n_resets)
     base = env.unwrapped
     aviary = base.env
@@ -63,6 +64,7 @@ def main() -> None:
         "physics_dt_s": aviary.physics_period,
         "inner_loop_dt_s": float(aviary.drones[0].control_period),
         "wall_s": walls,
+        "cpu_s": cpus,
         "resets": resets,
         "action": list(FIXED_ACTION),
     }))

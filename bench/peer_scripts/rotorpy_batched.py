@@ -34,18 +34,18 @@ def hover_action(env) -> np.ndarray:
     return a
 
 
-def run(num_envs: int, steps: int) -> tuple[float, int, object, np.ndarray]:
-    """Wall seconds of `steps` batched steps and the number of env resets (episode ends)."""
+def run(num_envs: int, steps: int) -> tuple[float, float, int, object, np.ndarray]:
+    """Wall and process CPU seconds of `steps` batched steps, the number of env resets (episode ends)."""
     env = make_default_vec_env(num_envs, quad_params, CONTROL_MODE, torch.device("cpu"))
     env.reset(seed=0)
     action = hover_action(env)
     resets = 0
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     for _ in range(steps):
         _, _, dones, _ = env.step(action)
         resets += int(np.count_nonzero(dones))
-    wall = time.perf_counter() - t
-    return wall, resets, env, action
+    wall, cpu = time.perf_counter() - t, time.process_time() - cpu
+    return wall, cpu, resets, env, action
 
 
 def main() -> None:
@@ -57,10 +57,11 @@ def main() -> None:
                     help="torch CPU threads (1: one core, as our simulator uses)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    walls, resets = [], []
+    walls, cpus, resets = [], [], []
     for _ in range(args.repeats):
-        wall, n_resets, env, action = run(args.num_envs, args.steps)
+        wall, cpu, n_resets, env, action = run(args.num_envs, args.steps)
         walls.append(wall)
+        cpus.append(cpu)
         resets.append(n_resets)
     print(json.dumps({
         "peer": "RotorPy",
@@ -73,6 +74,7 @@ def main() -> None:
         "physics_dt_s": float(env.t_step),
         "inner_loop_dt_s": float(env.t_step),
         "wall_s": walls,
+        "cpu_s": cpus,
         "resets": resets,
         "action": [float(x) for x in action[0]],
         "threads": args.threads,

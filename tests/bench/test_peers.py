@@ -19,7 +19,7 @@ from bench.common import markdown_table
 def _report(**over) -> dict:
     doc = {"peer": "Fake", "version": "1.0", "env": "Fake-v0", "num_envs": 4, "steps": 100,
            "control_dt_s": 0.02, "physics_dt_s": 0.002, "inner_loop_dt_s": 0.002,
-           "wall_s": [0.5, 0.1, 0.2], "resets": [0, 1, 0]}
+           "wall_s": [0.5, 0.1, 0.2], "cpu_s": [0.4, 0.1, 0.1], "resets": [0, 1, 0]}
     doc.update(over)
     return doc
 
@@ -56,6 +56,7 @@ def test_parse_peer_json_gives_the_median_real_time_factor():
     assert run.rtfs == pytest.approx([16.0, 80.0, 40.0])
     assert run.rtf == pytest.approx(40.0)
     assert run.resets == (0, 1, 0)
+    assert run.cpu_share == pytest.approx(0.75)
 
 
 @pytest.mark.parametrize("text, says", [
@@ -66,6 +67,7 @@ def test_parse_peer_json_gives_the_median_real_time_factor():
     (json.dumps(_report(steps="many")), "wrong type"),
     (json.dumps(_report(wall_s=[0.1, 0.0, 0.2])), "not all positive"),
     (json.dumps(_report(resets=[0])), "inconsistent"),
+    (json.dumps(_report(cpu_s=[0.1])), "inconsistent"),
     (json.dumps(_report(physics_dt_s=-0.002)), "physics_dt_s"),
 ])
 def test_parse_peer_json_rejects_what_is_not_a_report(text, says):
@@ -79,7 +81,7 @@ def test_an_installed_peer_is_run_and_compared_with_ours(tmp_path):
     script.write_text(textwrap.dedent(f"""
         import json, sys
         assert sys.argv[1:] == ["--steps", "50"], sys.argv
-        print(json.dumps({_report(steps=50, num_envs=1, wall_s=[0.05], resets=[0])!r}))
+        print(json.dumps({_report(steps=50, num_envs=1, wall_s=[0.05], cpu_s=[0.05], resets=[0])!r}))
     """))
     spec = peers.PeerSpec("peer: fake", "fake", str(script), ("--steps", "100"), "a fake for the test")
     report = peers.peer_rows(600.0, 230.0, 200.0, scale=0.5, root=tmp_path, peers=(spec,))
@@ -88,7 +90,7 @@ def test_an_installed_peer_is_run_and_compared_with_ours(tmp_path):
     assert row.value == pytest.approx(20.0)  # 50 x 0.02 s / 0.05 s
     assert row.baseline == 200.0 and row.ratio == pytest.approx(0.1)
     assert "bare mj_step 30.00x, lockstep sim 11.50x, Hover-v0 env 10.00x" in row.notes
-    assert "a fake for the test" in row.notes
+    assert "a fake for the test" in row.notes and "CPU/wall 1.00" in row.notes
     assert peers.any_installed(tmp_path, (spec,))
 
 
