@@ -1,11 +1,14 @@
 """Simulator speed: lockstep sim and Gymnasium env real-time factors, rendering cost, and the
 turbulence calibration figure. Baselines: bare mj_step of the same model and the Python
 reference core (both measured in this run, interleaved with the others). Peer simulators
-(gym-pybullet-drones, PyFlyt, RotorPy) are not measured by this bench yet, and no figure of
-theirs is quoted: an earlier version compared against a quoted 19x for HoverAviary, which a
-measurement on this machine put at about 120x.
+(PyFlyt's QuadX-Hover-v4, RotorPy's QuadrotorEnv alone and batched) are measured after ours in
+the same run, each in its own venv (bench/peers.py; scripts/setup_peers.sh installs them from
+PyPI), and compared with our bare mj_step, lockstep sim and Hover-v0 env. A peer that is not
+installed is a row without a value; no peer figure is ever quoted. gym-pybullet-drones is not
+on PyPI, so its row always says it is not installed (an earlier version quoted 19x for its
+HoverAviary: that was never a measurement here).
 
-    MUJOCO_GL=egl python -m bench.bench_sim [--quick]
+    MUJOCO_GL=egl python -m bench.bench_sim [--quick] [--peers | --no-peers]
 """
 
 from __future__ import annotations

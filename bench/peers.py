@@ -21,6 +21,7 @@ The JSON a peer script prints (one object on the last line of stdout):
     cpu_s: list[float]            the process's CPU seconds in each timed run (cpu/wall < 1: the
                                   shared machine starved it)
     resets: list[int]             env resets inside each timed run
+    action: list[float]           the fixed action, in the env's action space
 """
 
 from __future__ import annotations
@@ -74,6 +75,7 @@ class PeerRun:
     wall_s: tuple[float, ...]
     cpu_s: tuple[float, ...]
     resets: tuple[int, ...]
+    action: tuple[float, ...]
 
     @property
     def rtfs(self) -> list[float]:
@@ -109,7 +111,7 @@ def parse_peer_json(text: str) -> PeerRun:
             control_dt_s=float(doc["control_dt_s"]), physics_dt_s=float(doc["physics_dt_s"]),
             inner_loop_dt_s=float(doc["inner_loop_dt_s"]),
             wall_s=tuple(float(w) for w in doc["wall_s"]), cpu_s=tuple(float(c) for c in doc["cpu_s"]),
-            resets=tuple(int(r) for r in doc["resets"]),
+            resets=tuple(int(r) for r in doc["resets"]), action=tuple(float(a) for a in doc["action"]),
         )
     except KeyError as e:
         raise PeerError(f"the peer script's JSON has no {e.args[0]!r} field") from None
@@ -145,6 +147,11 @@ def run_peer(python: Path, script: Path, args: tuple[str, ...], timeout_s: float
     return parse_peer_json(p.stdout)
 
 
+def _shown(path: Path) -> str:
+    """path relative to the repository when it is inside it (results files carry no machine paths)."""
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def _scaled(args: tuple[str, ...], scale: float) -> tuple[str, ...]:
     """The args with the value after --steps scaled (at least 10 steps)."""
     out = list(args)
@@ -155,14 +162,14 @@ def _scaled(args: tuple[str, ...], scale: float) -> tuple[str, ...]:
 
 
 _PYFLYT_COMPARABLE = (
-    "pybullet rigid body at 240 Hz, PyFlyt's own rate PID at 120 Hz, motor lag, no sensors, SBUS, battery "
-    "or turbulence; agent step 1/40 s; fixed action (zero rates, thrust 0.6). Comparable with our Hover-v0 env "
-    "(MuJoCo 500 Hz, FC 500 Hz, SBUS 7 ms, battery, turbulence, T265+IMU+baro, agent step 1/50 s)"
+    "pybullet rigid body and floor contact, PyFlyt's own rate PID, motor lag; no sensors, SBUS, battery or "
+    "turbulence; a reset rebuilds its pybullet world. Comparable with our Hover-v0 env (MuJoCo 500 Hz, FC "
+    "500 Hz, SBUS 7 ms, battery, turbulence, T265+IMU+baro, agent step 1/50 s)"
 )
 _ROTORPY_COMPARABLE = (
-    "torch CPU, one thread; RK4 at 100 Hz (1 step per env step), rotor dynamics, aero drag, its body-rate "
-    "controller at 100 Hz; no sensors, no contacts; fixed hover action (m*g, zero rates). Batched: compare with "
-    "our vectorized env (the baseline here is our single Hover-v0 env)"
+    "torch on the CPU, one thread; one RK4 step per env step, rotor speed dynamics, aero drag, its body-rate "
+    "controller; no sensors, no contacts; the action holds m*g with zero rates. Batched: compare with our "
+    "vectorized env (the baseline here is our single Hover-v0 env)"
 )
 
 PEERS: tuple[PeerSpec, ...] = (
@@ -172,11 +179,11 @@ PEERS: tuple[PeerSpec, ...] = (
     PeerSpec("peer: PyFlyt QuadX-Hover-v4 real-time factor", "pyflyt", "pyflyt_hover.py",
              ("--steps", "2000", "--repeats", "3"), _PYFLYT_COMPARABLE),
     PeerSpec("peer: RotorPy QuadrotorEnv, 1 env, real-time factor", "rotorpy", "rotorpy_batched.py",
-             ("--num-envs", "1", "--steps", "1000", "--repeats", "3"), _ROTORPY_COMPARABLE),
+             ("--num-envs", "1", "--steps", "500", "--repeats", "3"), _ROTORPY_COMPARABLE),
     PeerSpec("peer: RotorPy QuadrotorEnv, 64 batched envs, summed real-time factor", "rotorpy",
-             "rotorpy_batched.py", ("--num-envs", "64", "--steps", "500", "--repeats", "3"), _ROTORPY_COMPARABLE),
+             "rotorpy_batched.py", ("--num-envs", "64", "--steps", "200", "--repeats", "3"), _ROTORPY_COMPARABLE),
     PeerSpec("peer: RotorPy QuadrotorEnv, 512 batched envs, summed real-time factor", "rotorpy",
-             "rotorpy_batched.py", ("--num-envs", "512", "--steps", "200", "--repeats", "3"), _ROTORPY_COMPARABLE),
+             "rotorpy_batched.py", ("--num-envs", "512", "--steps", "100", "--repeats", "3"), _ROTORPY_COMPARABLE),
 )
 
 
@@ -195,7 +202,7 @@ def peer_row(spec: PeerSpec, run: PeerRun, bare_rtf: float, lockstep_rtf: float,
     runs = ", ".join(f"{r:.3g}" for r in run.rtfs)
     notes = (f"{run.peer} {run.version}, {run.env}; real time = {run.num_envs} env(s) x {run.steps} steps x "
              f"{run.control_dt_s:.4g} s / wall; median of {len(run.wall_s)} runs ({runs}), resets {list(run.resets)}, "
-             f"CPU/wall {run.cpu_share:.2f}; "
+             f"CPU/wall {run.cpu_share:.2f}; fixed action {[round(a, 4) for a in run.action]}; "
              f"physics step {run.physics_dt_s * 1e3:.3g} ms, its controller every {run.inner_loop_dt_s * 1e3:.3g} ms. "
              f"{spec.comparable}. {ours}")
     return Row(spec.metric, rtf, "x real time", baseline=env_rtf, baseline_name="our Hover-v0 env (measured)",
@@ -211,8 +218,8 @@ def peer_rows(bare_rtf: float, lockstep_rtf: float, env_rtf: float, *, scale: fl
     for spec in peers:
         python = peer_python(root / spec.venv) if spec.venv else None
         if python is None:
-            why = spec.missing or f"not installed: {SETUP_HINT} (no {root / spec.venv}/bin/python with its " \
-                                  f"{INSTALLED_STAMP} stamp); no figure is quoted"
+            why = spec.missing or f"not installed: {SETUP_HINT} ({_shown(root / spec.venv)} has no finished " \
+                                  f"install); no figure is quoted"
             rows.append(Row(spec.metric, None, "x real time", notes=why))
             continue
         try:

@@ -19,7 +19,7 @@ from bench.common import markdown_table
 def _report(**over) -> dict:
     doc = {"peer": "Fake", "version": "1.0", "env": "Fake-v0", "num_envs": 4, "steps": 100,
            "control_dt_s": 0.02, "physics_dt_s": 0.002, "inner_loop_dt_s": 0.002,
-           "wall_s": [0.5, 0.1, 0.2], "cpu_s": [0.4, 0.1, 0.1], "resets": [0, 1, 0]}
+           "wall_s": [0.5, 0.1, 0.2], "cpu_s": [0.4, 0.1, 0.1], "resets": [0, 1, 0], "action": [0.0, 0.5]}
     doc.update(over)
     return doc
 
