@@ -162,8 +162,8 @@ def _scaled(args: tuple[str, ...], scale: float) -> tuple[str, ...]:
 
 
 _PYFLYT_COMPARABLE = (
-    "pybullet rigid body and floor contact, PyFlyt's own rate PID, motor lag; no sensors, SBUS, battery or "
-    "turbulence; a reset rebuilds its pybullet world. Comparable with our Hover-v0 env (MuJoCo 500 Hz, FC "
+    "pybullet rigid body and floor contact, PyFlyt's own angle, rate and height PIDs (its flight mode 3, "
+    "level at 0.8 m), motor lag; no sensors, SBUS, battery or turbulence; a reset rebuilds its pybullet world. Comparable with our Hover-v0 env (MuJoCo 500 Hz, FC "
     "500 Hz, SBUS 7 ms, battery, turbulence, T265+IMU+baro, agent step 1/50 s)"
 )
 _ROTORPY_COMPARABLE = (

@@ -11,22 +11,25 @@ from __future__ import annotations
 
 import argparse
 import importlib.metadata
-import json
 import time
 
-import gymnasium as gym
-import numpy as np
-import PyFlyt.gym_envs  # noqa: F401  (registers the PyFlyt/ env ids)
+from peer_report import emit, take_stdout
 
 ENV_ID = "PyFlyt/QuadX-Hover-v4"
-# flight mode 0 (the env's default): [roll rate, pitch rate, yaw rate (rad/s), thrust (0..0.8)].
-# Zero rates and a thrust near hover keep the drone in its 3 m flight dome for most of an episode.
-FIXED_ACTION = (0.0, 0.0, 0.0, 0.6)
+# PyFlyt flight mode 3: [roll, pitch, yaw (rad), height (m)], its own angle and height PIDs. Level
+# at 0.8 m (the env's action bound for the 4th entry) holds the drone, as our altitude hold does
+# ours: a fixed thrust in the default rate mode (0) drifts out of the 3 m dome within a few
+# seconds, and each reset rebuilds the pybullet world, which would be timed instead of flight.
+FLIGHT_MODE = 3
+FIXED_ACTION = (0.0, 0.0, 0.0, 0.8)
 
 
-def run(steps: int) -> tuple[float, float, int, gym.Env]:
-    """Wall and process CPU seconds of `steps` env steps (resets included), the number of resets."""
-    env = gym.make(ENV_ID)
+def run(gym, steps: int):
+    """Wall and process CPU seconds of `steps` env steps (resets included), the number of
+    resets, and the env."""
+    import numpy as np
+
+    env = gym.make(ENV_ID, flight_mode=FLIGHT_MODE)
     env.reset(seed=0)
     action = np.array(FIXED_ACTION, dtype=np.float64)
     resets = 0
@@ -45,18 +48,22 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000, help="agent steps per timed run")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs (a fresh env each)")
     args = ap.parse_args()
+    report = take_stdout()  # before pybullet is imported: it prints its banner on fd 1
+    import gymnasium as gym
+    import PyFlyt.gym_envs  # noqa: F401  (registers the PyFlyt/ env ids)
+
     walls, cpus, resets = [], [], []
     for _ in range(args.repeats):
-        wall, cpu, n_resets, env = run(args.steps)
+        wall, cpu, n_resets, env = run(gym, args.steps)
         walls.append(wall)
         cpus.append(cpu)
         resets.append(n_resets)
     base = env.unwrapped
     aviary = base.env
-    print(json.dumps({
+    emit(report, {
         "peer": "PyFlyt",
         "version": importlib.metadata.version("PyFlyt"),
-        "env": ENV_ID,
+        "env": f"{ENV_ID} (flight mode {FLIGHT_MODE})",
         "num_envs": 1,
         "steps": args.steps,
         # one agent step = env_step_ratio aviary steps, each one period of the drone's control loop
@@ -67,7 +74,7 @@ def main() -> None:
         "cpu_s": cpus,
         "resets": resets,
         "action": list(FIXED_ACTION),
-    }))
+    })
     env.close()
 
 

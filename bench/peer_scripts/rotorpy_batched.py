@@ -12,20 +12,18 @@ from __future__ import annotations
 
 import argparse
 import importlib.metadata
-import json
 import time
 
-import numpy as np
-import torch
-from rotorpy.learning.quadrotor_environments import make_default_vec_env
-from rotorpy.vehicles.crazyflie_params import quad_params
+from peer_report import emit, take_stdout
 
 CONTROL_MODE = "cmd_ctbr"  # collective thrust (N) and body rates (rad/s), each scaled to -1..1
 
 
-def hover_action(env) -> np.ndarray:
+def hover_action(env):
     """(num_envs, 4) action: the collective thrust that holds m*g, zero body rates. The env maps
     action[0] in -1..1 linearly onto 4*min_thrust..4*max_thrust (N)."""
+    import numpy as np
+
     p = env.quad_params
     weight_n = (p.mass * p.g).cpu().numpy().reshape(-1)
     lo, hi = 4 * env.min_thrust.reshape(-1), 4 * env.max_thrust.reshape(-1)
@@ -34,8 +32,14 @@ def hover_action(env) -> np.ndarray:
     return a
 
 
-def run(num_envs: int, steps: int) -> tuple[float, float, int, object, np.ndarray]:
-    """Wall and process CPU seconds of `steps` batched steps, the number of env resets (episode ends)."""
+def run(num_envs: int, steps: int):
+    """Wall and process CPU seconds of `steps` batched steps, the number of env resets (episode
+    ends), the env and its action."""
+    import numpy as np
+    import torch
+    from rotorpy.learning.quadrotor_environments import make_default_vec_env
+    from rotorpy.vehicles.crazyflie_params import quad_params
+
     env = make_default_vec_env(num_envs, quad_params, CONTROL_MODE, torch.device("cpu"))
     env.reset(seed=0)
     action = hover_action(env)
@@ -56,6 +60,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (1: one core, as our simulator uses)")
     args = ap.parse_args()
+    report = take_stdout()  # before the peer is imported, so nothing it prints mixes with the report
+    import torch
+
     torch.set_num_threads(args.threads)
     walls, cpus, resets = [], [], []
     for _ in range(args.repeats):
@@ -63,7 +70,7 @@ def main() -> None:
         walls.append(wall)
         cpus.append(cpu)
         resets.append(n_resets)
-    print(json.dumps({
+    emit(report, {
         "peer": "RotorPy",
         "version": importlib.metadata.version("rotorpy"),
         "env": f"rotorpy.learning.quadrotor_environments.QuadrotorEnv ({CONTROL_MODE}, batched, torch CPU)",
@@ -78,7 +85,7 @@ def main() -> None:
         "resets": resets,
         "action": [float(x) for x in action[0]],
         "threads": args.threads,
-    }))
+    })
     env.close()
 
 

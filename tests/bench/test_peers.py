@@ -114,7 +114,8 @@ def _installed(venv: str) -> Path:
 
 def test_real_pyflyt_reports_its_hover_env():
     run = peers.run_peer(_installed("pyflyt"), peers.SCRIPTS_DIR / "pyflyt_hover.py", ("--steps", "40", "--repeats", "1"))
-    assert run.peer == "PyFlyt" and run.env == "PyFlyt/QuadX-Hover-v4" and run.num_envs == 1
+    assert run.peer == "PyFlyt" and run.env.startswith("PyFlyt/QuadX-Hover-v4") and run.num_envs == 1
+    assert run.resets == (0,)  # 40 steps (1 s) of its height hold stay in the flight dome
     assert run.control_dt_s == pytest.approx(1 / 40)  # the env's default agent rate
     assert run.physics_dt_s == pytest.approx(1 / 240)
     assert run.rtf > 0
