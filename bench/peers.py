@@ -137,8 +137,8 @@ def peer_python(venv: Path) -> Path | None:
 def run_peer(python: Path, script: Path, args: tuple[str, ...], timeout_s: float = RUN_TIMEOUT_S) -> PeerRun:
     """Run one peer script with its venv's python and parse its report."""
     try:
-        p = subprocess.run([str(python), str(script), *args], capture_output=True, text=True, timeout=timeout_s,
-                           cwd=ROOT)
+        p = subprocess.run([str(python), str(script), *args], check=False, capture_output=True, text=True,
+                           timeout=timeout_s, cwd=ROOT)
     except subprocess.TimeoutExpired:
         raise PeerError(f"{script.name} {' '.join(args)} ran past {timeout_s:.0f} s") from None
     if p.returncode:
