@@ -1,11 +1,14 @@
 """Simulator speed: lockstep sim, Gymnasium env and vector env real-time factors, rendering
 cost, and the turbulence calibration figure. Baselines: bare mj_step of the same model and the Python
 reference core (both measured in this run, interleaved with the others). Peer simulators
-(gym-pybullet-drones, PyFlyt, RotorPy) are not measured by this bench yet, and no figure of
-theirs is quoted: an earlier version compared against a quoted 19x for HoverAviary, which a
-measurement on this machine put at about 120x.
+(PyFlyt's QuadX-Hover-v4, RotorPy's QuadrotorEnv alone and batched) are measured after ours in
+the same run, each in its own venv (bench/peers.py; scripts/setup_peers.sh installs them from
+PyPI), and compared with our bare mj_step, lockstep sim and Hover-v0 env. A peer that is not
+installed is a row without a value; no peer figure is ever quoted. gym-pybullet-drones is not
+on PyPI, so its row always says it is not installed (an earlier version quoted 19x for its
+HoverAviary: that was never a measurement here).
 
-    MUJOCO_GL=egl python -m bench.bench_sim [--quick]
+    MUJOCO_GL=egl python -m bench.bench_sim [--quick] [--peers | --no-peers]
 """
 
 from __future__ import annotations
@@ -13,11 +16,13 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+import sys
 import time
 
 import numpy as np
 
 import sim  # noqa: F401
+from bench import peers
 from bench.common import Row, write_result
 
 
@@ -189,7 +194,12 @@ def turbulence_std_cm(seconds: float) -> list[float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs (noisier)")
+    ap.add_argument("--peers", action=argparse.BooleanOptionalAction, default=None,
+                    help="measure the peer simulators too (bench/peers.py; default: when scripts/setup_peers.sh "
+                         "has installed one)")
     args = ap.parse_args()
+    if args.peers is None:
+        args.peers = peers.any_installed()
     k = 0.3 if args.quick else 1.0
     # the CPUs are shared and their speed drifts: the runs are interleaved, bare mj_step with
     # the others, and each figure is the median of its runs
@@ -264,9 +274,13 @@ def main() -> None:
             baseline_name="paper circle, z"),
     ]
     rows = [r for r in rows if r is not None]
+    report = peers.peer_rows(bare, lock, rtf, scale=k) if args.peers else peers.PeerReport([], [])
+    rows += report.rows
     # ratio for calibration rows is not "better": keep it as a plain comparison
     write_result("sim", rows, {"quick": args.quick, "physics_hz": 500, "fc_hz": 500, "sbus_period_s": 0.007,
-                               "env_control_hz": 50, "vector_envs": list(VECTOR_ENVS)})
+                               "env_control_hz": 50, "vector_envs": list(VECTOR_ENVS), "peers": args.peers})
+    if report.failures:
+        sys.exit("bench_sim: peer measurements failed: " + "; ".join(report.failures))
 
 
 if __name__ == "__main__":
