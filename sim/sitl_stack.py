@@ -21,6 +21,7 @@ from pilot.midlevel.command_link import Authority, CommandSender
 from sim.relay_sitl import PtyPair, free_udp_port, start_midlevel
 from pilot.rc import sbus
 from pilot.highlevel.scheduler import SchedulerConfig, ThreadedScheduler
+from pilot.highlevel.shared import high_level_state
 from sim.lockstep import CompiledLockstep
 from sim.realtime import PtyReader
 from sim.stack import SimStack, StackConfig
@@ -51,7 +52,9 @@ class RealtimeStack:
     def __init__(self, config: StackConfig, controller=None, human=None, midlevel_args: list[str] | None = None,
                  scheduler_config: SchedulerConfig | None = None, high_level_tasks=None, state=None):
         # arm through the in-process core (the physics paused), then switch the wires over
-        self.stack = st = SimStack(config, controller=controller, human=human, state=state)
+        # the high level runs on real threads: its shared state takes the RW lock
+        self.stack = st = SimStack(config, controller=controller, human=human,
+                                   state=state if state is not None else high_level_state())
         self.rx_pty, self.fc_pty = PtyPair(), PtyPair()
         self.fc_reader = PtyReader(self.fc_pty.master, self.fc_pty.slave_path)  # reads pty B's master
         st.sim.fc.input = self.fc_reader

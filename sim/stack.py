@@ -124,19 +124,22 @@ class MidLevelTask:
     def __init__(self, core: MidLevel, rx_link, fc_link, link: LoopbackLink, rate_hz: float, latency_s: float):
         self.core, self.rx, self.fc, self.link = core, rx_link, fc_link, link
         self.rate_hz, self.latency_s = rate_hz, latency_s
+        # the two inboxes, looked at on every poll (most polls find both empty)
         self._q = rx_link._timed
+        self._datagrams = link._to_mid
         self.command = None
         self._status_seq = 0
 
     def step(self, now: float) -> None:
-        cmd = self.link.drain(now)
-        if cmd is not None:
-            self.command = cmd
+        if self._datagrams:  # (drain with nothing waiting does nothing)
+            cmd = self.link.drain(now)
+            if cmd is not None:
+                self.command = cmd
         q = self._q
         if not q or q[0][0] > now:
             self.core.check_rx_timeout(now)
             return
-        data = b"".join(d for _, d in self.rx.read_until(now))
+        data = b"".join([d for _, d in self.rx.read_until(now)])
         out = self.core.on_rx_bytes(data, now, self.command)
         if out:
             t0 = now + self.latency_s
@@ -199,11 +202,16 @@ class SimStack:
         self.fc_link = type(self.sim.link)()  # a TimedByteChannel: mid-level -> FC
         self.sim.fc.input = self.fc_link
         self.sim.reset(cfg.seed, qpos=qpos)
-        self.state = state or high_level_state()
+        self._t265_site = self.sim.physics.model.site("t265").id  # truth_pose's site and body
+        self._body = self.sim.physics.body_id
+        # lockstep: one thread steps every task, so its state needs no lock (a caller whose tasks
+        # run on threads passes a locked one: sim.sitl_stack)
+        self.state = state if state is not None else high_level_state(threaded=False)
         self.events: list = []
         self.link = LoopbackLink(CommandGate(max_age_s=cfg.switch.stale_after_s))
         self._user_hook = hook
-        self.midlevel = MidLevel(MidLevelSwitch(cfg.switch), hook=self._on_record)
+        # FrameRecords are built only for a user hook (the stack itself keeps the switch events)
+        self.midlevel = MidLevel(MidLevelSwitch(cfg.switch), hook=self._on_record, frame_records=hook is not None)
         self.mission = cfg.get_mission()
         self.controller = controller or CascadePid()
         self.human = human or ExpertHuman()
@@ -286,19 +294,20 @@ class SimStack:
         """The true pose of the T265 (its site), in the T265 frame."""
         sim = self.sim
         d = sim.physics.data
-        if self._truth_cache is not None and self._truth_cache[0] == d.time:
-            return self._truth_cache[1]  # the human, truth and log tasks ask at the same instant
+        cache = self._truth_cache
+        if cache is not None and cache[0] == d.time:
+            return cache[1]  # the truth and log tasks ask at the same instant
         ref = sim.t265.reference if sim.t265 else None
         if ref is None:
             ref = T265Reference()  # no T265 model: its frame as it would be at the origin
-        site = sim.physics.model.site("t265").id
-        p = ref.position(d.site_xpos[site])
-        v = ref.vector(d.qvel[0:3])
-        q = d.qpos
-        _, _, yaw_w = euler_from_quat(q[3], q[4], q[5], q[6])
+        p = ref.position(d.site_xpos[self._t265_site])
+        qvel = d.qvel
+        v = ref.vector(qvel[0:3])
+        _, _, yaw_w = euler_from_quat(*d.qpos[3:7].tolist())
         # a free joint's angular velocity is in the body frame: yaw rate = its world z component
-        xmat = d.xmat[sim.physics.body_id]
-        yaw_rate = float(xmat[6] * d.qvel[3] + xmat[7] * d.qvel[4] + xmat[8] * d.qvel[5])
+        x6, x7, x8 = d.xmat[self._body][6:9].tolist()
+        w0, w1, w2 = qvel[3:6].tolist()
+        yaw_rate = x6 * w0 + x7 * w1 + x8 * w2
         pose = Pose(tuple(p.tolist()), tuple(v.tolist()), wrap_angle(yaw_w - ref.yaw0), yaw_rate)
         self._truth_cache = (d.time, pose)
         return pose
@@ -347,6 +356,7 @@ class SimStack:
     @hook.setter
     def hook(self, fn) -> None:
         self._user_hook = fn
+        self.midlevel.frame_records = fn is not None
 
     def close(self) -> None:
         self.sim.close()

@@ -1,7 +1,9 @@
 """Variables shared between the high-level threads, under a reader/writer lock (paper Fig. 6).
 
 - `RWLock`: many readers or one writer; writers have preference (a waiting writer blocks new
-  readers), so the 200 Hz pose writer is never starved by the 20-200 Hz readers.
+  readers), so the 200 Hz pose writer is never starved by the 20-200 Hz readers. `NoLock`
+  has its interface for a state one thread steps (lockstep on sim time): the same code path,
+  nothing to exclude.
 - `SharedState`: named, typed variables (pose, setpoint, sticks, ...), each stored with the
   time it was written (s, scheduler clock) and a write count. A read returns a `Stamped`
   value; `snapshot()` reads several variables under one lock, so they belong together.
@@ -14,20 +16,36 @@ read-only on write), so a reader holding a snapshot never sees it change under i
 
 from __future__ import annotations
 
+import contextlib
 import math
+from math import isfinite
 import threading
-from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Generic, Iterator, Mapping, TypeVar
+from typing import Any, Callable, ContextManager, Generic, Mapping, NamedTuple, TypeVar
 
 import numpy as np
 
-from pilot.rc.channels import AETR, ChannelMap, normalized_to_us, us_to_normalized
+from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap, normalized_to_us
 from pilot.rc.frame import NUM_CHANNELS
 
 T = TypeVar("T")
 
 Vec3 = tuple[float, float, float]
+
+
+class _Guard:
+    """`with guard:` calls enter() and exit(): a reusable context manager (no generator per use)."""
+
+    __slots__ = ("_enter", "_exit")
+
+    def __init__(self, enter: Callable[[], None], exit: Callable[[], None]):
+        self._enter, self._exit = enter, exit
+
+    def __enter__(self) -> None:
+        self._enter()
+
+    def __exit__(self, *exc) -> None:
+        self._exit()
 
 
 class RWLock:
@@ -39,18 +57,26 @@ class RWLock:
         self._readers = 0  # readers inside
         self._writer = False  # a writer inside
         self._writers_waiting = 0
+        self._readers_waiting = 0
+        self._read = _Guard(self.acquire_read, self.release_read)
+        self._write = _Guard(self.acquire_write, self.release_write)
 
     def acquire_read(self) -> None:
         with self._cond:
-            while self._writer or self._writers_waiting:
-                self._cond.wait()
+            if self._writer or self._writers_waiting:
+                self._readers_waiting += 1
+                try:
+                    while self._writer or self._writers_waiting:
+                        self._cond.wait()
+                finally:
+                    self._readers_waiting -= 1
             self._readers += 1
 
     def release_read(self) -> None:
         with self._cond:
             self._readers -= 1
-            if self._readers == 0:
-                self._cond.notify_all()
+            if self._readers == 0 and self._writers_waiting:
+                self._cond.notify_all()  # only writers wait for the readers to leave
 
     def acquire_write(self) -> None:
         with self._cond:
@@ -65,28 +91,47 @@ class RWLock:
     def release_write(self) -> None:
         with self._cond:
             self._writer = False
-            self._cond.notify_all()
+            if self._writers_waiting or self._readers_waiting:
+                self._cond.notify_all()
 
-    @contextmanager
-    def read(self) -> Iterator[None]:
-        self.acquire_read()
-        try:
-            yield
-        finally:
-            self.release_read()
+    def read(self) -> ContextManager[None]:
+        """`with lock.read():` holds the read lock inside."""
+        return self._read
 
-    @contextmanager
-    def write(self) -> Iterator[None]:
-        self.acquire_write()
-        try:
-            yield
-        finally:
-            self.release_write()
+    def write(self) -> ContextManager[None]:
+        """`with lock.write():` holds the write lock inside."""
+        return self._write
 
 
-@dataclass(frozen=True)
-class Stamped(Generic[T]):
-    """A value with when it was written (t: s, scheduler clock) and its write count (1, 2, ...)."""
+class NoLock:
+    """RWLock's interface for a SharedState that one thread uses (the lockstep stack on sim
+    time: every task runs in turn on the caller's thread), so there is nothing to exclude and
+    read()/write() cost nothing. The tasks' code path is the same as on board, under an RWLock."""
+
+    _nothing = contextlib.nullcontext()
+
+    def acquire_read(self) -> None:
+        pass
+
+    def release_read(self) -> None:
+        pass
+
+    def acquire_write(self) -> None:
+        pass
+
+    def release_write(self) -> None:
+        pass
+
+    def read(self) -> ContextManager[None]:
+        return self._nothing
+
+    def write(self) -> ContextManager[None]:
+        return self._nothing
+
+
+class Stamped(NamedTuple, Generic[T]):
+    """A value with when it was written (t: s, scheduler clock) and its write count (1, 2, ...).
+    Immutable (a named tuple: one is made per write, so it must be cheap to make)."""
 
     value: T
     t: float
@@ -97,13 +142,6 @@ class Stamped(Generic[T]):
         return now - self.t
 
 
-def _frozen(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        value = value.copy()
-        value.setflags(write=False)
-    return value
-
-
 class SharedState:
     """Named variables of declared types, guarded by one RWLock.
 
@@ -111,35 +149,50 @@ class SharedState:
         state.write("pose", pose, t=now)
         s = state.read("pose")          # Stamped[Pose] or None if never written
         snap = state.snapshot("pose", "setpoint")   # consistent: one read lock
+
+    lock: an RWLock (default: a new one) for tasks on real threads; NoLock() when one thread
+    steps every task (lockstep), where there is nobody to exclude. Numpy arrays are copied
+    and made read-only on write; other values must be immutable already.
     """
 
-    def __init__(self, schema: Mapping[str, type | tuple[type, ...]]):
+    def __init__(self, schema: Mapping[str, type | tuple[type, ...]], lock: RWLock | NoLock | None = None):
         if not schema:
             raise ValueError("schema is empty; declare the variables, e.g. {'pose': Pose}")
         self.schema = dict(schema)
-        self.lock = RWLock()
+        self.lock = RWLock() if lock is None else lock
         self._values: dict[str, Stamped] = {}
         self._seq: dict[str, int] = {name: 0 for name in self.schema}
 
-    def _check(self, name: str, value: Any) -> None:
-        if name not in self.schema:
+    def _checked(self, name: str, value: Any) -> Any:
+        """value as stored: its type checked against the schema, an array frozen."""
+        kind = self.schema.get(name)
+        if kind is None:
             raise KeyError(f"unknown shared variable {name!r}; declared: {sorted(self.schema)}")
-        if not isinstance(value, self.schema[name]):
-            raise TypeError(f"shared variable {name!r} takes {self.schema[name]}, got {type(value).__name__}")
+        if not isinstance(value, kind):
+            raise TypeError(f"shared variable {name!r} takes {kind}, got {type(value).__name__}")
+        if isinstance(value, np.ndarray):
+            value = value.copy()
+            value.setflags(write=False)
+        return value
 
     def write(self, name: str, value: Any, t: float) -> None:
         """Store value (t: s, scheduler clock)."""
-        self.write_many({name: value}, t)
+        value = self._checked(name, value)
+        seqs = self._seq
+        with self.lock.write():
+            seq = seqs[name] + 1
+            seqs[name] = seq
+            self._values[name] = Stamped(value, t, seq)
 
     def write_many(self, values: Mapping[str, Any], t: float) -> None:
         """Store several values at once: a reader sees all of them or none."""
-        for name, value in values.items():
-            self._check(name, value)
-        frozen = {name: _frozen(v) for name, v in values.items()}
+        checked = [(name, self._checked(name, v)) for name, v in values.items()]
+        seqs, stored = self._seq, self._values
         with self.lock.write():
-            for name, value in frozen.items():
-                self._seq[name] += 1
-                self._values[name] = Stamped(value, t, self._seq[name])
+            for name, value in checked:
+                seq = seqs[name] + 1
+                seqs[name] = seq
+                stored[name] = Stamped(value, t, seq)
 
     def read(self, name: str) -> Stamped | None:
         if name not in self.schema:
@@ -155,21 +208,36 @@ class SharedState:
     def snapshot(self, *names: str) -> dict[str, Stamped | None]:
         """Several variables read under one lock (all declared ones if no name is given)."""
         names = names or tuple(self.schema)
+        schema = self.schema
         for name in names:
-            if name not in self.schema:
-                raise KeyError(f"unknown shared variable {name!r}; declared: {sorted(self.schema)}")
+            if name not in schema:
+                raise KeyError(f"unknown shared variable {name!r}; declared: {sorted(schema)}")
+        get = self._values.get
         with self.lock.read():
-            return {name: self._values.get(name) for name in names}
+            return {name: get(name) for name in names}
 
 
 # --- the high level's records ------------------------------------------------------------
 
 
 def _vec3(v, what: str) -> Vec3:
+    """v as a tuple of 3 finite floats (v itself when it is one already: the hot path)."""
+    if type(v) is tuple and len(v) == 3:
+        x, y, z = v
+        if type(x) is float and type(y) is float and type(z) is float and isfinite(x) and isfinite(y) and isfinite(z):
+            return v
     t = tuple(float(x) for x in v)
-    if len(t) != 3 or not all(math.isfinite(x) for x in t):
+    if len(t) != 3 or not all(isfinite(x) for x in t):
         raise ValueError(f"{what} must be 3 finite numbers, got {v!r}")
     return t  # type: ignore[return-value]
+
+
+def _set_vec3(obj, field: str, what: str) -> None:
+    """Store obj.field as 3 floats, validated (frozen dataclasses' __post_init__)."""
+    v = getattr(obj, field)
+    t = _vec3(v, what)
+    if t is not v:
+        object.__setattr__(obj, field, t)
 
 
 @dataclass(frozen=True)
@@ -187,9 +255,9 @@ class Pose:
     yaw_rate: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position", _vec3(self.position, "Pose.position"))
-        object.__setattr__(self, "velocity", _vec3(self.velocity, "Pose.velocity"))
-        if not (math.isfinite(self.yaw) and math.isfinite(self.yaw_rate)):
+        _set_vec3(self, "position", "Pose.position")
+        _set_vec3(self, "velocity", "Pose.velocity")
+        if not (isfinite(self.yaw) and isfinite(self.yaw_rate)):
             raise ValueError(f"Pose yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
 
 
@@ -209,10 +277,10 @@ class Setpoint:
     acceleration: Vec3 = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position", _vec3(self.position, "Setpoint.position"))
-        object.__setattr__(self, "velocity", _vec3(self.velocity, "Setpoint.velocity"))
-        object.__setattr__(self, "acceleration", _vec3(self.acceleration, "Setpoint.acceleration"))
-        if not (math.isfinite(self.yaw) and math.isfinite(self.yaw_rate)):
+        _set_vec3(self, "position", "Setpoint.position")
+        _set_vec3(self, "velocity", "Setpoint.velocity")
+        _set_vec3(self, "acceleration", "Setpoint.acceleration")
+        if not (isfinite(self.yaw) and isfinite(self.yaw_rate)):
             raise ValueError(f"Setpoint yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
 
     def ahead(self, dt: float) -> "Setpoint":
@@ -237,6 +305,15 @@ class Setpoint:
         return cls(pose.position, pose.yaw)
 
 
+_STICK_NAMES = ("roll", "pitch", "throttle", "yaw")
+
+
+def _us_to_stick(us: float) -> float:
+    """pilot.rc.channels.us_to_normalized for one float (the same value, NaN -> -1 included)."""
+    x = (us - US_MID) / US_HALF_RANGE
+    return x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
+
+
 @dataclass(frozen=True)
 class Sticks:
     """Stick values, normalized: -1 = 988 us, 0 = 1500 us, +1 = 2012 us (pilot.rc.channels).
@@ -253,11 +330,15 @@ class Sticks:
     yaw: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("roll", "pitch", "throttle", "yaw"):
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                raise ValueError(f"Sticks.{name} must be finite, got {v}")
-            object.__setattr__(self, name, min(1.0, max(-1.0, float(v))))
+        r, p, t, y = self.roll, self.pitch, self.throttle, self.yaw
+        if not (isfinite(r) and isfinite(p) and isfinite(t) and isfinite(y)):
+            for name, v in zip(_STICK_NAMES, (r, p, t, y)):
+                if not isfinite(v):
+                    raise ValueError(f"Sticks.{name} must be finite, got {v}")
+        # floats already in [-1, 1] (the hot path) stay as they are: clipping would not change them
+        for name, v in zip(_STICK_NAMES, (r, p, t, y)):
+            if type(v) is not float or not -1.0 <= v <= 1.0:
+                object.__setattr__(self, name, min(1.0, max(-1.0, float(v))))
 
     @property
     def s_ll(self) -> np.ndarray:
@@ -277,8 +358,8 @@ class Sticks:
     @classmethod
     def from_channels_us(cls, channels_us, channel_map: ChannelMap = AETR) -> "Sticks":
         """The sticks read from 16 channel values (us)."""
-        r, p, t, y = (us_to_normalized(float(channels_us[i])) for i in channel_map.stick_indices)
-        return cls(roll=r, pitch=p, throttle=t, yaw=y)
+        return cls(_us_to_stick(float(channels_us[channel_map.roll])), _us_to_stick(float(channels_us[channel_map.pitch])),
+                   _us_to_stick(float(channels_us[channel_map.throttle])), _us_to_stick(float(channels_us[channel_map.yaw])))
 
 
 @dataclass(frozen=True)
@@ -325,6 +406,7 @@ HIGH_LEVEL_SCHEMA: dict[str, type | tuple[type, ...]] = {
 }
 
 
-def high_level_state() -> SharedState:
-    """A SharedState with the high level's standard variables (HIGH_LEVEL_SCHEMA)."""
-    return SharedState(HIGH_LEVEL_SCHEMA)
+def high_level_state(threaded: bool = True) -> SharedState:
+    """A SharedState with the high level's standard variables (HIGH_LEVEL_SCHEMA).
+    threaded=False: for tasks that one thread steps in turn (lockstep on sim time): no lock."""
+    return SharedState(HIGH_LEVEL_SCHEMA, lock=None if threaded else NoLock())

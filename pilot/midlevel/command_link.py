@@ -42,11 +42,15 @@ MAGIC = b"CP"
 VERSION = 2
 DEFAULT_COMMAND_PORT = 14650  # UDP port the mid-level listens on (loopback)
 
-_HEAD = struct.Struct("<2sBBIIq")  # magic, version, kind, session, seq, t_ns
+_HEAD_FORMAT = "<2sBBIIq"  # magic, version, kind, session, seq, t_ns
+_HEAD = struct.Struct(_HEAD_FORMAT)
 _CRC = struct.Struct("<I")
 _COMMAND_BODY = struct.Struct("<H16f")
 _STATUS_BODY = struct.Struct("<BBI16fIIIBb")
 _PILOT_BODY = struct.Struct("<B")
+# head and body in one pack / unpack ('<': no padding, so the bytes are head + body)
+_COMMAND = struct.Struct(_HEAD_FORMAT + _COMMAND_BODY.format[1:])
+_STATUS = struct.Struct(_HEAD_FORMAT + _STATUS_BODY.format[1:])
 
 COMMAND_SIZE = _HEAD.size + _COMMAND_BODY.size + _CRC.size
 STATUS_SIZE = _HEAD.size + _STATUS_BODY.size + _CRC.size
@@ -145,29 +149,32 @@ def _open(data: bytes, kind: Kind, size: int) -> tuple[int, int, int, memoryview
         raise LinkMessageError(f"unsupported link version {version} (this side speaks {VERSION})")
     if got_kind != kind:
         raise LinkMessageError(f"message kind {got_kind} is not {kind.name} ({int(kind)})")
+    view = memoryview(data)
     (crc,) = _CRC.unpack_from(data, size - _CRC.size)
-    if crc != zlib.crc32(data[: size - _CRC.size]):
+    if crc != zlib.crc32(view[: size - _CRC.size]):
         raise LinkMessageError("crc32 mismatch (corrupted datagram)")
-    return session, seq, t_ns, memoryview(data)[_HEAD.size : size - _CRC.size]
+    return session, seq, t_ns, view[_HEAD.size : size - _CRC.size]
 
 
 def encode_command(cmd: StickCommand) -> bytes:
     if len(cmd.channels_us) != NUM_CHANNELS:
         raise LinkMessageError(f"command needs {NUM_CHANNELS} channel values, got {len(cmd.channels_us)}")
-    head = _HEAD.pack(MAGIC, VERSION, Kind.COMMAND, cmd.session, cmd.seq & 0xFFFFFFFF, round(cmd.t * 1e9))
-    return _seal(head + _COMMAND_BODY.pack(cmd.mask, *cmd.channels_us))
+    return _seal(_COMMAND.pack(MAGIC, VERSION, Kind.COMMAND, cmd.session, cmd.seq & 0xFFFFFFFF, round(cmd.t * 1e9),
+                               cmd.mask, *cmd.channels_us))
 
 
 def decode_command(data: bytes) -> StickCommand:
     """Parse and validate a command datagram (format only; freshness is the listener's job)."""
-    session, seq, t_ns, body = _open(data, Kind.COMMAND, COMMAND_SIZE)
-    mask, *values = _COMMAND_BODY.unpack(body)
+    _open(data, Kind.COMMAND, COMMAND_SIZE)  # size, magic, version, kind and crc, or LinkMessageError
+    v = _COMMAND.unpack_from(data)
+    mask, values = v[6], v[7:]
     if mask == 0:
         raise LinkMessageError("command provides no channel (mask 0)")
-    for i, v in enumerate(values):
-        if mask >> i & 1 and not math.isfinite(v):
-            raise LinkMessageError(f"channel {i + 1} value {v} is not finite")
-    return StickCommand(session, seq, t_ns * 1e-9, mask, tuple(values))
+    if not math.isfinite(sum(values)):  # one check for the common case: every value finite (float32s: no overflow)
+        for i, x in enumerate(values):
+            if mask >> i & 1 and not math.isfinite(x):
+                raise LinkMessageError(f"channel {i + 1} value {x} is not finite")
+    return StickCommand(v[3], v[4], v[5] * 1e-9, mask, values)
 
 
 def encode_hello(session: int, seq: int, t: float) -> bytes:
@@ -181,22 +188,24 @@ def decode_hello(data: bytes) -> tuple[int, int, float]:
 
 
 def encode_status(st: MidLevelStatus) -> bytes:
-    head = _HEAD.pack(MAGIC, VERSION, Kind.STATUS, st.session, st.seq & 0xFFFFFFFF, round(st.t * 1e9))
-    body = _STATUS_BODY.pack(
+    return _seal(_STATUS.pack(
+        MAGIC, VERSION, Kind.STATUS, st.session, st.seq & 0xFFFFFFFF, round(st.t * 1e9),
         st.authority, st.flags, st.last_command_seq & 0xFFFFFFFF, *st.channels_us,
         st.frames_in & 0xFFFFFFFF, st.frames_out & 0xFFFFFFFF, st.commands_rejected & 0xFFFFFFFF,
         min(max(int(st.link_quality_pct), 0), 255), min(max(int(st.rssi_dbm), -128), 127),
-    )  # fmt: skip
-    return _seal(head + body)
+    ))  # fmt: skip
+
+
+_AUTHORITY = {int(a): a for a in Authority}  # value -> member, without an enum call per status
 
 
 def decode_status(data: bytes) -> MidLevelStatus:
-    session, seq, t_ns, body = _open(data, Kind.STATUS, STATUS_SIZE)
-    authority, flags, last_seq, *rest = _STATUS_BODY.unpack(body)
-    ch, (frames_in, frames_out, rejected, lq, rssi) = rest[:NUM_CHANNELS], rest[NUM_CHANNELS:]
+    _open(data, Kind.STATUS, STATUS_SIZE)  # size, magic, version, kind and crc, or LinkMessageError
+    v = _STATUS.unpack_from(data)
+    authority = _AUTHORITY.get(v[6])
     return MidLevelStatus(
-        session, seq, t_ns * 1e-9, Authority(authority), StatusFlag(flags), last_seq, tuple(ch),
-        frames_in, frames_out, rejected, lq, rssi,
+        v[3], v[4], v[5] * 1e-9, authority if authority is not None else Authority(v[6]), StatusFlag(v[7]), v[8],
+        v[9:25], *v[25:],
     )  # fmt: skip
 
 
@@ -266,10 +275,14 @@ class CommandGate:
         if cmd.t - now > self.future_tolerance_s:
             self.stats.from_future += 1
             return None
-        clamped = tuple(min(COMMAND_US_MAX, max(COMMAND_US_MIN, v)) for v in cmd.channels_us)
-        if any(cmd.mask >> i & 1 and clamped[i] != cmd.channels_us[i] for i in range(NUM_CHANNELS)):
-            self.stats.clamped += 1
-        cmd = StickCommand(cmd.session, cmd.seq, cmd.t, cmd.mask, clamped)
+        lo, hi, ch = COMMAND_US_MIN, COMMAND_US_MAX, cmd.channels_us
+        # values within travel are kept as they are (the common case, checked in C: finite, then
+        # min and max); a NaN outside the mask becomes 988, as min(hi, max(lo, NaN)) gives
+        if not (math.isfinite(sum(ch)) and lo <= min(ch) and max(ch) <= hi):
+            clamped = tuple(min(hi, max(lo, v)) for v in ch)
+            if any(cmd.mask >> i & 1 and clamped[i] != cmd.channels_us[i] for i in range(NUM_CHANNELS)):
+                self.stats.clamped += 1
+            cmd = StickCommand(cmd.session, cmd.seq, cmd.t, cmd.mask, clamped)
         self.stats.accepted += 1
         self.last = cmd
         return cmd
@@ -447,9 +460,10 @@ class LoopbackLink:
 
     def poll_status(self) -> MidLevelStatus | None:
         newest = None
-        for data in self._to_high:
+        for data in reversed(self._to_high):  # the newest valid one wins: older ones need no decoding
             try:
                 newest = decode_status(data)
+                break
             except LinkMessageError:
                 continue
         self._to_high.clear()

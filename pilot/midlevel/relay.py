@@ -82,6 +82,10 @@ class TelemetryRecord:
 
 
 RelayRecord = Union[FrameRecord, TelemetryRecord, SwitchEvent]
+
+_RX_ALIVE, _FAILSAFE, _FRAME_LOST, _COMMAND_FRESH, _ENGAGE_HIGH = (
+    int(f) for f in (StatusFlag.RX_ALIVE, StatusFlag.FAILSAFE, StatusFlag.FRAME_LOST, StatusFlag.COMMAND_FRESH,
+                     StatusFlag.ENGAGE_HIGH))
 RelayHook = Callable[[RelayRecord], None]
 
 
@@ -118,6 +122,7 @@ class MidLevel:
         hook: RelayHook | None = None,
         uplink: TelemetryUplink | None = None,
         link_timeout_s: float = 1.0,
+        frame_records: bool = True,
     ):
         self.switch = switch or MidLevelSwitch()
         self.rx_protocol = rx_protocol
@@ -127,6 +132,9 @@ class MidLevel:
         # declares RX loss after 150 ms; we stop overriding sooner).
         self.rx_timeout_s = rx_timeout_s
         self.hook = hook
+        # False: the hook gets switch events and telemetry records but no FrameRecords (a
+        # caller that wants the events only; FrameRecords are not even built then)
+        self.frame_records = frame_records
         self.stats = MidLevelStats()
         self.last_rx_t: float | None = None  # s, when the last valid frame arrived
         self.last_input: RcFrame | None = None
@@ -174,18 +182,24 @@ class MidLevel:
         if self.rx_protocol == "crsf":
             records += self._link_statistics(now)
         lq = self.link_quality_pct(now)
+        frames = self.hook is not None and self.frame_records  # build FrameRecords only for a taker
+        stats = self.stats
         for r in received:
-            self.stats.frames_in += 1
+            stats.frames_in += 1
             self.seq_in += 1
             decision = self.switch.decide(r.frame, now, command, None if lq == LINK_QUALITY_UNKNOWN else lq)
             encoded = self._encode(r, decision.frame, decision.passthrough)
-            records.append(FrameRecord(now, "rx", self.rx_protocol, r.raw, r.frame, decision.authority, self.seq_in))
-            records += decision.events
+            if frames:
+                records.append(FrameRecord(now, "rx", self.rx_protocol, r.raw, r.frame, decision.authority,
+                                           self.seq_in))
+            if decision.events:
+                records += decision.events
             if encoded:
                 out += encoded
-                self.stats.frames_out += 1
-                records.append(FrameRecord(now, "fc", self.fc_protocol, encoded, decision.frame, decision.authority,
-                                           self.seq_in))
+                stats.frames_out += 1
+                if frames:
+                    records.append(FrameRecord(now, "fc", self.fc_protocol, encoded, decision.frame,
+                                               decision.authority, self.seq_in))
         if received:
             self.last_rx_t = now
             self.last_input = received[-1].frame
@@ -193,12 +207,14 @@ class MidLevel:
         if self.rx_protocol == "crsf" and self.fc_protocol == "crsf":
             other = self._other  # link statistics: the FC uses them for RSSI/LQ
             out += b"".join(other)
-            records += [FrameRecord(now, "fc", "crsf", raw, None, self.switch.authority) for raw in other]
+            if frames:
+                records += [FrameRecord(now, "fc", "crsf", raw, None, self.switch.authority) for raw in other]
         self._other = []
         out = bytes(out)
         if write is not None and out:
             write(out)
-        self._offer(records)
+        if records:
+            self._offer(records)
         return out
 
     def _link_statistics(self, now: float) -> list[RelayRecord]:
@@ -255,22 +271,22 @@ class MidLevel:
             self._offer(list(self.switch.rx_timeout(now)))
 
     def status(self, now: float, seq: int, command_stats_rejected: int, command: StickCommand | None) -> MidLevelStatus:
-        flags = StatusFlag(0)
+        flags = 0  # StatusFlag bits, as an int until the end (IntFlag arithmetic is slow)
         frame = self.last_input
         if self.last_rx_t is not None and now - self.last_rx_t <= self.rx_timeout_s:
-            flags |= StatusFlag.RX_ALIVE
+            flags |= _RX_ALIVE
         if frame is not None and frame.failsafe:
-            flags |= StatusFlag.FAILSAFE
+            flags |= _FAILSAFE
         if frame is not None and frame.frame_lost:
-            flags |= StatusFlag.FRAME_LOST
+            flags |= _FRAME_LOST
         if command is not None and now - command.t <= self.switch.config.stale_after_s:
-            flags |= StatusFlag.COMMAND_FRESH
+            flags |= _COMMAND_FRESH
         # the switch's own reading (thresholds, hysteresis): the high level's only source for it
         if frame is not None and self.switch.config.reads_high(frame.channels_us, self.switch.authority is Authority.CYBER):
-            flags |= StatusFlag.ENGAGE_HIGH
+            flags |= _ENGAGE_HIGH
         lq = self.link_quality_pct(now)
         return MidLevelStatus(
-            session=0, seq=seq, t=now, authority=self.switch.authority, flags=flags,
+            session=0, seq=seq, t=now, authority=self.switch.authority, flags=StatusFlag(flags),
             last_command_seq=command.seq if command else 0,
             channels_us=frame.channels_us if frame else (0.0,) * 16,
             frames_in=self.stats.frames_in, frames_out=self.stats.frames_out,

@@ -118,6 +118,17 @@ class SwitchConfig:
         return self.switch_high_us if high else self.switch_low_us
 
 
+_MASK_INDICES: dict[int, tuple[int, ...]] = {}
+
+
+def _mask_indices(mask: int) -> tuple[int, ...]:
+    """0-based channel indices whose bit is set in a replace mask (cached: two masks exist)."""
+    idx = _MASK_INDICES.get(mask)
+    if idx is None:
+        idx = _MASK_INDICES[mask] = tuple(i for i in range(NUM_CHANNELS) if mask >> i & 1)
+    return idx
+
+
 @dataclass(frozen=True)
 class Decision:
     """The frame to send and why. passthrough: the output equals the input frame exactly."""
@@ -196,8 +207,12 @@ class MidLevelSwitch:
             self.authority = Authority.CYBER
             events.append(SwitchEvent(now, EventKind.ENGAGE, f"command seq {command.seq}"))
 
-        mask = cfg.replace_mask
-        out = frame.with_channels({i: command.channels_us[i] for i in range(NUM_CHANNELS) if mask >> i & 1})
+        # frame.with_channels(the masked channels of the command), built directly (every frame)
+        ch = list(frame.channels_us)
+        cmd_us = command.channels_us
+        for i in _mask_indices(cfg.replace_mask):
+            ch[i] = float(cmd_us[i])
+        out = RcFrame(tuple(ch), frame.ch17, frame.ch18, frame.frame_lost, frame.failsafe)
         return Decision(out, Authority.CYBER, False, tuple(events))
 
     def rx_timeout(self, now: float) -> tuple[SwitchEvent, ...]:

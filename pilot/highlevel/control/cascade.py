@@ -29,7 +29,7 @@ import numpy as np
 
 from pilot.checks import require_positive
 from pilot.highlevel.control.pid import Pid, PidConfig
-from pilot.highlevel.frames import heading_to_t265, t265_to_heading, wrap_angle
+from pilot.highlevel.frames import heading_to_t265, wrap_angle
 from pilot.highlevel.shared import Pose, Setpoint, Sticks
 
 
@@ -112,6 +112,7 @@ class CascadePid:
         self._max_angle = math.radians(c.stick_max_angle_deg)
         self._max_tilt = math.radians(c.max_tilt_deg)
         self._stick_yaw_rate = math.radians(c.stick_max_yaw_rate_deg_s)
+        self._rate_max = math.radians(c.max_yaw_rate_deg_s)  # rad/s
         self._yaw_fade = 0.0  # yaw stick still carried over from the human
         self.reset()
 
@@ -144,33 +145,42 @@ class CascadePid:
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
         """Sticks for this period. pose, setpoint: T265 frame. dt: s since the last call."""
+        # Scalar floats throughout (it runs at 100 Hz, per axis): the same IEEE operations, in
+        # the same order, as the vector form, so the sticks are the same to the bit.
         c = self.config
-        p, v = np.array(pose.position), np.array(pose.velocity)
-        sp, ff = np.array(setpoint.position), np.array(setpoint.velocity)
+        px, py, pz = pose.position
+        vx, vy, vz = pose.velocity
+        spx, spy, spz = setpoint.position
+        ffx, ffy, ffz = setpoint.velocity
         # outer loop: position -> velocity setpoint (m/s), limited
-        v_sp = np.empty(3)
-        v_sp[[0, 2]] = c.position_kp_horizontal * (sp[[0, 2]] - p[[0, 2]]) + ff[[0, 2]]
-        speed = float(np.hypot(v_sp[0], v_sp[2]))
+        kp_h = c.position_kp_horizontal
+        vsp_x = kp_h * (spx - px) + ffx
+        vsp_z = kp_h * (spz - pz) + ffz
+        speed = float(np.hypot(vsp_x, vsp_z))  # numpy's hypot, as the vector form used
         if speed > c.max_speed_horizontal_m_s:
-            v_sp[[0, 2]] *= c.max_speed_horizontal_m_s / speed
-        v_sp[1] = min(c.max_speed_vertical_m_s, max(-c.max_speed_vertical_m_s,
-                                                     c.position_kp_vertical * (sp[1] - p[1]) + ff[1]))  # fmt: skip
+            k = c.max_speed_horizontal_m_s / speed
+            vsp_x, vsp_z = vsp_x * k, vsp_z * k
+        v_max = c.max_speed_vertical_m_s
+        vsp_y = min(v_max, max(-v_max, c.position_kp_vertical * (spy - py) + ffy))
         # inner loop: velocity -> acceleration (horizontal, m/s^2) and throttle stick
         acc_ff = setpoint.acceleration
-        ax = self.vel_x.update(v_sp[0], v[0], dt) + acc_ff[0]
-        az = self.vel_z.update(v_sp[2], v[2], dt) + acc_ff[2]
+        ax = self.vel_x.update(vsp_x, vx, dt) + acc_ff[0]
+        az = self.vel_z.update(vsp_z, vz, dt) + acc_ff[2]
         a_norm = math.hypot(ax, az)
         if a_norm > self._a_max:
             ax, az = ax * self._a_max / a_norm, az * self._a_max / a_norm
-        throttle = c.hover_throttle + self.vel_y.update(v_sp[1], v[1], dt)
+        throttle = c.hover_throttle + self.vel_y.update(vsp_y, vy, dt)
         # (no vertical acceleration feed-forward: tried as (1 + a/g) on the learned hover
         # collective, it made the 1 m/s circle's altitude error worse, 3.7 -> 4.2 cm std)
-        a_right, _, a_back = t265_to_heading((ax, 0.0, az), pose.yaw)
+        # T265 -> heading frame at the measured yaw (pilot.highlevel.frames.t265_to_heading)
+        cy, sy = math.cos(pose.yaw), math.sin(pose.yaw)
+        a_right = cy * ax - sy * az
+        a_back = sy * ax + cy * az
         g = c.gravity_m_s2
         roll = min(self._max_tilt, max(-self._max_tilt, math.atan2(a_right, g)))
         pitch = min(self._max_tilt, max(-self._max_tilt, math.atan2(-a_back, g)))  # nose down = forward
         # yaw: heading error -> yaw rate (rad/s, + = nose left) -> stick (+ = yaw right)
-        rate_max = math.radians(c.max_yaw_rate_deg_s)
+        rate_max = self._rate_max
         rate = c.yaw_kp * wrap_angle(setpoint.yaw - pose.yaw) + setpoint.yaw_rate
         rate = min(rate_max, max(-rate_max, rate))
         yaw_stick = -rate / self._stick_yaw_rate + self._yaw_fade
