@@ -108,8 +108,7 @@ class FlightLogTask:
         est = pose_s.value if pose_s is not None else truth
         sp_s = st.state.read("setpoint")
         # the setpoint as the control task flies it: the planner's sample carried to now
-        sp = sp_s.value.ahead(min(max(now - sp_s.t, 0.0), st.control.max_setpoint_lead_s)) if sp_s is not None \
-            else Setpoint.hold(truth)
+        sp = st.control.flown_setpoint(sp_s, now) if sp_s is not None else Setpoint.hold(truth)
         f = st.sim.fc.last_frame
         if f is not None:
             sticks = Sticks.from_channels_us(f.channels_us, st.sim.config.flight_controller.channel_map)
@@ -117,7 +116,7 @@ class FlightLogTask:
         else:
             stick_row = (math.nan,) * 4
         q = st.sim.physics.data.qpos
-        roll, pitch, _ = euler_from_quat(q[3], q[4], q[5], q[6])
+        roll, pitch, _ = euler_from_quat(*q[3:7].tolist())
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
         self.rows.append((now, *truth.position, *est.position, truth.yaw, est.yaw, *sp.position, sp.yaw,
                           *stick_row, int(st.authority_source()), st.sim.battery.voltage, tilt))

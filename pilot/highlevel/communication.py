@@ -25,6 +25,9 @@ from pilot.rc.channels import AETR, ChannelMap
 from pilot.highlevel.shared import SharedState, Sticks
 
 
+_RX_ALIVE, _ENGAGE_HIGH = int(StatusFlag.RX_ALIVE), int(StatusFlag.ENGAGE_HIGH)
+
+
 class MidLevelLink(Protocol):
     def send(self, channels_us, t: float, mask: int = STICK_MASK) -> None: ...
 
@@ -58,11 +61,11 @@ class CommunicationTask:
         if status is not None:
             self.statuses += 1
             self.last_status, self._last_status_t = status, now
-            human = Sticks.from_channels_us(status.channels_us, self.channel_map) \
-                if status.flags & StatusFlag.RX_ALIVE else None
+            flags = int(status.flags)  # (int arithmetic: IntFlag's is slow)
+            human = Sticks.from_channels_us(status.channels_us, self.channel_map) if flags & _RX_ALIVE else None
             values = {"authority": int(status.authority), "aux_us": tuple(status.channels_us),
                       "engaged": status.authority == Authority.CYBER,
-                      "engage_high": bool(status.flags & StatusFlag.ENGAGE_HIGH)}
+                      "engage_high": bool(flags & _ENGAGE_HIGH)}
             if human is not None:
                 values["human_sticks"] = human
             if status.link_quality_pct != LINK_QUALITY_UNKNOWN:

@@ -351,8 +351,10 @@ class Sticks:
         ch = [1500.0] * NUM_CHANNELS if base_us is None else [float(v) for v in base_us]
         if len(ch) != NUM_CHANNELS:
             raise ValueError(f"base_us needs {NUM_CHANNELS} values, got {len(ch)}")
-        for value, idx in zip((self.roll, self.pitch, self.throttle, self.yaw), channel_map.stick_indices):
-            ch[idx] = normalized_to_us(value)
+        ch[channel_map.roll] = normalized_to_us(self.roll)
+        ch[channel_map.pitch] = normalized_to_us(self.pitch)
+        ch[channel_map.throttle] = normalized_to_us(self.throttle)
+        ch[channel_map.yaw] = normalized_to_us(self.yaw)
         return tuple(ch)
 
     @classmethod

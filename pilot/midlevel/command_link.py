@@ -344,14 +344,17 @@ class CommandSender:
 
     def poll_status(self) -> MidLevelStatus | None:
         """The newest status received since the last call (None if none arrived)."""
-        newest = None
+        received = []
         while True:
             try:
-                data = self.sock.recv(512)
+                received.append(self.sock.recv(512))
             except (BlockingIOError, ConnectionRefusedError):
                 break
+        newest = None
+        for data in reversed(received):  # the newest valid one wins: older ones need no decoding
             try:
                 newest = decode_status(data)
+                break
             except LinkMessageError:
                 continue
         if newest is not None:
@@ -450,7 +453,7 @@ class LoopbackLink:
     def send(self, channels_us, t: float, mask: int = STICK_MASK) -> None:
         self.seq += 1
         if self.connected:
-            cmd = StickCommand(self.session, self.seq, t, mask, tuple(float(v) for v in channels_us))
+            cmd = StickCommand(self.session, self.seq, t, mask, tuple(map(float, channels_us)))
             self._to_mid.append(encode_command(cmd))
 
     def send_pilot(self, kind: CyberPilotKind, t: float) -> None:

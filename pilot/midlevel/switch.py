@@ -179,9 +179,8 @@ class MidLevelSwitch:
         if self._high_since is None:
             self._high_since = now
 
-        fresh = command is not None and now - command.t <= cfg.stale_after_s and (
-            command.mask & cfg.replace_mask == cfg.replace_mask
-        )
+        mask = cfg.replace_mask
+        fresh = command is not None and now - command.t <= cfg.stale_after_s and command.mask & mask == mask
         if not fresh:
             if not self._stale_reported:
                 self._stale_reported = True
@@ -210,7 +209,7 @@ class MidLevelSwitch:
         # frame.with_channels(the masked channels of the command), built directly (every frame)
         ch = list(frame.channels_us)
         cmd_us = command.channels_us
-        for i in _mask_indices(cfg.replace_mask):
+        for i in _mask_indices(mask):
             ch[i] = float(cmd_us[i])
         out = RcFrame(tuple(ch), frame.ch17, frame.ch18, frame.frame_lost, frame.failsafe)
         return Decision(out, Authority.CYBER, False, tuple(events))

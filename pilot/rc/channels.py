@@ -67,10 +67,9 @@ def sbus_us_to_raw_list(values_us) -> list[int]:
     """sbus_us_to_raw for a sequence of floats, the same counts, without a call per value
     (the per-frame path: one SBUS frame is encoded every 7 ms)."""
     off, per, hi = _SBUS_US_OFFSET, _SBUS_US_PER_COUNT, RAW_MAX
-    out = []
-    for us in values_us:
-        v = round((us - off) / per)
-        out.append(0 if v < 0 else (hi if v > hi else v))
+    out = [round((us - off) / per) for us in values_us]
+    if out and (min(out) < 0 or max(out) > hi):  # clip only when needed (values off the 11-bit field)
+        out = [0 if v < 0 else (hi if v > hi else v) for v in out]
     return out
 
 

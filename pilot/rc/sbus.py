@@ -90,6 +90,14 @@ def encode_raw(raw: list[int] | tuple[int, ...], flags: int = 0, footer: int = F
     return bytes((HEADER,)) + packed.to_bytes(22, "little") + bytes((flags, footer))
 
 
+def _pack_channels(r: list[int]) -> int:
+    """16 counts (0..2047) -> the 176-bit payload, channel 1 in the lowest bits (as a loop of
+    `packed |= r[i] << 11 * i` builds it; spelled out: one frame is encoded every 7 ms)."""
+    lo = r[0] | r[1] << 11 | r[2] << 22 | r[3] << 33 | r[4] << 44 | r[5] << 55 | r[6] << 66 | r[7] << 77
+    hi = r[8] | r[9] << 11 | r[10] << 22 | r[11] << 33 | r[12] << 44 | r[13] << 55 | r[14] << 66 | r[15] << 77
+    return lo | hi << 88
+
+
 def decode_raw(data: bytes) -> tuple[list[int], int]:
     """Decode 25 bytes into (16 raw channel values, flags byte). Raises SbusFrameError."""
     check_frame(data)
@@ -123,10 +131,8 @@ def encode_frame(frame: RcFrame, footer: int = FOOTER) -> bytes:
     """RcFrame (us) -> 25 SBUS bytes."""
     if footer not in VALID_FOOTERS:
         raise SbusFrameError(f"footer 0x{footer:02X} is not 0x00 or an SBUS2 footer {SBUS2_FOOTERS}")
-    packed = 0
     # counts are clipped to 0..2047 by the conversion, so encode_raw's checks cannot fail
-    for value, shift in zip(channels.sbus_us_to_raw_list(frame.channels_us), _FIELD_SHIFTS):
-        packed |= value << shift
+    packed = _pack_channels(channels.sbus_us_to_raw_list(frame.channels_us))
     flags = (
         (FLAG_CH17 if frame.ch17 else 0)
         | (FLAG_CH18 if frame.ch18 else 0)

@@ -18,7 +18,7 @@ from pilot.midlevel.command_link import STICK_MASK
 from pilot.highlevel.control.cascade import CascadeConfig, CascadePid
 from pilot.highlevel.control.pid import Pid, PidConfig
 from pilot.rc.channels import AETR, ChannelMap
-from pilot.highlevel.shared import Pose, Setpoint, SharedState, Sticks
+from pilot.highlevel.shared import Pose, Setpoint, SharedState, Stamped, Sticks
 
 __all__ = ["CascadeConfig", "CascadePid", "ControlTask", "Controller", "Pid", "PidConfig", "StickSink"]
 
@@ -83,6 +83,7 @@ class ControlTask:
         self.silent = False
         self.last_sticks: Sticks | None = None
         self._last_t: float | None = None
+        self._flown: tuple | None = None  # (setpoint sample, s, flown setpoint): flown_setpoint's last
 
     def step(self, now: float) -> None:
         if self.silent:
@@ -112,9 +113,7 @@ class ControlTask:
             return
         pose = pose_s.value
         sp_s = snap["setpoint"]
-        # the planner's last sample, carried to this instant along its feed-forward
-        setpoint = sp_s.value.ahead(min(max(now - sp_s.t, 0.0), self.max_setpoint_lead_s)) if sp_s is not None \
-            else Setpoint.hold(pose)
+        setpoint = self.flown_setpoint(sp_s, now) if sp_s is not None else Setpoint.hold(pose)
         dt = 1.0 / self.rate_hz if self._last_t is None else min(max(now - self._last_t, 1e-6), 5.0 / self.rate_hz)
         self._last_t = now
         sticks = self.controller.compute(pose, setpoint, dt)
@@ -123,6 +122,17 @@ class ControlTask:
             self.silent = True
             return
         self._emit(sticks, now)
+
+    def flown_setpoint(self, sample: Stamped, now: float) -> Setpoint:
+        """The planner's last sample (shared "setpoint") carried to `now` (s) along its
+        feed-forward, at most max_setpoint_lead_s ahead: the setpoint the controller flies.
+        The last answer is kept: a flight log asks for the same one at the same instant."""
+        last = self._flown
+        if last is not None and last[0] is sample and last[1] == now:
+            return last[2]
+        setpoint = sample.value.ahead(min(max(now - sample.t, 0.0), self.max_setpoint_lead_s))
+        self._flown = (sample, now, setpoint)
+        return setpoint
 
     def _emit(self, sticks: Sticks, now: float) -> None:
         self.last_sticks = sticks

@@ -63,12 +63,21 @@ class Pid:
     """One PID loop. `update(setpoint, measurement, dt)` -> clipped output."""
 
     def __init__(self, config: PidConfig):
-        self.config = config
+        self._config = config
+        # derived once (the config is frozen): the integral's limits and the derivative
+        # filter's time constant (s), the same values update() would compute each call
+        self._integral_limits = config.integral_limits
+        fc = config.derivative_cutoff_hz
+        self._derivative_tau_s = None if fc is None else 1.0 / (2.0 * math.pi * fc)
         self.integral = 0.0  # output units
         self.derivative = 0.0  # filtered d(measurement)/dt
         self._last_measurement: float | None = None
         self.saturated = False  # the last output was clipped
         self.last_output = 0.0
+
+    @property
+    def config(self) -> PidConfig:
+        return self._config
 
     def reset(self, integral: float = 0.0) -> None:
         """Forget the past: integral set (output units, clipped to its limits), no derivative."""
@@ -79,14 +88,14 @@ class Pid:
 
     def seed(self, integral: float) -> None:
         """Set the integral term (output units), e.g. to the output a human was holding."""
-        lo, hi = self.config.integral_limits
+        lo, hi = self._integral_limits
         self.integral = min(hi, max(lo, float(integral)))
 
     def update(self, setpoint: float, measurement: float, dt: float, feedforward: float = 0.0,
                measurement_rate: float | None = None) -> float:
         """One step. dt: s since the last update (> 0). measurement_rate: d(measurement)/dt
         if measured (then it is used as is, unfiltered). feedforward: added to the output."""
-        c = self.config
+        c = self._config
         if not dt > 0:
             raise ValueError(f"Pid.update needs dt > 0 s, got {dt!r}")
         error = setpoint - measurement
@@ -94,16 +103,17 @@ class Pid:
             self.derivative = measurement_rate
         elif self._last_measurement is not None:
             raw = (measurement - self._last_measurement) / dt
-            if c.derivative_cutoff_hz is None:
+            tau = self._derivative_tau_s
+            if tau is None:
                 self.derivative = raw
             else:
-                alpha = dt / (dt + 1.0 / (2.0 * math.pi * c.derivative_cutoff_hz))
+                alpha = dt / (dt + tau)
                 self.derivative += alpha * (raw - self.derivative)
         self._last_measurement = measurement
 
         p_term = c.kp * error
         d_term = -c.kd * self.derivative
-        lo_i, hi_i = c.integral_limits
+        lo_i, hi_i = self._integral_limits
         if c.anti_windup == "clamp":
             u_free = p_term + self.integral + d_term + feedforward
             pushing_up = error * c.ki > 0
