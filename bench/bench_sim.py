@@ -65,6 +65,48 @@ def lockstep_rtf(seconds: float, native: bool | None = None) -> float:
     return seconds / wall
 
 
+def whole_stack(seconds: float | None) -> tuple[float, float]:
+    """`cyberpilot sim --mission circle --lockstep`'s flight: SimStack on the circle (the
+    receiver, SBUS, the mid-level core, the FC model, the high-level tasks, the command link
+    and the flight log), run for `seconds` of sim time (None: the whole mission). Only
+    stack.run() is timed. Returns (x real time, task steps per sim s)."""
+    from sim.stack import SimStack, StackConfig
+
+    stack = SimStack(StackConfig(mission="circle", duration_s=seconds))
+    t_end = stack.default_duration() if seconds is None else seconds
+    t = time.perf_counter()
+    stack.run()
+    wall = time.perf_counter() - t
+    stack.close()
+    return t_end / wall, sum(task.rate_hz for task in stack.tasks)
+
+
+class _Idle:
+    """A task that does nothing: the dispatch floor's stand-in for a real one."""
+
+    def __init__(self, name: str, rate_hz: float):
+        self.name, self.rate_hz = name, rate_hz
+
+    def step(self, now: float) -> None:
+        pass
+
+
+def dispatch_floor(seconds: float) -> float:
+    """The whole stack's schedule (the same tasks' names, rates and order, the same lockstep
+    runner and its C event loop) with every task's body doing nothing: what one Python call
+    per task step costs. x real time."""
+    from sim.lockstep import CompiledLockstep
+    from sim.stack import SimStack, StackConfig
+
+    stack = SimStack(StackConfig(mission="circle"))
+    runner = CompiledLockstep([_Idle(task.name, task.rate_hz) for task in stack.tasks])
+    stack.close()
+    t = time.perf_counter()
+    for k in range(1, int(seconds) + 1):  # in 1 s slices, as SimStack.run
+        runner.run_until(float(k))
+    return int(seconds) / (time.perf_counter() - t)
+
+
 def env_rate(steps: int, camera: bool) -> tuple[float, float]:
     """gym.make's env (with its wrappers) flown by an altitude hold on the observation; only
     env.step is timed (resets are counted in when an episode ends)."""
@@ -141,12 +183,17 @@ def main() -> None:
     # the CPUs are shared and their speed drifts: the runs are interleaved, bare mj_step with
     # the others, and each figure is the median of its runs
     bares, locks, pys, envs = [], [], [], []
+    stacks, floors = [], []  # the whole stack and its dispatch floor
     for _ in range(5):
         bares.append(bare_mj_step(4 * k))
         locks.append(lockstep_rtf(6 * k))
         envs.append(env_rate(int(600 * k), camera=False))
         pys.append(lockstep_rtf(3 * k, native=False))
+        stack_rtf, steps_per_s = whole_stack(10.0 if args.quick else None)
+        stacks.append(stack_rtf)
+        floors.append(dispatch_floor(30 * k))
     bare, lock, py = (statistics.median(v) for v in (bares, locks, pys))
+    stack, floor = statistics.median(stacks), statistics.median(floors)
     sps, rtf = sorted(envs, key=lambda r: r[1])[len(envs) // 2]
     env_rtfs = [r[1] for r in envs]
 
@@ -164,6 +211,15 @@ def main() -> None:
             notes=f"C core; median of 5 runs of 6 s, {spread(locks)}; sticks change at 50 Hz"),
         Row("lockstep sim, Python reference core (same flight, bit for bit)", py, "x real time", baseline=lock,
             baseline_name="C core (measured)", notes="CYBERPILOT_NATIVE=0, or no C compiler"),
+        Row("the whole stack in lockstep (cyberpilot sim --mission circle --lockstep)", stack, "x real time",
+            baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x and >= 0.3x bare mj_step",
+            goal_met=stack >= 200 and stack >= 0.3 * bare,
+            notes=f"median of 5 {'10 s' if args.quick else 'whole-mission'} flights, {spread(stacks)}; "
+                  f"{steps_per_s:.0f} task steps per sim s, {1e6 / (stack * steps_per_s):.2f} us per step"),
+        Row("Python dispatch floor: the whole stack's schedule, every task's body empty", floor, "x real time",
+            baseline=stack, baseline_name="the whole stack (measured)",
+            notes=f"the same {steps_per_s:.0f} steps per sim s through the same runner: "
+                  f"{1e6 / (floor * steps_per_s):.3f} us per step; {spread(floors)}"),
         Row("Hover-v0 env steps/s (50 Hz control, gym.make wrappers), no camera", sps, "steps/s"),
         Row("Hover-v0 env real-time factor, no camera", rtf, "x real time", baseline=bare,
             baseline_name="bare mj_step (measured)", goal=">= 0.6x bare mj_step", goal_met=rtf >= 0.6 * bare,

@@ -98,11 +98,22 @@ class StatusFlag(enum.IntFlag):
     ENGAGE_HIGH = 0x10  # the switch reads the engage channel high (SwitchConfig.reads_high)
 
 
+_FLAGS: dict[int, StatusFlag] = {}
+
+
+def status_flags(bits: int) -> StatusFlag:
+    """StatusFlag(bits), from a cache: one is made per status, and the enum's own call is slow."""
+    flags = _FLAGS.get(bits)
+    if flags is None:
+        flags = _FLAGS[bits] = StatusFlag(bits)
+    return flags
+
+
 class LinkMessageError(MidLevelError, ValueError):
     """A datagram that is not a valid link message (the text says what was wrong)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class StickCommand:
     """What the high level wants on the wire.
 
@@ -117,7 +128,7 @@ class StickCommand:
     channels_us: tuple[float, ...]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class MidLevelStatus:
     session: int
     seq: int
@@ -204,7 +215,7 @@ def decode_status(data: bytes) -> MidLevelStatus:
     v = _STATUS.unpack_from(data)
     authority = _AUTHORITY.get(v[6])
     return MidLevelStatus(
-        v[3], v[4], v[5] * 1e-9, authority if authority is not None else Authority(v[6]), StatusFlag(v[7]), v[8],
+        v[3], v[4], v[5] * 1e-9, authority if authority is not None else Authority(v[6]), status_flags(v[7]), v[8],
         v[9:25], *v[25:],
     )  # fmt: skip
 

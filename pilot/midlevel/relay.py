@@ -35,6 +35,7 @@ from pilot.midlevel.command_link import (
     MidLevelStatus,
     StatusFlag,
     StickCommand,
+    status_flags,
 )
 from pilot.midlevel.switch import MidLevelSwitch, SwitchEvent
 from pilot.midlevel.telemetry import TelemetryUplink, pilot_label
@@ -286,7 +287,7 @@ class MidLevel:
             flags |= _ENGAGE_HIGH
         lq = self.link_quality_pct(now)
         return MidLevelStatus(
-            session=0, seq=seq, t=now, authority=self.switch.authority, flags=StatusFlag(flags),
+            session=0, seq=seq, t=now, authority=self.switch.authority, flags=status_flags(flags),
             last_command_seq=command.seq if command else 0,
             channels_us=frame.channels_us if frame else (0.0,) * 16,
             frames_in=self.stats.frames_in, frames_out=self.stats.frames_out,

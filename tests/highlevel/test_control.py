@@ -367,3 +367,72 @@ def test_communication_tells_the_mid_level_which_cyber_pilot_commands():
     comm.step(0.6)  # due again: repeated, so a restarted mid-level learns it
     link.drain(0.6)
     assert link.pilot == (CyberPilotKind.PID, pytest.approx(0.6))
+
+
+def _vector_compute(pid: CascadePid, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+    """CascadePid.compute as it was written with numpy vectors (the reference for the scalar
+    form, which must give the same sticks to the bit)."""
+    from pilot.highlevel.frames import t265_to_heading, wrap_angle
+
+    c = pid.config
+    p, v = np.array(pose.position), np.array(pose.velocity)
+    sp, ff = np.array(setpoint.position), np.array(setpoint.velocity)
+    v_sp = np.empty(3)
+    v_sp[[0, 2]] = c.position_kp_horizontal * (sp[[0, 2]] - p[[0, 2]]) + ff[[0, 2]]
+    speed = float(np.hypot(v_sp[0], v_sp[2]))
+    if speed > c.max_speed_horizontal_m_s:
+        v_sp[[0, 2]] *= c.max_speed_horizontal_m_s / speed
+    v_sp[1] = min(c.max_speed_vertical_m_s, max(-c.max_speed_vertical_m_s,
+                                                 c.position_kp_vertical * (sp[1] - p[1]) + ff[1]))
+    acc_ff = setpoint.acceleration
+    ax = pid.vel_x.update(v_sp[0], v[0], dt) + acc_ff[0]
+    az = pid.vel_z.update(v_sp[2], v[2], dt) + acc_ff[2]
+    a_norm = math.hypot(ax, az)
+    if a_norm > pid._a_max:
+        ax, az = ax * pid._a_max / a_norm, az * pid._a_max / a_norm
+    throttle = c.hover_throttle + pid.vel_y.update(v_sp[1], v[1], dt)
+    a_right, _, a_back = t265_to_heading((ax, 0.0, az), pose.yaw)
+    g = c.gravity_m_s2
+    roll = min(pid._max_tilt, max(-pid._max_tilt, math.atan2(a_right, g)))
+    pitch = min(pid._max_tilt, max(-pid._max_tilt, math.atan2(-a_back, g)))
+    rate_max = math.radians(c.max_yaw_rate_deg_s)
+    rate = min(rate_max, max(-rate_max, c.yaw_kp * wrap_angle(setpoint.yaw - pose.yaw) + setpoint.yaw_rate))
+    yaw_stick = -rate / pid._stick_yaw_rate + pid._yaw_fade
+    pid._yaw_fade *= math.exp(-dt / c.engage_yaw_fade_s)
+    return Sticks(roll=roll / pid._max_angle, pitch=pitch / pid._max_angle, throttle=throttle, yaw=yaw_stick)
+
+
+def test_cascade_scalar_form_gives_the_vector_forms_sticks_to_the_bit():
+    rng = np.random.default_rng(7)
+    fast, ref = CascadePid(), CascadePid()
+    human = Sticks(0.1, -0.2, -0.1, 0.3)
+    fast.engage(human, Pose((0.0, 1.0, 0.0)))
+    ref.engage(human, Pose((0.0, 1.0, 0.0)))
+    for k in range(3000):
+        scale = 5.0 if k % 7 == 0 else 0.3  # some ticks far off: the speed and tilt limits act
+        pose = Pose(tuple(rng.normal(0.0, scale, 3)), tuple(rng.normal(0.0, scale, 3)),
+                    float(rng.uniform(-4, 4)), float(rng.normal()))
+        sp = Setpoint(tuple(rng.normal(0.0, scale, 3)), float(rng.uniform(-4, 4)), tuple(rng.normal(0.0, 0.2, 3)),
+                      float(rng.normal(0.0, 0.1)), tuple(rng.normal(0.0, 0.5, 3)))
+        dt = float(rng.uniform(0.005, 0.02))
+        assert fast.compute(pose, sp, dt) == _vector_compute(ref, pose, sp, dt), k
+
+
+def test_pid_config_is_fixed_at_construction():
+    pid = Pid(PidConfig(kp=1.0, ki=1.0, integral_min=-0.5, integral_max=0.5))
+    with pytest.raises(AttributeError):
+        pid.config = PidConfig()  # its limits and filter constant are derived from it once
+    pid.seed(3.0)
+    assert pid.integral == 0.5
+
+
+def test_flown_setpoint_is_the_planners_sample_carried_along_and_kept_for_the_same_instant():
+    state = high_level_state(threaded=False)
+    task = ControlTask(state, CascadePid())
+    state.write("setpoint", Setpoint((0.0, 1.0, 0.0), 0.1, (0.2, 0.0, -0.1), 0.05, (0.0, 0.1, 0.0)), t=1.0)
+    sample = state.read("setpoint")
+    a = task.flown_setpoint(sample, 1.05)
+    assert a == sample.value.ahead(1.05 - 1.0)
+    assert task.flown_setpoint(sample, 1.05) is a  # asked again at the same instant: the same one
+    assert task.flown_setpoint(sample, 1.06) == sample.value.ahead(1.06 - 1.0)
+    assert task.flown_setpoint(sample, 9.0) == sample.value.ahead(task.max_setpoint_lead_s)  # at most the lead

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pilot.rc.channels import AETR, TAER
-from pilot.highlevel.shared import (HIGH_LEVEL_SCHEMA, Pose, RWLock, Setpoint, SharedState, Sticks,
+from pilot.highlevel.shared import (HIGH_LEVEL_SCHEMA, NoLock, Pose, RWLock, Setpoint, SharedState, Stamped, Sticks,
                           high_level_state)
 
 
@@ -183,3 +183,50 @@ def test_sticks_to_channels_through_the_channel_map():
     for cmap in (AETR, TAER):
         back = Sticks.from_channels_us(st.to_channels_us(cmap), cmap)
         assert back == st
+
+
+def test_a_state_without_a_lock_stores_and_reads_as_the_locked_one():
+    """high_level_state(threaded=False) (lockstep: one thread steps every task) takes NoLock;
+    what is written and read back, stamps and write counts included, is the same."""
+    locked, free = high_level_state(), high_level_state(threaded=False)
+    assert isinstance(locked.lock, RWLock) and isinstance(free.lock, NoLock)
+    for k in range(5):
+        for state in (locked, free):
+            state.write("pose", Pose((k, 0, 0)), t=0.1 * k)
+            state.write_many({"engaged": k % 2 == 0, "authority": k}, t=0.1 * k)
+    assert locked.snapshot() == free.snapshot()
+    assert free.read("pose") == Stamped(Pose((4.0, 0.0, 0.0)), 0.4, 5)
+    with free.lock.read(), free.lock.write():  # NoLock: nothing to wait for, even nested
+        pass
+
+
+def test_a_lockstep_stack_shares_variables_without_a_lock_and_a_threaded_one_with_it():
+    from sim.stack import SimStack, StackConfig
+
+    with SimStack(StackConfig(duration_s=0.1)) as stack:
+        assert isinstance(stack.state.lock, NoLock)
+    with SimStack(StackConfig(duration_s=0.1), state=high_level_state()) as stack:
+        assert isinstance(stack.state.lock, RWLock)  # e.g. sim.sitl_stack's, for real threads
+
+
+def test_sticks_keep_floats_in_range_and_convert_the_rest():
+    s = Sticks(roll=np.float64(0.25), pitch=-0.5, throttle=2, yaw=-7.5)
+    assert (s.roll, s.pitch, s.throttle, s.yaw) == (0.25, -0.5, 1.0, -1.0)
+    assert all(type(v) is float for v in (s.roll, s.pitch, s.throttle, s.yaw))
+    with pytest.raises(ValueError, match="Sticks.pitch must be finite"):
+        Sticks(roll=0.0, pitch=float("inf"), yaw=float("nan"))  # the first bad one is named
+    # us -> stick: the same values as pilot.rc.channels.us_to_normalized, NaN included
+    from pilot.rc.channels import us_to_normalized
+
+    for us in (900.0, 988.0, 1234.5, 1500.0, 2012.0, 2100.0, float("nan")):
+        ch = [us] * 16
+        assert Sticks.from_channels_us(ch).roll == us_to_normalized(us)
+
+
+def test_records_convert_their_vectors_to_float_tuples():
+    p = Pose(np.array([1, 2, 3]), [0.5, 0.25, 0.0], yaw=np.float64(0.1))
+    assert p.position == (1.0, 2.0, 3.0) and all(type(v) is float for v in p.position + p.velocity)
+    exact = (0.1, 0.2, 0.3)
+    assert Pose(exact).position is exact  # already 3 floats: kept as it is
+    with pytest.raises(ValueError, match="Setpoint.velocity must be 3 finite numbers"):
+        Setpoint((0, 0, 0), velocity=(0.0, float("nan"), 0.0))

@@ -175,3 +175,49 @@ def test_the_listener_keeps_the_latest_pilot_and_counts_bad_ones():
     finally:
         listener.close()
     assert encode_pilot(1, 1, 0.0, CyberPilotKind.PID) != encode_pilot(1, 1, 0.0, CyberPilotKind.POLICY)
+
+
+def _reference_decode_status(data: bytes) -> MidLevelStatus:
+    """decode_status as written with a separate head and body (the reference for the one-unpack form)."""
+    magic, version, kind, session, seq, t_ns = struct.unpack_from("<2sBBIIq", data)
+    assert (magic, version, kind) == (b"CP", 2, 2) and len(data) == 20 + struct.calcsize("<BBI16fIIIBb") + 4
+    assert struct.unpack_from("<I", data, len(data) - 4)[0] == zlib.crc32(data[:-4])
+    authority, flags, last_seq, *rest = struct.unpack_from("<BBI16fIIIBb", data, 20)
+    return MidLevelStatus(session, seq, t_ns * 1e-9, Authority(authority), StatusFlag(flags), last_seq,
+                          tuple(rest[:16]), *rest[16:])
+
+
+def test_status_and_command_codecs_match_a_plain_struct_reference():
+    import random
+
+    rng = random.Random(3)
+    for k in range(300):
+        ch = tuple(struct.unpack("<16f", struct.pack("<16f", *(rng.uniform(800, 2200) for _ in range(16)))))
+        st = MidLevelStatus(rng.getrandbits(32), rng.getrandbits(32), rng.uniform(0, 1e4), Authority(k % 2),
+                            StatusFlag(rng.getrandbits(5)), rng.getrandbits(32), ch, rng.getrandbits(32),
+                            rng.getrandbits(32), rng.getrandbits(32), rng.randrange(256), rng.randrange(-128, 128))
+        data = encode_status(st)
+        head = struct.pack("<2sBBIIq", b"CP", 2, 2, st.session, st.seq, round(st.t * 1e9))
+        body = struct.pack("<BBI16fIIIBb", st.authority, st.flags, st.last_command_seq, *ch, st.frames_in,
+                           st.frames_out, st.commands_rejected, st.link_quality_pct, st.rssi_dbm)
+        assert data == head + body + struct.pack("<I", zlib.crc32(head + body))
+        back = decode_status(data)
+        assert back == _reference_decode_status(data) and type(back.flags) is StatusFlag
+        c = StickCommand(st.session, st.seq, st.t, rng.getrandbits(16) or 1, ch)
+        assert decode_command(encode_command(c)) == StickCommand(c.session, c.seq, round(c.t * 1e9) * 1e-9, c.mask, ch)
+
+
+def test_status_flags_are_the_enums_own_members():
+    from pilot.midlevel.command_link import status_flags
+
+    for bits in range(64):
+        assert status_flags(bits) == StatusFlag(bits) and type(status_flags(bits)) is StatusFlag
+
+
+def test_gate_keeps_commands_within_travel_and_clamps_the_rest():
+    gate = CommandGate()
+    inside = cmd(seq=1, t=1.0)
+    assert gate.offer(encode_command(inside), 1.0) == inside and gate.stats.clamped == 0
+    wide = cmd(seq=2, t=1.0, ch=(2500.0, 500.0) + CH[2:15] + (math.nan,))  # NaN outside the mask
+    got = gate.offer(encode_command(wide), 1.0)
+    assert got.channels_us == (2012.0, 988.0) + CH[2:15] + (988.0,) and gate.stats.clamped == 1

@@ -221,3 +221,18 @@ def test_a_held_frame_is_released_by_the_time_the_parser_names():
     assert out == frames[4] and held is not None and t < held < t + 0.01
     assert core.on_rx_idle(held - 1e-3, None) == b""  # not yet: a byte may still come
     assert core.on_rx_idle(held, None) == frames[5] and core.parser.decided_by() is None
+
+
+def test_without_frame_records_the_hook_gets_the_events_and_the_bytes_are_the_same():
+    got_all, got_events = [], []
+    full, _ = engaged_core(hook=got_all.append)
+    lean = synced(MidLevel(MidLevelSwitch(SwitchConfig(debounce_s=0.0)), hook=got_events.append, frame_records=False))
+    lean.on_rx_bytes(sbus.encode_frame(human()), 0.0, StickCommand(1, 1, 0.0, 0xF, CYBER))
+    for k in range(1, 6):
+        t = 0.007 * k
+        frame = human(ch8=1000.0 if k == 4 else 2000.0)  # channel 8 low once: a takeover event
+        command = StickCommand(1, 1 + k, t, 0xF, CYBER)
+        assert full.on_rx_bytes(sbus.encode_frame(frame), t, command) == lean.on_rx_bytes(sbus.encode_frame(frame), t, command)
+    assert all(isinstance(r, SwitchEvent) for r in got_events)
+    assert got_events == [r for r in got_all if isinstance(r, SwitchEvent)] != []
+    assert any(isinstance(r, FrameRecord) for r in got_all)

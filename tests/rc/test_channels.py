@@ -120,3 +120,25 @@ def test_sbus_to_crsf_bridge_keeps_stick_values_within_a_count():
         us = channels.sbus_raw_to_us(raw)
         c = channels.crsf_us_to_raw(us)
         assert abs(channels.crsf_raw_to_us(c) - us) <= 0.5 * 1024 / 1639 + 1e-9
+
+
+def test_sbus_counts_of_a_frame_are_the_scalar_conversions():
+    us = [872.0, 880.0, 880.3125, 988.0, 1500.0, 1500.3125, 1500.9375, 2012.0, 2159.375, 2200.0, 5000.0, -3.0,
+          1234.5, 1777.7, 990.0, 1499.6875]
+    assert channels.sbus_us_to_raw_list(us) == [int(channels.sbus_us_to_raw(u)) for u in us]
+    inside = us[1:10]
+    assert channels.sbus_us_to_raw_list(inside) == [int(channels.sbus_us_to_raw(u)) for u in inside]
+
+
+def test_sbus_encode_frame_matches_encode_raw_of_the_scalar_counts():
+    from pilot.rc.frame import RcFrame
+
+    rng = np.random.default_rng(11)
+    for k in range(500):
+        us = rng.uniform(700.0, 2300.0, 16) if k % 3 else 880.0 + 0.625 * rng.integers(0, 2048, 16)
+        frame = RcFrame(tuple(us.tolist()), ch17=bool(k & 1), ch18=bool(k & 2), frame_lost=bool(k & 4),
+                        failsafe=bool(k & 8))
+        footer = sbus.SBUS2_FOOTERS[k % 4] if k % 5 == 0 else sbus.FOOTER
+        flags = k & 15
+        raw = [int(channels.sbus_us_to_raw(u)) for u in frame.channels_us]
+        assert sbus.encode_frame(frame, footer) == sbus.encode_raw(raw, flags, footer)
