@@ -137,7 +137,10 @@ class MidLevelTask:
                 self.command = cmd
         q = self._q
         if not q or q[0][0] > now:
-            self.core.check_rx_timeout(now)
+            core = self.core
+            last = core.last_rx_t
+            if last is not None and now - last > core.rx_timeout_s:  # (check_rx_timeout's own test)
+                core.check_rx_timeout(now)
             return
         data = b"".join([d for _, d in self.rx.read_until(now)])
         out = self.core.on_rx_bytes(data, now, self.command)

@@ -36,3 +36,14 @@ def test_realtime_stack_engages_and_survives_a_dead_high_level():
     assert not cyber[log.t > 4.5].any()
     report = rt.scheduler.report()
     assert {t.name for t in report.tasks} >= {"pose", "planner", "control", "communication"}
+
+
+def test_the_realtime_stack_shares_its_variables_under_the_rw_lock():
+    """Its high level runs on real threads: unlike the lockstep stack's, its shared state locks."""
+    from pilot.highlevel.shared import RWLock
+
+    rt = RealtimeStack(StackConfig(mission="hover"))
+    try:
+        assert isinstance(rt.stack.state.lock, RWLock)
+    finally:
+        rt.close()
