@@ -105,7 +105,7 @@ def cyber_pilot_for_run(args, cfg, get_recorder, clock=None):
     aux = DEFAULT_AUX_CHANNEL if args.aux_channel is None else args.aux_channel
     if aux:
         cfg = replace(cfg, aux_channels_us={**cfg.aux_channels_us, aux: cfg.switch.switch_us(True)})  # the radio switch held high
-    state = high_level_state()
+    state = high_level_state(threaded=clock is not None)  # lockstep: one thread steps every task, no lock
     kw = {"clock": clock} if clock is not None else {"lockstep": True}  # no wall clock: lockstep
     cp = cyber_pilot_from_args(args, CascadePid(), state, **kw, **policy_recording(args, get_recorder))
     if cp.error:
