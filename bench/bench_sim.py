@@ -183,17 +183,12 @@ def main() -> None:
     # the CPUs are shared and their speed drifts: the runs are interleaved, bare mj_step with
     # the others, and each figure is the median of its runs
     bares, locks, pys, envs = [], [], [], []
-    stacks, floors = [], []  # the whole stack and its dispatch floor
     for _ in range(5):
         bares.append(bare_mj_step(4 * k))
         locks.append(lockstep_rtf(6 * k))
         envs.append(env_rate(int(600 * k), camera=False))
         pys.append(lockstep_rtf(3 * k, native=False))
-        stack_rtf, steps_per_s = whole_stack(10.0 if args.quick else None)
-        stacks.append(stack_rtf)
-        floors.append(dispatch_floor(30 * k))
     bare, lock, py = (statistics.median(v) for v in (bares, locks, pys))
-    stack, floor = statistics.median(stacks), statistics.median(floors)
     sps, rtf = sorted(envs, key=lambda r: r[1])[len(envs) // 2]
     env_rtfs = [r[1] for r in envs]
 
@@ -203,6 +198,13 @@ def main() -> None:
     sps_c, rtf_c = env_rate(int(300 * k), camera=True)
     ms = render_ms(int(100 * k))
     lat, alt, lon = turbulence_std_cm(15 * k)
+    # the whole stack and its dispatch floor (ratios against this run's bare mj_step)
+    stacks, floors = [], []
+    for _ in range(3):
+        stack_rtf, steps_per_s = whole_stack(10.0 if args.quick else None)
+        stacks.append(stack_rtf)
+        floors.append(dispatch_floor(30 * k))
+    stack, floor = statistics.median(stacks), statistics.median(floors)
     rows = [
         Row("bare mj_step, same model", bare, "x real time",
             notes=f"no FC, sensors or SBUS: the floor of our cost; {spread(bares)} (the shared CPU's speed drifts)"),
@@ -214,7 +216,7 @@ def main() -> None:
         Row("the whole stack in lockstep (cyberpilot sim --mission circle --lockstep)", stack, "x real time",
             baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x and >= 0.3x bare mj_step",
             goal_met=stack >= 200 and stack >= 0.3 * bare,
-            notes=f"median of 5 {'10 s' if args.quick else 'whole-mission'} flights, {spread(stacks)}; "
+            notes=f"median of 3 {'10 s' if args.quick else 'whole-mission'} flights, {spread(stacks)}; "
                   f"{steps_per_s:.0f} task steps per sim s, {1e6 / (stack * steps_per_s):.2f} us per step"),
         Row("Python dispatch floor: the whole stack's schedule, every task's body empty", floor, "x real time",
             baseline=stack, baseline_name="the whole stack (measured)",
