@@ -65,48 +65,6 @@ def lockstep_rtf(seconds: float, native: bool | None = None) -> float:
     return seconds / wall
 
 
-def whole_stack(seconds: float | None) -> tuple[float, float]:
-    """`cyberpilot sim --mission circle --lockstep`'s flight: SimStack on the circle (the
-    receiver, SBUS, the mid-level core, the FC model, the high-level tasks, the command link
-    and the flight log), run for `seconds` of sim time (None: the whole mission). Only
-    stack.run() is timed. Returns (x real time, task steps per sim s)."""
-    from sim.stack import SimStack, StackConfig
-
-    stack = SimStack(StackConfig(mission="circle", duration_s=seconds))
-    t_end = stack.default_duration() if seconds is None else seconds
-    t = time.perf_counter()
-    stack.run()
-    wall = time.perf_counter() - t
-    stack.close()
-    return t_end / wall, sum(task.rate_hz for task in stack.tasks)
-
-
-class _Idle:
-    """A task that does nothing: the dispatch floor's stand-in for a real one."""
-
-    def __init__(self, name: str, rate_hz: float):
-        self.name, self.rate_hz = name, rate_hz
-
-    def step(self, now: float) -> None:
-        pass
-
-
-def dispatch_floor(seconds: float) -> float:
-    """The whole stack's schedule (the same tasks' names, rates and order, the same lockstep
-    runner and its C event loop) with every task's body doing nothing: what one Python call
-    per task step costs. x real time."""
-    from sim.lockstep import CompiledLockstep
-    from sim.stack import SimStack, StackConfig
-
-    stack = SimStack(StackConfig(mission="circle"))
-    runner = CompiledLockstep([_Idle(task.name, task.rate_hz) for task in stack.tasks])
-    stack.close()
-    t = time.perf_counter()
-    for k in range(1, int(seconds) + 1):  # in 1 s slices, as SimStack.run
-        runner.run_until(float(k))
-    return int(seconds) / (time.perf_counter() - t)
-
-
 def env_rate(steps: int, camera: bool) -> tuple[float, float]:
     """gym.make's env (with its wrappers) flown by an altitude hold on the observation; only
     env.step is timed (resets are counted in when an episode ends)."""
@@ -173,6 +131,48 @@ def turbulence_std_cm(seconds: float) -> list[float]:
     # world -> T265 axes: x lateral = -world y, y up = world z, z longitudinal = -world x
     std = np.array(log).std(0) * 100
     return [float(std[1]), float(std[2]), float(std[0])]  # lateral, altitude, longitudinal
+
+
+def whole_stack(seconds: float | None) -> tuple[float, float]:
+    """`cyberpilot sim --mission circle --lockstep`'s flight: SimStack on the circle (the
+    receiver, SBUS, the mid-level core, the FC model, the high-level tasks, the command link
+    and the flight log), run for `seconds` of sim time (None: the whole mission). Only
+    stack.run() is timed. Returns (x real time, task steps per sim s)."""
+    from sim.stack import SimStack, StackConfig
+
+    stack = SimStack(StackConfig(mission="circle", duration_s=seconds))
+    t_end = stack.default_duration() if seconds is None else seconds
+    t = time.perf_counter()
+    stack.run()
+    wall = time.perf_counter() - t
+    stack.close()
+    return t_end / wall, sum(task.rate_hz for task in stack.tasks)
+
+
+class _Idle:
+    """A task that does nothing: the dispatch floor's stand-in for a real one."""
+
+    def __init__(self, name: str, rate_hz: float):
+        self.name, self.rate_hz = name, rate_hz
+
+    def step(self, now: float) -> None:
+        pass
+
+
+def dispatch_floor(seconds: float) -> float:
+    """The whole stack's schedule (the same tasks' names, rates and order, the same lockstep
+    runner and its C event loop) with every task's body doing nothing: what one Python call
+    per task step costs. x real time."""
+    from sim.lockstep import CompiledLockstep
+    from sim.stack import SimStack, StackConfig
+
+    stack = SimStack(StackConfig(mission="circle"))
+    runner = CompiledLockstep([_Idle(task.name, task.rate_hz) for task in stack.tasks])
+    stack.close()
+    t = time.perf_counter()
+    for k in range(1, int(seconds) + 1):  # in 1 s slices, as SimStack.run
+        runner.run_until(float(k))
+    return int(seconds) / (time.perf_counter() - t)
 
 
 def main() -> None:
