@@ -233,11 +233,14 @@ def _vec3(v, what: str) -> Vec3:
 
 
 def _set_vec3(obj, field: str, what: str) -> None:
-    """Store obj.field as 3 floats, validated (frozen dataclasses' __post_init__)."""
+    """Store obj.field as 3 floats, validated (frozen dataclasses' __post_init__). A tuple of
+    3 floats with a finite sum is one already (the hot path: one test, no call)."""
     v = getattr(obj, field)
-    t = _vec3(v, what)
-    if t is not v:
-        object.__setattr__(obj, field, t)
+    if type(v) is tuple and len(v) == 3:
+        x, y, z = v
+        if type(x) is float and type(y) is float and type(z) is float and isfinite(x + y + z):
+            return
+    object.__setattr__(obj, field, _vec3(v, what))  # (a huge finite sum overflows: _vec3 decides)
 
 
 @dataclass(frozen=True)
@@ -331,11 +334,15 @@ class Sticks:
 
     def __post_init__(self) -> None:
         r, p, t, y = self.roll, self.pitch, self.throttle, self.yaw
+        # floats already in [-1, 1] (the hot path: NaN fails the test) stay as they are: the
+        # check and the clip would not change them
+        if (type(r) is float and type(p) is float and type(t) is float and type(y) is float
+                and -1.0 <= r <= 1.0 and -1.0 <= p <= 1.0 and -1.0 <= t <= 1.0 and -1.0 <= y <= 1.0):
+            return
         if not (isfinite(r) and isfinite(p) and isfinite(t) and isfinite(y)):
             for name, v in zip(_STICK_NAMES, (r, p, t, y)):
                 if not isfinite(v):
                     raise ValueError(f"Sticks.{name} must be finite, got {v}")
-        # floats already in [-1, 1] (the hot path) stay as they are: clipping would not change them
         for name, v in zip(_STICK_NAMES, (r, p, t, y)):
             if type(v) is not float or not -1.0 <= v <= 1.0:
                 object.__setattr__(self, name, min(1.0, max(-1.0, float(v))))
