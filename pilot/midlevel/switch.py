@@ -118,6 +118,17 @@ class SwitchConfig:
         return self.switch_high_us if high else self.switch_low_us
 
 
+_MASK_INDICES: dict[int, tuple[int, ...]] = {}
+
+
+def _mask_indices(mask: int) -> tuple[int, ...]:
+    """0-based channel indices whose bit is set in a replace mask (cached: two masks exist)."""
+    idx = _MASK_INDICES.get(mask)
+    if idx is None:
+        idx = _MASK_INDICES[mask] = tuple(i for i in range(NUM_CHANNELS) if mask >> i & 1)
+    return idx
+
+
 @dataclass(frozen=True)
 class Decision:
     """The frame to send and why. passthrough: the output equals the input frame exactly."""
@@ -168,9 +179,8 @@ class MidLevelSwitch:
         if self._high_since is None:
             self._high_since = now
 
-        fresh = command is not None and now - command.t <= cfg.stale_after_s and (
-            command.mask & cfg.replace_mask == cfg.replace_mask
-        )
+        mask = cfg.replace_mask
+        fresh = command is not None and now - command.t <= cfg.stale_after_s and command.mask & mask == mask
         if not fresh:
             if not self._stale_reported:
                 self._stale_reported = True
@@ -196,8 +206,12 @@ class MidLevelSwitch:
             self.authority = Authority.CYBER
             events.append(SwitchEvent(now, EventKind.ENGAGE, f"command seq {command.seq}"))
 
-        mask = cfg.replace_mask
-        out = frame.with_channels({i: command.channels_us[i] for i in range(NUM_CHANNELS) if mask >> i & 1})
+        # frame.with_channels(the masked channels of the command), built directly (every frame)
+        ch = list(frame.channels_us)
+        cmd_us = command.channels_us
+        for i in _mask_indices(mask):
+            ch[i] = float(cmd_us[i])
+        out = RcFrame(tuple(ch), frame.ch17, frame.ch18, frame.frame_lost, frame.failsafe)
         return Decision(out, Authority.CYBER, False, tuple(events))
 
     def rx_timeout(self, now: float) -> tuple[SwitchEvent, ...]:
