@@ -9,6 +9,13 @@ on the same buffers (torch.from_numpy, no copy), under inference_mode, one intra
 inter-op thread, with the same guard: only the inference differs. They run in alternating
 blocks of 500 ticks, so they share whatever else the machine is doing.
 
+Image tick (issue 17's goal: p99 <= 2 ms under SCHED_FIFO): the cnn policy the project trains
+(train.policies.CnnPolicy, 48 x 64 RGB, exported by train.export.write_onnx with its ImageSpec)
+with a new camera frame on every tick: the frame (96 x 128 RGB, the recordings' camera) is
+written to the shared "image", then prepare resizes it to the contract's size (INTER_AREA),
+checks it is neither stale nor frozen and scales it to CHW 0..1, then inference, then the
+guard. Torch eager runs the same module on the same prepared buffers.
+
 Memory: resident set (VmRSS after the run, VmHWM peak) of a fresh process that flies 2000
 guarded ticks with the PID beside the policy: the on-board one (pilot + deploy +
 onnxruntime, torch made unimportable), against a process doing the same with torch eager.
@@ -38,6 +45,7 @@ import numpy as np
 from bench.common import Row, write_result
 
 P99_GOAL_US = 150.0
+IMAGE_P99_GOAL_US = 2000.0  # issue 17: one image tick (frame in, preprocessing, inference, guard)
 BLOCK = 500  # ticks per backend before switching
 SPEEDUP_GOAL = 2.0
 
@@ -113,7 +121,30 @@ def build_models(out: Path) -> dict:
     p = out / "cnn.onnx"
     export(m, c, p, True)
     models["cnn"] = (m, p, c)
+    models["cnn_policy"] = cnn_policy_model(out)
     return models
+
+
+CAMERA_SHAPE = (96, 128, 3)  # the recordings' camera frame (sim/cli_record.py, train.visual_task)
+
+
+def cnn_policy_model(out: Path):
+    """(module, onnx path, contract) of the project's cnn policy (random weights, eval mode)."""
+    import dataclasses
+
+    import torch
+
+    from deploy.contract import ImageSpec
+    from train import synthetic_models as syn
+    from train.export import write_onnx
+    from train.policies import DEFAULT_IMAGE_SIZE, build_policy
+
+    torch.manual_seed(0)
+    m = build_policy("cnn", history=1, hidden=(128,), image_size=DEFAULT_IMAGE_SIZE).eval()
+    c = dataclasses.replace(syn.contract_for("cnn", source_dataset="bench (random weights)"),
+                            image=ImageSpec(height=DEFAULT_IMAGE_SIZE[0], width=DEFAULT_IMAGE_SIZE[1]))
+    p = write_onnx(m, c, out / "cnn_policy.onnx")
+    return m, p, c
 
 
 # --- tick timing ---------------------------------------------------------------------------
@@ -134,6 +165,16 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
     rng = np.random.default_rng(seed)
     if c.image is not None:
         state.write("image", rng.integers(0, 256, (c.image.height, c.image.width, 3), dtype=np.uint8), t=0.0)
+    # the cnn policy: a new camera frame every tick (frame in -> resize -> CHW in prepare)
+    camera = [rng.integers(0, 256, CAMERA_SHAPE, dtype=np.uint8) for _ in range(8)] \
+        if c.image is not None and (c.image.height, c.image.width) != CAMERA_SHAPE[:2] else None
+    clock = [0.0]
+
+    def frame_in() -> None:
+        if camera is not None:
+            clock[0] += 1.0 / 30.0
+            state.write("image", camera[int(clock[0] * 30.0) % len(camera)], t=clock[0])
+
     g_ort, g_torch = Guard(), Guard()
     start = Sticks(throttle=-0.2)
     g_ort.start(start)
@@ -147,6 +188,7 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
     dt = 0.01
 
     def ort_tick(pose):
+        frame_in()
         pol.prepare(pose, sp, dt)
         t0 = time.perf_counter()
         a = pol.session.run(pol._outputs, pol._feeds)[0][0]
@@ -154,6 +196,7 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
         return g_ort.check(a, inf, pose, sp, dt)
 
     def torch_tick(pose):
+        frame_in()
         pol.prepare(pose, sp, dt)
         t0 = time.perf_counter()
         with torch.inference_mode():
@@ -304,10 +347,19 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     main_pass = "fifo" if rt is not None else "normal"
     how = f"SCHED_FIFO {rt}" if rt is not None else "normal priority"
-    for name, label in (("mlp", "MLP 256x256"), ("history", "history MLP, 10 frames"), ("cnn", "CNN 96x128 RGB")):
+    for name, label in (("mlp", "MLP 256x256"), ("history", "history MLP, 10 frames"), ("cnn", "CNN 96x128 RGB"),
+                        ("cnn_policy", "cnn policy 48x64, new 96x128 frame per tick")):
         r = timing[name][main_pass]
         speed = r["torch_p99_us"] / r["ort_p99_us"]
-        p99_goal = name != "cnn"
+        p99_goal = name not in ("cnn", "cnn_policy")
+        if name == "cnn_policy":  # issue 17: frame in, preprocessing, inference, guard
+            rows.append(Row(f"{label}: tick p99 ({how})", r["ort_p99_us"], "us", r["torch_p99_us"], "torch eager",
+                            higher_is_better=False, goal=f"<= {IMAGE_P99_GOAL_US:g} us",
+                            goal_met=r["ort_p99_us"] <= IMAGE_P99_GOAL_US and rt is not None,
+                            notes=f"p50 {r['ort_p50_us']:.0f} us vs {r['torch_p50_us']:.0f} us; inference alone p99 "
+                                  f"{r['ort_infer_p99_us']:.0f} us; sticks agree to {r['max_abs_diff_sticks']:.1e}"
+                                  + ("" if rt is not None else "; no SCHED_FIFO here: the goal is not judged")))  # fmt: skip
+            continue
         rows.append(Row(f"{label}: tick p50 ({how})", r["ort_p50_us"], "us", r["torch_p50_us"], "torch eager",
                         higher_is_better=False,
                         notes=f"inference alone p50 {r['ort_infer_p50_us']:.1f} us; sticks agree to "

@@ -17,7 +17,8 @@ Feature vectors (one frame; the same names are the LeRobot dataset's feature nam
 
 ONNX signature (float32; B = batch, H = contract.history):
     inputs  "state" [B, H, 8], "setpoint" [B, H, 8], and for image policies "image"
-            [B, 3, height, width] (RGB, 0..1);
+            [B, 3, height, width] (RGB, 0..1: ImageSpec; a graph may leave an input unread,
+            as the cnn policy leaves "setpoint");
     output  "action" [B, 4] (normalized sticks).
 Frame H-1 is the newest; frames are 1 / rate_hz apart.
 
@@ -87,13 +88,41 @@ def sticks_to_action(sticks: Sticks) -> np.ndarray:
     return np.array([sticks.roll, sticks.pitch, sticks.throttle, sticks.yaw], np.float32)
 
 
+IMAGE_CHANNELS = "RGB"
+IMAGE_RESIZE = ("area",)
+
+
 @dataclass(frozen=True)
 class ImageSpec:
+    """The image input of a cnn policy: "image" [B, 3, height, width] float32, channels in
+    `channels` order, pixel values x `scale` (uint8 / 255 = 0..1; any further normalization is
+    inside the graph). The drone feeds the newest camera frame at each tick; a frame of
+    another size is resized to height x width by `resize` ("area": cv2.INTER_AREA, what
+    train.convert does to recorded frames). rate_hz: the camera rate the policy learned at
+    (frames older than the runtime's max_image_age_s, or repeated unchanged, are breaches)."""
+
     # the dataset's camera key
     key: str = "observation.images.fpv"
     # pixels
     height: int = 96
     width: int = 128
+    channels: str = IMAGE_CHANNELS
+    scale: float = 1.0 / 255.0
+    # Hz: the camera's frame rate in the training data
+    rate_hz: float = 30.0
+    resize: str = "area"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.height, int) and isinstance(self.width, int) and self.height >= 8 and self.width >= 8):
+            raise ContractError(f"contract image size must be integers >= 8 (pixels), got {self.height}x{self.width}")
+        if self.channels != IMAGE_CHANNELS:
+            raise ContractError(f"contract image channels must be {IMAGE_CHANNELS!r} (the camera's order), got {self.channels!r}")
+        if not (isinstance(self.scale, (int, float)) and math.isfinite(self.scale) and self.scale > 0):
+            raise ContractError(f"contract image scale must be a positive number, got {self.scale!r}")
+        if not (isinstance(self.rate_hz, (int, float)) and math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ContractError(f"contract image rate_hz must be a positive number (Hz), got {self.rate_hz!r}")
+        if self.resize not in IMAGE_RESIZE:
+            raise ContractError(f"contract image resize must be one of {IMAGE_RESIZE}, got {self.resize!r}")
 
 
 @dataclass(frozen=True)
@@ -158,6 +187,9 @@ class PolicyContract:
             if k in d:
                 d[k] = tuple(d[k])
         if d.get("image") is not None:
+            if not isinstance(d["image"], dict) or set(d["image"]) - set(ImageSpec.__dataclass_fields__):
+                raise ContractError(f"contract image must be an object with fields {sorted(ImageSpec.__dataclass_fields__)}, "
+                                    f"got {d['image']!r}")
             d["image"] = ImageSpec(**d["image"])
         return cls(**d)
 

@@ -11,7 +11,8 @@ per-stick rate limit. It returns the sticks to fly or the reason of a breach.
 - the PID computes on every tick with the same pose and setpoint, also while the policy
   flies, and is seeded from the human's sticks on engage, so it is warm when it takes over;
 - the policy flies while the pilot selects it (deploy.cyber_pilot.PilotSelector: an aux
-  channel) and every check passes; the first breach hands the sticks to the PID on that same
+  channel) and every check passes (an image policy's camera image too: missing, stale or
+  frozen is a breach, "image stale: ...", deploy.runtime.ImageInputError); the first breach hands the sticks to the PID on that same
   tick for the rest of the engagement (until channel 8 is cycled: `engage` is called again);
 - the PID's own watchdog: compute raising (a non-Sticks or non-finite output makes Sticks
   raise) drops to the human rung: compute returns None, the control task sends nothing, and
@@ -38,6 +39,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from deploy.contract import ACTION_NAMES, action_is_finite
+from deploy.runtime import ImageInputError
 from deploy.watchdog import InferenceDeadline, InferenceTiming, PolicyWatchdog
 from pilot.checks import require_positive
 from pilot.highlevel.control import Controller
@@ -430,6 +432,8 @@ class GuardedController:
             action, infer_s = self.watchdog.infer(pose, setpoint, dt)
         except InferenceDeadline as e:  # the PID flies on this very tick
             return self._breach(str(e))
+        except ImageInputError as e:  # stale, frozen or missing camera: the image policy is blind
+            return self._breach(f"image {e.kind}: {e}")
         except Exception as e:  # noqa: BLE001 - a failing policy is a breach like any other
             return self._breach(f"policy raised {type(e).__name__}: {e}")
         self.last_policy_action[:] = action

@@ -11,8 +11,14 @@ T265 frame: normalization is in the graph), the history (contract.history frames
 1 / contract.rate_hz apart, newest last) is picked from a ring of recent frames by the one
 history rule (deploy.history.pick_history: the newest frame at or before each slot's time,
 as training and evaluation pick them), the FPV image
-(cnn policies) is read from the shared variable "image" (H x W x 3 uint8 RGB; older than
-max_image_age_s behind the newest pose is an input error) and scaled to 0..1 CHW in place. onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
+(cnn policies) is read from the shared variable "image" (H x W x 3 uint8 RGB, the newest
+camera frame, whatever writes it: the sim's camera task, pilot.highlevel.vision's capture
+sources through the vision thread), resized to the contract's size if it differs
+(ImageSpec.resize: INTER_AREA, as train.convert resized the training frames) and scaled to
+0..1 CHW in place, once per new frame. An image that cannot be trusted is an `ImageInputError`
+(the guard's breach: the PID flies): none yet, older than max_image_age_s behind the newest
+pose (stale: the camera stopped), or new frames with unchanged pixels for longer than
+max_frozen_s (frozen: a driver re-sending its last buffer). onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
 a 100 Hz control thread owns one core and nothing spins. `infer` returns the raw action (may
 be non-finite: the guard, deploy.guard, decides); `compute` is the plain Controller call.
 """
@@ -43,6 +49,14 @@ class PolicyLoadError(DeployError):
 
 class PolicyInputError(DeployError, RuntimeError):
     """This tick's input cannot be built (e.g. no camera image yet, wrong image size)."""
+
+
+class ImageInputError(PolicyInputError):
+    """The camera image cannot be trusted: kind "missing", "stale", "frozen" or "format"."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
 
 
 class PolicyOutputError(DeployError, RuntimeError):
@@ -193,7 +207,7 @@ class OnnxPolicy:
     """
 
     def __init__(self, path: str | os.PathLike, state: SharedState | None = None, channel_map: str = "AETR",
-                 intra_op_threads: int = 1, max_image_age_s: float = 0.5):
+                 intra_op_threads: int = 1, max_image_age_s: float = 0.5, max_frozen_s: float = 0.5):
         self.session, self.info = load_session(path, channel_map, intra_op_threads)
         self.contract = c = self.info.contract
         self.state = state
@@ -217,6 +231,10 @@ class OnnxPolicy:
         # s: an image older than this (than the newest pose) is an input error: a dead camera
         # must not leave a cnn policy flying on a frozen frame
         self.max_image_age_s = max_image_age_s
+        # s: new frames whose pixels have not changed for this long are a frozen camera
+        self.max_frozen_s = max_frozen_s
+        self._prev_image = None  # the last new frame at the contract's size (uint8 HWC)
+        self._unchanged_since: float | None = None  # s, pose clock: first repeat of the same pixels
 
     def attach(self, state: SharedState) -> None:
         self.state = state
@@ -228,6 +246,7 @@ class OnnxPolicy:
         self._clock = 0.0
         if self._hist is not None:
             self._hist.clear()
+        self._unchanged_since = None
 
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
         self.reset(pose)
@@ -266,17 +285,37 @@ class OnnxPolicy:
         snap = self.state.snapshot("image", "pose")
         s, pose_s = snap["image"], snap["pose"]
         if s is None:
-            raise PolicyInputError("cnn policy: no camera image yet (shared variable 'image' never written)")
-        if pose_s is not None and pose_s.t - s.t > self.max_image_age_s:
-            raise PolicyInputError(f"cnn policy: the camera image is {pose_s.t - s.t:.2f} s older than the pose "
-                                   f"(limit {self.max_image_age_s:g} s)")
-        img = s.value
-        if img.shape != (spec.height, spec.width, 3) or img.dtype != np.uint8:
-            raise PolicyInputError(f"cnn policy needs a {spec.height} x {spec.width} x 3 uint8 RGB image, "
-                                   f"got {img.shape} {img.dtype}")
-        if s.seq != self.last_image_seq:  # a new frame: HWC uint8 -> CHW float 0..1, in place
+            raise ImageInputError("missing", "cnn policy: no camera image yet (shared variable 'image' never written)")
+        now = pose_s.t if pose_s is not None else s.t
+        if now - s.t > self.max_image_age_s:
+            raise ImageInputError("stale", f"cnn policy: the camera image is {now - s.t:.2f} s older than the pose "
+                                           f"(limit {self.max_image_age_s:g} s)")
+        if s.seq != self.last_image_seq:  # a new frame: resize, HWC uint8 -> CHW float 0..1, in place
+            img = self._fit(s.value, spec)
+            prev = self._prev_image
+            if prev is not None and np.array_equal(img, prev):
+                if self._unchanged_since is None:
+                    self._unchanged_since = s.t
+            else:
+                self._unchanged_since = None
+                self._prev_image = img if img is not s.value else img.copy()
             np.multiply(img.transpose(2, 0, 1), self._inv255, out=self._image_in[0], casting="unsafe")
             self.last_image_seq = s.seq
+        if self._unchanged_since is not None and now - self._unchanged_since > self.max_frozen_s:
+            raise ImageInputError("frozen", f"cnn policy: the camera's frames have not changed for "
+                                            f"{now - self._unchanged_since:.2f} s (limit {self.max_frozen_s:g} s)")
+
+    @staticmethod
+    def _fit(img, spec) -> np.ndarray:
+        """The frame at the contract's size (cv2.INTER_AREA, as train.convert made the training frames)."""
+        if not (isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3):
+            raise ImageInputError("format", f"cnn policy needs an H x W x 3 uint8 RGB image, got "
+                                            f"{getattr(img, 'shape', type(img).__name__)} {getattr(img, 'dtype', '')}")
+        if img.shape[:2] == (spec.height, spec.width):
+            return img
+        import cv2
+
+        return cv2.resize(img, (spec.width, spec.height), interpolation=cv2.INTER_AREA)
 
     def run(self) -> np.ndarray:
         """Run the model on the prepared buffers: the raw action (4,), float32."""

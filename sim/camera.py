@@ -59,7 +59,9 @@ class CameraRenderer:
 
 
 class FpvCamera:
-    """Camera Task: renders at rate_hz into `.latest` (a CameraFrame)."""
+    """Camera Task: renders at rate_hz into `.latest` (a CameraFrame). `postprocess`: None, or
+    a function image -> image applied to each frame (sim.domain_randomization.ImageCorruption:
+    blur and sensor noise)."""
 
     name = "camera"
 
@@ -70,12 +72,14 @@ class FpvCamera:
         self.renderer = CameraRenderer(physics.model, c.width, c.height, c.camera)
         self.latest: CameraFrame | None = None
         self.frames = 0
+        self.postprocess = None
 
     def reset(self) -> None:
         self.latest = None
 
     def step(self, now: float) -> None:
-        self.latest = CameraFrame(now, self.renderer.render(self.physics.data).copy())
+        img = self.renderer.render(self.physics.data)
+        self.latest = CameraFrame(now, img.copy() if self.postprocess is None else self.postprocess(img))
         self.frames += 1
 
     def close(self) -> None:

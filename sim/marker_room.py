@@ -6,6 +6,8 @@
 - `marker_image` / `write_marker_textures`: the marker images; the textures of
   sim/assets/quad330/ are regenerated with
   `python -c "from sim.marker_room import write_marker_textures as w; w('sim/assets/quad330')"`.
+- `marker_geom_name(id)`, `scene_markers_with(moved...)`: the panel geom of a marker, and the
+  marker map of a randomized room (sim.domain_randomization moves marker 0).
 - `quad330_intrinsics(width, height)`: the sim FPV camera's intrinsics (drone.xml camera
   "fpv": fovy 90 deg); `scene_detector()` / `SceneMarkerDetector()`: an ArUco detector for that
   camera and the scene's marker sizes.
@@ -51,6 +53,12 @@ def marker_texture_name(marker_id: int) -> str:
     return f"aruco_4x4_{marker_id}.png"
 
 
+def marker_geom_name(marker_id: int) -> str:
+    """The scene's visual-only panel geom that shows the marker (scene.xml "aruco_<id>"):
+    sim.domain_randomization moves it."""
+    return f"aruco_{marker_id}"
+
+
 def write_marker_textures(directory: str | Path, ids: Sequence[int] = (0, 1, 2, 3, 4), cell_px: int = 32) -> list[Path]:
     """PNG textures of the markers (white margin included) into directory; returns the paths."""
     cv2 = require_cv2()
@@ -87,6 +95,17 @@ QUAD330_SCENE_MARKERS: dict[int, MapMarker] = {
     3: MapMarker(3, 0.8, (0.0, -2.99, 1.3), (0.0, 1.0, 0.0)),  # south wall (right)
     4: MapMarker(4, 0.4, (2.99, -0.95, 0.9), (-1.0, 0.0, 0.0)),  # east wall, right of id 0
 }
+
+
+def scene_markers_with(*moved: MapMarker) -> dict[int, MapMarker]:
+    """QUAD330_SCENE_MARKERS with some markers replaced (a randomized room: sim.domain_randomization
+    hangs marker 0 elsewhere on its wall)."""
+    out = dict(QUAD330_SCENE_MARKERS)
+    for m in moved:
+        if m.id not in out:
+            raise ValueError(f"marker {m.id} is not in the scene (ids {sorted(out)})")
+        out[m.id] = m
+    return out
 
 
 def quad330_intrinsics(width: int = 320, height: int = 240) -> CameraIntrinsics:

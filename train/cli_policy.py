@@ -87,10 +87,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from train.data import DatasetError
     from train.trainer import CheckpointError, TrainConfig, train
 
-    if args.policy == "cnn":
-        print("cyberpilot train: the cnn policy is not built yet (needs a video dataset); use mlp or history",
-              file=sys.stderr)
-        return 2
     if args.history is not None and args.policy != "history":
         print(f"cyberpilot train: --history is for --policy history (an {args.policy} policy sees one frame)",
               file=sys.stderr)

@@ -36,13 +36,42 @@ class _Graph(torch.nn.Module):
         return self.policy(state, setpoint)
 
 
+class _ImageGraph(torch.nn.Module):
+    """The image policies' signature: (state, setpoint, image) -> action."""
+
+    def __init__(self, policy):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+        return self.policy(state, setpoint, image)
+
+
+def _declare_unread_inputs(model, names: list[str], shapes: dict) -> None:
+    """The exporter drops graph inputs the network never reads (the cnn policy's setpoint);
+    the contract's signature keeps them: declare them again, in the contract's order."""
+    import onnx
+
+    have = {i.name for i in model.graph.input}
+    inputs = list(model.graph.input)
+    for pos, name in enumerate(names):
+        if name not in have:
+            vi = onnx.helper.make_tensor_value_info(name, onnx.TensorProto.FLOAT, shapes[name])
+            inputs.insert(pos, vi)
+    del model.graph.input[:]
+    model.graph.input.extend(inputs)
+
+
 def contract_from_meta(meta: dict) -> PolicyContract:
     """The PolicyContract of a checkpoint's config.json."""
+    from deploy.contract import ImageSpec
+
     c = meta["contract"]
     stats = {k: {"mean": v["mean"], "std": v["std"]} for k, v in meta["stats"].items()}
+    image = ImageSpec(**c["image"]) if c.get("image") else None
     return PolicyContract(policy_type=c["policy_type"], rate_hz=float(c["rate_hz"]), history=int(c["history"]),
                           state_names=tuple(c["state_names"]), setpoint_names=tuple(c["setpoint_names"]),
-                          action_names=tuple(c["action_names"]), channel_map=c["channel_map"],
+                          action_names=tuple(c["action_names"]), channel_map=c["channel_map"], image=image,
                           source_dataset=str(c.get("source_dataset", "")), stats=stats)  # fmt: skip
 
 
@@ -53,27 +82,42 @@ def export_onnx(checkpoint: str | Path, out_path: str | Path, opset: int = OPSET
     written into the contract; None: the bare policy flies."""
     import dataclasses
 
-    import onnx
-
     policy, meta = load_checkpoint(checkpoint)
     contract = contract_from_meta(meta)
-    if trim is not None:
+    if trim is not None and contract.image is None:  # the trim integrates the setpoint error: not for a cnn
         contract = dataclasses.replace(contract, trim={k: list(v) if isinstance(v, tuple) else v for k, v in trim.items()})
+    return write_onnx(policy, contract, out_path, opset)
+
+
+def write_onnx(policy: torch.nn.Module, contract: PolicyContract, out_path: str | Path, opset: int = OPSET) -> Path:
+    """A policy module (eval mode) as ONNX with its contract: the contract's signature (state,
+    setpoint, and image when contract.image is set), checked by onnx.checker before it is written."""
+    import onnx
+
+    policy.eval()
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     H = contract.history
     example = (torch.zeros(2, H, len(contract.state_names)), torch.zeros(2, H, len(contract.setpoint_names)))
+    names, graph = ["state", "setpoint"], _Graph(policy)
+    shapes = {"state": ["batch", H, len(contract.state_names)], "setpoint": ["batch", H, len(contract.setpoint_names)]}
+    if contract.image is not None:
+        im = contract.image
+        example = (*example, torch.zeros(2, 3, im.height, im.width))
+        names, graph = [*names, "image"], _ImageGraph(policy)
+        shapes["image"] = ["batch", 3, im.height, im.width]
     tmp = out.with_name(out.name + ".tmp")
     with torch.no_grad(), warnings.catch_warnings():
         # the TorchScript exporter (dynamo=False) is deprecated but exports this graph as is;
         # its tracer warns about the shape check, which is constant for a fixed history
         warnings.simplefilter("ignore", DeprecationWarning)
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        torch.onnx.export(_Graph(policy), example, str(tmp), input_names=["state", "setpoint"], output_names=["action"],
-                          dynamic_axes={"state": {0: "batch"}, "setpoint": {0: "batch"}, "action": {0: "batch"}},
+        torch.onnx.export(graph, example, str(tmp), input_names=names, output_names=["action"],
+                          dynamic_axes={**{n: {0: "batch"} for n in names}, "action": {0: "batch"}},
                           opset_version=opset, dynamo=False)  # fmt: skip
     model = onnx.load(str(tmp))
     tmp.unlink()
+    _declare_unread_inputs(model, names, shapes)
     del model.metadata_props[:]
     entry = model.metadata_props.add()
     entry.key, entry.value = CONTRACT_KEY, contract.to_json()
@@ -106,10 +150,16 @@ def onnx_session(model_path: str | Path, threads: int = 1):
 
 
 def compare_with_torch(checkpoint: str | Path, model_path: str | Path, state: np.ndarray,
-                       setpoint: np.ndarray) -> float:
-    """Largest |torch - onnxruntime| over a batch of windows (state, setpoint [B, H, 8])."""
+                       setpoint: np.ndarray, image: np.ndarray | None = None) -> float:
+    """Largest |torch - onnxruntime| over a batch of windows (state, setpoint [B, H, 8]; image
+    [B, 3, h, w] RGB 0..1 for image policies)."""
     policy, _ = load_checkpoint(checkpoint)
+    args = [torch.from_numpy(state), torch.from_numpy(setpoint)]
+    feeds = {"state": state, "setpoint": setpoint}
+    if image is not None:
+        args.append(torch.from_numpy(image))
+        feeds["image"] = image
     with torch.no_grad():
-        ref = policy(torch.from_numpy(state), torch.from_numpy(setpoint)).numpy()
-    got = onnx_session(model_path).run(["action"], {"state": state, "setpoint": setpoint})[0]
+        ref = policy(*args).numpy()
+    got = onnx_session(model_path).run(["action"], feeds)[0]
     return float(np.max(np.abs(ref - got)))

@@ -26,6 +26,15 @@ Policies (`POLICIES`):
     history  a stack of the last H frames (default 5 = 0.08 s at 50 Hz), flattened into an MLP:
              it sees velocities change, so it damps better (measured: bench/bench_train.py;
              10 frames fitted the demonstrator's delayed reactions and flew worse)
+    cnn      flies from the FPV camera: action = policy(state, setpoint, image), image
+             [B, 3, height, width] RGB 0..1 (deploy.contract ImageSpec). A small convolutional
+             encoder (4 conv layers, stride 8 in all, flattened so the marker's place in the
+             frame is kept) and an MLP head that also gets the on-board inertial signals
+             (CNN_INERTIAL: T265 velocity in the heading frame, yaw rate; the last `history`
+             frames). The setpoint is never read: the task is defined by what the camera
+             sees (train.visual_task). Inside the model: the pixels' per-channel
+             standardization (dataset stats) and, in training mode only, augmentation
+             (ImageAugment: shifts and crops, brightness and contrast, noise).
 """
 
 from __future__ import annotations
@@ -156,18 +165,133 @@ class HistoryPolicy(PilotPolicy):
         return self.net(feats.reshape(feats.shape[0], -1))
 
 
-POLICIES: dict[str, type[PilotPolicy]] = {"mlp": MlpPolicy, "history": HistoryPolicy}
-DEFAULT_HISTORY = {"mlp": 1, "history": 5}
+# the observation features (FEATURE_NAMES indexes) the cnn policy gets besides the image:
+# on-board inertial signals only (T265 velocity in the heading frame, yaw rate), nothing of the goal
+CNN_INERTIAL = (3, 4, 5, 10)
+# (height, width) of the cnn policy's image, pixels
+DEFAULT_IMAGE_SIZE = (48, 64)
+
+
+class ImageAugment(nn.Module):
+    """Training-time augmentation of a batch [B, 3, H, W] (RGB 0..1), per sample: a crop of
+    crop_min..1 of the frame shifted by up to shift_px pixels and resized back (bilinear,
+    border pixels repeated), brightness x(1 +- brightness) +- brightness/3, contrast
+    x(1 +- contrast) about the image mean, Gaussian noise of std 0..noise. Identity in eval
+    mode (so the exported graph has none of it)."""
+
+    def __init__(self, shift_px: float = 3.0, crop_min: float = 0.9, brightness: float = 0.3,
+                 contrast: float = 0.25, noise: float = 0.03):
+        super().__init__()
+        self.shift_px, self.crop_min = shift_px, crop_min
+        self.brightness, self.contrast, self.noise = brightness, contrast, noise
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return x
+        b, _, h, w = x.shape
+        dev = x.device
+        scale = self.crop_min + (1.0 - self.crop_min) * torch.rand(b, device=dev)
+        # grid_sample's coordinates span -1..1 over the frame: a pixel is 2 / size of them
+        tx = (torch.rand(b, device=dev) * 2 - 1) * self.shift_px * 2.0 / w
+        ty = (torch.rand(b, device=dev) * 2 - 1) * self.shift_px * 2.0 / h
+        theta = torch.zeros(b, 2, 3, device=dev)
+        theta[:, 0, 0], theta[:, 1, 1], theta[:, 0, 2], theta[:, 1, 2] = scale, scale, tx, ty
+        grid = nn.functional.affine_grid(theta, list(x.shape), align_corners=False)
+        x = nn.functional.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
+        gain = 1.0 + (torch.rand(b, 1, 1, 1, device=dev) * 2 - 1) * self.brightness
+        bias = (torch.rand(b, 1, 1, 1, device=dev) * 2 - 1) * self.brightness / 3.0
+        c = 1.0 + (torch.rand(b, 1, 1, 1, device=dev) * 2 - 1) * self.contrast
+        mean = x.mean(dim=(1, 2, 3), keepdim=True)
+        x = (x - mean) * c + mean
+        x = x * gain + bias
+        x = x + torch.randn_like(x) * (torch.rand(b, 1, 1, 1, device=dev) * self.noise)
+        return x.clamp(0.0, 1.0)
+
+
+class CnnPolicy(PilotPolicy):
+    """Sticks from the FPV image and the inertial signals (see the module doc)."""
+
+    policy_type = "cnn"
+
+    def __init__(self, history: int = 1, hidden: tuple[int, ...] = (128,),
+                 image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE, channels: tuple[int, ...] = (16, 32, 32, 32),
+                 embedding: int = 128, augment: bool = True):
+        super().__init__(history, hidden)
+        h, w = (int(v) for v in image_size)
+        if h < 16 or w < 16:
+            raise ValueError(f"cnn image_size must be at least 16 x 16 pixels, got {image_size!r}")
+        if len(channels) != 4 or any(int(c) < 1 for c in channels):
+            raise ValueError(f"cnn channels must be 4 layer widths >= 1, got {channels!r}")
+        self.image_size = (h, w)
+        self.channels = tuple(int(c) for c in channels)
+        self.embedding = int(embedding)
+        self.augment_enabled = bool(augment)
+        self.pixel_norm = Standardizer(3)
+        self.pixel_norm.set_stats([0.5] * 3, [0.25] * 3)
+        self.augment = ImageAugment() if augment else nn.Identity()
+        c0, c1, c2, c3 = self.channels
+        self.encoder = nn.Sequential(
+            nn.Conv2d(3, c0, 5, stride=2, padding=2), nn.SiLU(),
+            nn.Conv2d(c0, c1, 3, stride=2, padding=1), nn.SiLU(),
+            nn.Conv2d(c1, c2, 3, stride=2, padding=1), nn.SiLU(),
+            nn.Conv2d(c2, c3, 3, stride=1, padding=1), nn.SiLU(),
+            nn.Flatten())  # fmt: skip
+        with torch.no_grad():
+            n_flat = self.encoder(torch.zeros(1, 3, h, w)).shape[1]
+        self.project = nn.Sequential(nn.Linear(n_flat, self.embedding), nn.SiLU())
+        self.register_buffer("inertial_index", torch.tensor(CNN_INERTIAL, dtype=torch.long), persistent=False)
+        self.head = _mlp(self.embedding + len(CNN_INERTIAL) * history, self.hidden, N_ACTIONS)
+
+    def config(self) -> dict:
+        return {**super().config(), "image_size": list(self.image_size), "channels": list(self.channels),
+                "embedding": self.embedding, "augment": self.augment_enabled}
+
+    def inertial(self, state: torch.Tensor) -> torch.Tensor:
+        """[B, H, 8] state -> standardized [B, H, len(CNN_INERTIAL)]: heading-frame velocity and
+        yaw rate (observation_features' columns, its stats), without touching the setpoint."""
+        if state.shape[-2] != self.history:
+            raise ValueError(f"cnn policy takes {self.history} frames of state, got {tuple(state.shape)}")
+        psi = state[..., 6]
+        vel = _to_heading(state[..., 3:6], torch.cos(psi), torch.sin(psi))
+        raw = torch.cat((vel, state[..., 7:8]), dim=-1)
+        i = self.inertial_index
+        return (raw - self.obs_norm.mean[i]) / self.obs_norm.std[i]
+
+    def encode(self, image: torch.Tensor) -> torch.Tensor:
+        """[B, 3, H, W] RGB 0..1 -> [B, embedding] (augmented in training mode)."""
+        if tuple(image.shape[-3:]) != (3, *self.image_size):
+            raise ValueError(f"cnn policy takes images [B, 3, {self.image_size[0]}, {self.image_size[1]}] (RGB 0..1), "
+                             f"got {tuple(image.shape)}")
+        x = self.augment(image)
+        x = (x - self.pixel_norm.mean[:, None, None]) / self.pixel_norm.std[:, None, None]
+        return self.project(self.encoder(x))
+
+    def forward_normalized(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+        z = torch.cat((self.encode(image), self.inertial(state).reshape(state.shape[0], -1)), dim=-1)
+        return self.head(z)
+
+    def forward(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor,
+                normalized: bool = False) -> torch.Tensor:
+        """Sticks [B, 4] in [-1, 1] from state [B, H, 8] and image [B, 3, h, w] (setpoint: the
+        contract's input, unused; normalized=True: the standardized output, for the loss)."""
+        out = self.forward_normalized(state, setpoint, image)
+        if normalized:
+            return out
+        return torch.clamp(self.action_norm.inverse(out), -1.0, 1.0)
+
+
+POLICIES: dict[str, type[PilotPolicy]] = {"mlp": MlpPolicy, "history": HistoryPolicy, "cnn": CnnPolicy}
+DEFAULT_HISTORY = {"mlp": 1, "history": 5, "cnn": 1}
 
 
 def build_policy(policy_type: str, **config) -> PilotPolicy:
     """A fresh policy of a type (POLICIES) from its config (PilotPolicy.config())."""
     if policy_type not in POLICIES:
-        raise ValueError(f"unknown policy type {policy_type!r}; known: {sorted(POLICIES)}"
-                         + (" (the cnn policy needs a video dataset and is not built yet)" if policy_type == "cnn" else ""))
+        raise ValueError(f"unknown policy type {policy_type!r}; known: {sorted(POLICIES)}")
     cls = POLICIES[policy_type]
-    if "hidden" in config:
-        config["hidden"] = tuple(config["hidden"])
+    for k in ("hidden", "image_size", "channels"):
+        if k in config:
+            config[k] = tuple(config[k])
     return cls(**config)
 
 

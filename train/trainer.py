@@ -43,6 +43,7 @@ import torch
 from torch import nn
 
 from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
+from train.features import IMAGE_KEY
 from train.data import PolicyData, load_dataset, rows_of, shifted_rows, split_episodes, window_indices
 from train.policies import (DEFAULT_HISTORY, FEATURE_NAMES, POLICIES, PilotPolicy, build_policy,
                             observation_features)
@@ -100,6 +101,9 @@ class TrainConfig:
     threads: int | None = None
     # minutes of wall time after which training stops at the end of an epoch (None: no limit)
     max_minutes: float | None = None
+    # cnn: folder of the decoded camera frames (train.vision_data; None: ~/.cache/cyberpilot/frames,
+    # "" = decode every run)
+    frame_cache_dir: str | None = None
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -216,6 +220,8 @@ def estimate_action_delay(data: PolicyData, rows: np.ndarray, max_s: float = 0.4
 def apply_stats(policy: PilotPolicy, stats: dict) -> None:
     policy.obs_norm.set_stats(stats["features"]["mean"], stats["features"]["std"])
     policy.action_norm.set_stats(stats["action"]["mean"], stats["action"]["std"])
+    if hasattr(policy, "pixel_norm") and IMAGE_KEY in stats:  # cnn: the pixels' RGB 0..1 stats
+        policy.pixel_norm.set_stats(stats[IMAGE_KEY]["mean"], stats[IMAGE_KEY]["std"])
 
 
 # --- checkpoints -------------------------------------------------------------------------
@@ -318,9 +324,12 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
 
     rows = _training_rows(data, cfg)
     stats = dataset_stats(data, rows.train, rows.train_labels)
-    policy = _new_policy(cfg, stats)
+    frames = None
+    if cfg.policy == "cnn":  # the camera frames, decoded once (train.vision_data)
+        frames, stats[IMAGE_KEY] = _camera_frames(data, cfg, rows, progress and dist.main)
+    policy = _new_policy(cfg, stats, frames)
     global_batch, local_batch = _batch_sizes(len(rows.train), cfg.batch_size, dist)
-    tensors = _Tensors.on_device(data, rows, cfg.frames, dist.device)
+    tensors = _Tensors.on_device(data, rows, cfg.frames, dist.device, frames)
     policy.to(dist.device)
     model = _data_parallel(policy, dist)
     opt = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -330,6 +339,8 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
     if resume is not None:
         start_epoch, best, bad_epochs, log = _resume(Path(resume), cfg, policy, opt, dist.device)
     meta = _checkpoint_meta(cfg, policy, stats, data, rows)
+    if frames is not None:
+        meta["contract"]["image"] = _image_contract(policy, data)
 
     steps_per_epoch = len(rows.train) // global_batch
     bar = _progress_bar(cfg, steps_per_epoch * (cfg.epochs - start_epoch)) if progress and dist.main else None
@@ -410,11 +421,12 @@ def _training_rows(data: PolicyData, cfg: TrainConfig) -> _Rows:
     return _Rows(train_eps, val_eps, train_rows, train_lbl, val_rows, val_lbl, shift, delay_fit)
 
 
-def _new_policy(cfg: TrainConfig, stats: dict) -> PilotPolicy:
+def _new_policy(cfg: TrainConfig, stats: dict, frames: np.ndarray | None = None) -> PilotPolicy:
     """The untrained policy: initial weights from torch.manual_seed(cfg.seed), the dataset's
-    normalization."""
+    normalization (cnn: its image size from the frames)."""
     torch.manual_seed(cfg.seed)
-    policy = build_policy(cfg.policy, history=cfg.frames, hidden=cfg.hidden)
+    extra = {} if frames is None else {"image_size": tuple(frames.shape[1:3])}
+    policy = build_policy(cfg.policy, history=cfg.frames, hidden=cfg.hidden, **extra)
     apply_stats(policy, stats)
     return policy
 
@@ -441,14 +453,27 @@ class _Tensors:
     val_windows: torch.Tensor
     train_targets: torch.Tensor
     val_targets: torch.Tensor
+    # cnn: every row's camera frame [N, H, W, 3] uint8 (None: no image input)
+    images: torch.Tensor | None = None
 
     @classmethod
-    def on_device(cls, data: PolicyData, rows: _Rows, history: int, dev: torch.device) -> "_Tensors":
+    def on_device(cls, data: PolicyData, rows: _Rows, history: int, dev: torch.device,
+                  frames: np.ndarray | None = None) -> "_Tensors":
+        images = None if frames is None else torch.from_numpy(np.ascontiguousarray(frames)).to(dev)
         return cls(torch.from_numpy(data.state).to(dev), torch.from_numpy(data.setpoint).to(dev),
                    torch.from_numpy(data.action).to(dev),
                    torch.from_numpy(window_indices(data.episode_index, history, rows.train)).to(dev),
                    torch.from_numpy(window_indices(data.episode_index, history, rows.val)).to(dev),
-                   torch.from_numpy(rows.train_labels).to(dev), torch.from_numpy(rows.val_labels).to(dev))  # fmt: skip
+                   torch.from_numpy(rows.train_labels).to(dev), torch.from_numpy(rows.val_labels).to(dev),
+                   images)  # fmt: skip
+
+    def inputs(self, w: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The policy's inputs for windows w [B, H]: (state, setpoint), and for a cnn the
+        newest frame's image [B, 3, H, W] RGB 0..1 (the contract's layout)."""
+        if self.images is None:
+            return self.state[w], self.setpoint[w]
+        img = self.images[w[:, -1]].permute(0, 3, 1, 2).float().mul_(1.0 / 255.0)
+        return self.state[w], self.setpoint[w], img
 
 
 def _data_parallel(policy: PilotPolicy, dist: _Dist) -> nn.Module:
@@ -474,6 +499,28 @@ def _checkpoint_meta(cfg: TrainConfig, policy: PilotPolicy, stats: dict, data: P
                          "action_names": list(ACTION_NAMES), "source_dataset": data.repo_id}}  # fmt: skip
 
 
+def _camera_frames(data: PolicyData, cfg: TrainConfig, rows: _Rows, progress: bool) -> tuple[np.ndarray, dict]:
+    """cnn: every row's camera frame (decoded once through lerobot, cached) and the pixels'
+    stats over the training rows."""
+    from train.vision_data import load_frames, pixel_stats
+
+    cache = cfg.frame_cache_dir
+    if cache is None:
+        cache = str(Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cyberpilot" / "frames")
+    frames, rep = load_frames(data, IMAGE_KEY, cache or None)
+    if progress:
+        how = f"from the cache {rep.cache_path}" if rep.from_cache else \
+            f"decoded in {rep.decode_s:.1f} s ({rep.frames_per_s:.0f} frames/s)"
+        print(f"train cnn: {rep.frames} camera frames {rep.size[0]}x{rep.size[1]} {how}", file=sys.stderr, flush=True)
+    return frames, pixel_stats(frames, rows.train)
+
+
+def _image_contract(policy: PilotPolicy, data: PolicyData) -> dict:
+    """The contract's image input (deploy.contract.ImageSpec fields) of a cnn policy."""
+    h, w = policy.image_size
+    return {"key": IMAGE_KEY, "height": int(h), "width": int(w)}
+
+
 def _progress_bar(cfg: TrainConfig, steps: int):
     from tqdm import tqdm
 
@@ -488,7 +535,7 @@ def _train_epoch(model: nn.Module, policy: PilotPolicy, opt, loss_fn: nn.Module,
     for b in batches:
         mine = torch.from_numpy(b[dist.rank * local_batch:(dist.rank + 1) * local_batch]).to(dist.device)
         w = t.train_windows[mine]
-        pred = model(t.state[w], t.setpoint[w], normalized=True)
+        pred = model(*t.inputs(w), normalized=True)
         loss = loss_fn(pred, policy.action_norm(t.action[t.train_targets[mine]]))
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -511,7 +558,7 @@ def _validation_loss(policy: PilotPolicy, t: _Tensors, loss_fn: nn.Module) -> fl
     with torch.no_grad():
         for i in range(0, n, 4096):
             w = t.val_windows[i:i + 4096]
-            pred = policy.forward_normalized(t.state[w], t.setpoint[w])
+            pred = policy.forward_normalized(*t.inputs(w))
             tgt = policy.action_norm(t.action[t.val_targets[i:i + 4096]])
             total += float(loss_fn(pred, tgt)) * len(w)
     policy.train()
