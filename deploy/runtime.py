@@ -234,7 +234,9 @@ class OnnxPolicy:
         # s: new frames whose pixels have not changed for this long are a frozen camera
         self.max_frozen_s = max_frozen_s
         self._prev_image = None  # the last new frame at the contract's size (uint8 HWC)
-        self._unchanged_since: float | None = None  # s, pose clock: first repeat of the same pixels
+        self._prev_image_t = 0.0  # s: its time (the shared variable's stamp)
+        # s: stamp of the last frame whose pixels changed, while the newer ones repeat it (None: live)
+        self._unchanged_since: float | None = None
 
     def attach(self, state: SharedState) -> None:
         self.state = state
@@ -295,10 +297,11 @@ class OnnxPolicy:
             prev = self._prev_image
             if prev is not None and np.array_equal(img, prev):
                 if self._unchanged_since is None:
-                    self._unchanged_since = s.t
+                    self._unchanged_since = self._prev_image_t
             else:
                 self._unchanged_since = None
                 self._prev_image = img if img is not s.value else img.copy()
+                self._prev_image_t = s.t
             np.multiply(img.transpose(2, 0, 1), self._inv255, out=self._image_in[0], casting="unsafe")
             self.last_image_seq = s.seq
         if self._unchanged_since is not None and now - self._unchanged_since > self.max_frozen_s:

@@ -352,7 +352,7 @@ def test_a_policy_input_error_is_a_breach(models):
     c.engage(HUMAN, HOVER)
     s = c.compute(HOVER, SP, 0.01)
     assert isinstance(s, Sticks) and c.rung == Rung.PID
-    assert "policy raised PolicyInputError: cnn policy: no camera image yet" in c.events[-1].reason
+    assert c.events[-1].reason == "breach: image missing: cnn policy: no camera image yet (shared variable 'image' never written)"
 
 
 @pytest.mark.parametrize("model, shadow, want", [("pilot", False, "POLICY"), ("pilot", True, "SHADOW"), (None, False, "PID")])

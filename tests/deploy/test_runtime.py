@@ -204,8 +204,8 @@ def test_cnn_reads_the_shared_image(models):
     state.write("image", np.zeros_like(img), t=0.05)
     a2 = pol.infer(POSE, SP, 0.01).copy()
     assert np.all(np.isfinite(a1)) and not np.allclose(a1, a2)  # the image matters
-    state.write("image", np.zeros((10, 10, 3), np.uint8), t=0.1)
-    with pytest.raises(PolicyInputError, match=r"96 x 128 x 3 uint8"):
+    state.write("image", np.zeros((10, 10), np.uint8), t=0.1)  # other sizes are resized; grey is refused
+    with pytest.raises(PolicyInputError, match=r"H x W x 3 uint8 RGB image, got \(10, 10\)"):
         pol.infer(POSE, SP, 0.01)
 
 

@@ -50,13 +50,13 @@ def test_train_options_reach_the_checkpoint(dataset_dir, tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, words", [
     (("--policy", "mlp", "--history", "3"), "--history is for --policy history"),
-    (("--policy", "cnn",), "the cnn policy is not built yet"),
+    (("--policy", "cnn",), "no video feature"),  # the cnn trains from the camera: this dataset has none
     (("--hidden", "a,b"), "--hidden takes comma-separated layer widths"),
 ])
 def test_train_refuses(argv, words, dataset_dir, tmp_path, capsys):
     rc, o = run(capsys, "train", "--dataset", str(dataset_dir), "--out", str(tmp_path), *argv)
     assert rc in (1, 2) and words in o.err
-    assert rc == 2 or words.startswith("--hidden")  # a bad value (1), an option that does not apply (2)
+    assert rc == 2 or words.startswith(("--hidden", "no video"))  # a bad value or dataset (1), an option that does not apply (2)
 
 
 def test_export_options(checkpoints, tmp_path, capsys):

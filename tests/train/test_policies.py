@@ -75,7 +75,9 @@ def test_history_policy_uses_old_frames_and_mlp_only_the_newest():
 
 
 def test_bad_types():
-    with pytest.raises(ValueError, match="unknown policy type 'cnn'.*not built"):
-        build_policy("cnn")
+    with pytest.raises(ValueError, match="unknown policy type 'transformer'"):
+        build_policy("transformer")
+    with pytest.raises(ValueError, match="image_size must be at least 16 x 16"):
+        build_policy("cnn", image_size=(8, 8))
     with pytest.raises(ValueError, match="history 1"):
         MlpPolicy(history=3)
