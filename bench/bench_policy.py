@@ -187,16 +187,18 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
     sp = Setpoint((0.0, 1.0, 0.0))
     dt = 0.01
 
-    def ort_tick(pose):
-        frame_in()
+    def ort_tick(pose, new_frame=True):
+        if new_frame:
+            frame_in()
         pol.prepare(pose, sp, dt)
         t0 = time.perf_counter()
         a = pol.session.run(pol._outputs, pol._feeds)[0][0]
         inf = time.perf_counter() - t0
         return g_ort.check(a, inf, pose, sp, dt)
 
-    def torch_tick(pose):
-        frame_in()
+    def torch_tick(pose, new_frame=True):
+        if new_frame:
+            frame_in()
         pol.prepare(pose, sp, dt)
         t0 = time.perf_counter()
         with torch.inference_mode():
@@ -211,7 +213,7 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
         ort_tick(poses[k % 256])
         torch_tick(poses[k % 256])
     for k in range(256):  # both backends fly the same sticks
-        ra, rb = ort_tick(poses[k]), torch_tick(poses[k])
+        ra, rb = ort_tick(poses[k]), torch_tick(poses[k], new_frame=False)  # the same frame
         if ra[0] is not None and rb[0] is not None:
             a, b = ra[0], rb[0]
             max_diff = max(max_diff, abs(a.roll - b.roll), abs(a.pitch - b.pitch), abs(a.throttle - b.throttle),

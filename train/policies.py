@@ -176,14 +176,15 @@ class ImageAugment(nn.Module):
     """Training-time augmentation of a batch [B, 3, H, W] (RGB 0..1), per sample: a crop of
     crop_min..1 of the frame shifted by up to shift_px pixels and resized back (bilinear,
     border pixels repeated), brightness x(1 +- brightness) +- brightness/3, contrast
-    x(1 +- contrast) about the image mean, Gaussian noise of std 0..noise. Identity in eval
-    mode (so the exported graph has none of it)."""
+    x(1 +- contrast) about the image mean, a per-channel gain x(1 +- color) (tinted light and
+    walls), Gaussian noise of std 0..noise. Identity in eval mode (so the exported graph has
+    none of it)."""
 
     def __init__(self, shift_px: float = 3.0, crop_min: float = 0.9, brightness: float = 0.3,
-                 contrast: float = 0.25, noise: float = 0.03):
+                 contrast: float = 0.25, color: float = 0.15, noise: float = 0.03):
         super().__init__()
         self.shift_px, self.crop_min = shift_px, crop_min
-        self.brightness, self.contrast, self.noise = brightness, contrast, noise
+        self.brightness, self.contrast, self.color, self.noise = brightness, contrast, color, noise
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
@@ -203,7 +204,8 @@ class ImageAugment(nn.Module):
         c = 1.0 + (torch.rand(b, 1, 1, 1, device=dev) * 2 - 1) * self.contrast
         mean = x.mean(dim=(1, 2, 3), keepdim=True)
         x = (x - mean) * c + mean
-        x = x * gain + bias
+        tint = 1.0 + (torch.rand(b, 3, 1, 1, device=dev) * 2 - 1) * self.color
+        x = x * (gain * tint) + bias
         x = x + torch.randn_like(x) * (torch.rand(b, 1, 1, 1, device=dev) * self.noise)
         return x.clamp(0.0, 1.0)
 

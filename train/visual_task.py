@@ -469,9 +469,12 @@ def table(report: dict) -> str:
     """The evaluation as a markdown table."""
     lines = ["| controller | success | final error (cm, mean) | final yaw error (deg) | settle (s, median) | fallbacks |",
              "|---|---|---|---|---|---|"]
+    def f(v, fmt=".1f"):  # NaN (JSON null): no value
+        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
     for name, r in report["rows"].items():
-        lines.append(f"| {name} | {r['success_rate']:.0%} | {r['final_error_cm_mean']:.1f} | "
-                     f"{r['final_yaw_error_deg_mean']:.1f} | {r['settle_s_median']:.1f} | {r['fallbacks']} |")
+        lines.append(f"| {name} | {f(r['success_rate'], '.0%')} | {f(r['final_error_cm_mean'])} | "
+                     f"{f(r['final_yaw_error_deg_mean'])} | {f(r['settle_s_median'])} | {r['fallbacks']} |")
     return "\n".join(lines)
 
 
