@@ -92,9 +92,12 @@ def synth_cnn(tmp_path_factory):
 def test_cli_eval_and_record_flags(synth_cnn, tmp_path, capsys):
     out = tmp_path / "eval"
     assert main(["eval", "--policy", str(synth_cnn), "--episodes", "1", "--seed", "2", "--no-baseline",
-                 "--training-scenarios", "--out", str(out), "--json"]) == 0  # fmt: skip
+                 "--training-scenarios", "--demonstrator", "--wider", "--workers", "1", "--out", str(out),
+                 "--json"]) == 0  # fmt: skip
     rep = json.loads(capsys.readouterr().out)
-    assert list(rep["rows"]) == ["cnn"] and rep["rows"]["cnn"]["episodes"] == 1  # --policy, --episodes, --no-baseline
+    # --policy, --episodes, --no-baseline, --demonstrator
+    assert list(rep["rows"]) == ["cnn", "demonstrator"] and rep["rows"]["cnn"]["episodes"] == 1
+    assert rep["task"]["dr"]["light_scale"] == list(MarkerHoldTask().dr.held_out().light_scale)  # --wider
     assert rep["seed"] == 2 and rep["held_out"] is False  # --seed, --training-scenarios
     assert rep["episodes"]["cnn"][0]["seed"] == 2
     assert json.loads((out / "marker_hold_eval.json").read_text())["rows"] == rep["rows"]  # --out
