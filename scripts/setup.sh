@@ -14,7 +14,8 @@ if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import sys; sys.exit(
     "$py" -m venv "$venv"
 fi
 stamp="$venv/.installed-$(echo "$extras" | tr ',' '-')"
-want=$(sha256sum pyproject.toml | cut -d' ' -f1)
+# the install recipe is part of the stamp: a change to it (e.g. bytecode) reinstalls
+want=$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
     exit 0
 fi
@@ -22,6 +23,11 @@ if [ ! -x "$venv/bin/uv" ]; then
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check uv
 fi
 echo "setup: installing cyberpilot[$extras] into $venv"
-"$venv/bin/uv" pip install --python "$venv/bin/python" -e ".[$extras]"
+# --compile-bytecode: every process (tests, demo workers, CLI calls) imports torch and lerobot;
+# from source that costs ~12 s of CPU per process, from bytecode a few (the venv is never
+# written to at run time when PYTHONDONTWRITEBYTECODE is set, as it is in CI)
+"$venv/bin/uv" pip install --compile-bytecode --python "$venv/bin/python" -e ".[$extras]"
+# uv compiles only what it installed this time: a venv made before this recipe gets the rest here
+"$venv/bin/python" -m compileall -q -j 0 "$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" >/dev/null || true
 rm -f "$venv"/.installed-*
 echo "$want" > "$stamp"
