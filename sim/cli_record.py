@@ -110,8 +110,8 @@ def refused_option(args) -> str | None:
 
 def _make_human(args, episode: int):
     if args.pilot == "synthetic":
-        from sim.human import SyntheticHuman
-        return SyntheticHuman(DEFAULT_SKILL if args.skill is None else args.skill)
+        from sim.human import SyntheticHuman, human_model_for
+        return SyntheticHuman(DEFAULT_SKILL if args.skill is None else args.skill, human_model_for(args.profile))
     if args.pilot == "playback":
         from sim.playback import PlaybackPilot
         return PlaybackPilot(args.replay[episode % len(args.replay)])

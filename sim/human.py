@@ -22,13 +22,16 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
 from typing import Protocol
 
 import numpy as np
 
 from pilot.checks import require_non_negative, require_positive
 from pilot.highlevel.control import CascadeConfig, CascadePid, PidConfig
+from pilot.highlevel.frames import heading_to_t265
 from pilot.highlevel.shared import Pose, Setpoint, Sticks
 
 # --- the interface, and the ideal human -------------------------------------------------
@@ -105,15 +108,63 @@ class HumanModel:
     prediction: float = 1.0
     # the expert the human imitates
     expert: CascadeConfig = field(default_factory=lambda: HUMAN_EXPERT)
+    # efference copy: the prediction across the delay adds what the pilot's own commands since
+    # the seen moment will have done (an internal model of the drone; the cerebellum as a Smith
+    # predictor, Miall et al. 1993), not only the seen velocity and acceleration carried on
+    efference_copy: bool = False
+    # m/s^2 per stick unit of throttle at hover: the pilot's feel for the drone's collective
+    # (the quad330: 18 N per stick unit at hover, 1.15 kg); used by the efference copy only
+    throttle_accel_m_s2: float = 15.7
+    # the pilot sees where the path goes (a known mission on the display, a gate ahead) and
+    # steers for where the setpoint will be when the sticks act, not where it was seen
+    setpoint_preview: bool = False
 
     def __post_init__(self) -> None:
         require_non_negative(self, "delay_s", "extra_delay_s", "tremor_std_low_skill", "tremor_std_high_skill",
                              "gain_error_std", "offset_std")
-        require_positive(self, "bandwidth_hz", "tremor_hz")
+        require_positive(self, "bandwidth_hz", "tremor_hz", "throttle_accel_m_s2")
+
+
+# The same pilot, practised on the "paper" drone (sim.realism.PAPER: 2.6x the thrust turbulence
+# of "clean", no altitude hold). With the clean pilot's soft altitude loop (velocity gain 0.16
+# stick per m/s: a disturbance-rejection bandwidth of about 1.5 rad/s) the turbulence moved the
+# altitude by 20 cm RMS and up to 60 cm, and 12 of 33 circles ended on the floor at the
+# circle's bottom (0.3-0.7 m above it). Raising that gain alone made the loop oscillate: the
+# 0.2 s delay and the 2.5 Hz low-pass are in it, and the prediction by seen velocity and
+# acceleration cannot cover commands given since. So this pilot (the delay, bandwidth, tremor,
+# gain errors and offsets stay the clean pilot's):
+# - predicts with an efference copy of its own commands (HumanModel.efference_copy), which keeps
+#   a firmer altitude loop stable across the delay;
+# - flies that firmer loop: vertical velocity gain 0.3 stick per m/s (clean 0.16);
+# - steers for where the setpoint is when its sticks act (setpoint_preview): the missions are
+#   known paths, and at 0.5-1 m/s the seen setpoint is 10-20 cm behind.
+# On 7 seeds where the clean pilot crashed into the floor under "paper" (circle): 3 crashes,
+# altitude RMSE 16.7 cm (the clean pilot: 7 crashes, 19.9 cm). Tried and dropped: a higher
+# vertical gain without the copy (oscillates: 58 cm RMSE at 0.3), a longer prediction
+# (prediction 1.3: diverges), smoother acceleration estimates (worse), a firmer position loop
+# (no better), an integral 2x (worse), catching a sinking drone harder than letting a climbing
+# one down (1/7 crashes, but 47-75 cm RMSE on seeds that did not crash before).
+# "clean" keeps HumanModel() bit for bit (the recordings, the golden check, the clean tables).
+PAPER_HUMAN = HumanModel(
+    expert=replace(HUMAN_EXPERT, velocity_vertical=replace(HUMAN_EXPERT.velocity_vertical, kp=0.3)),
+    efference_copy=True, setpoint_preview=True)
+
+# the synthetic pilot for each sim realism profile (sim.realism.PROFILES)
+HUMAN_MODELS: Mapping[str, HumanModel] = MappingProxyType({"clean": HumanModel(), "paper": PAPER_HUMAN})
+
+
+def human_model_for(profile: str) -> HumanModel:
+    """The synthetic pilot's model for a realism profile ("clean" or "paper")."""
+    try:
+        return HUMAN_MODELS[profile]
+    except KeyError:
+        raise KeyError(f"no synthetic-human model for realism profile {profile!r}; known: {', '.join(HUMAN_MODELS)}") \
+            from None
 
 
 class SyntheticHuman:
-    """A human-like pilot (see the module doc). skill in [0, 1]."""
+    """A human-like pilot (see the module doc). skill in [0, 1]; model: HumanModel() (the
+    clean pilot) unless given, e.g. human_model_for(profile)."""
 
     def __init__(self, skill: float = 0.7, model: HumanModel | None = None):
         if not (isinstance(skill, (int, float)) and 0.0 <= skill <= 1.0):
@@ -145,10 +196,12 @@ class SyntheticHuman:
         self._acc = np.zeros(3)
         self._lp: np.ndarray | None = None  # low-passed sticks (roll, pitch, throttle, yaw)
         self._tremor = np.zeros(4)
+        self._sent: deque = deque()  # (t, intended sticks): the efference copy's memory
 
-    def _predict(self, seen, dt: float) -> Pose:
+    def _predict(self, seen, dt: float, now: float) -> Pose:
         """Where the pilot expects the drone to be now: the seen pose carried forward over the
-        delay at the seen velocity and (low-passed) acceleration; people steer by prediction."""
+        delay at the seen velocity and (low-passed) acceleration; people steer by prediction.
+        With the efference copy, the commands given since the seen moment add their effect."""
         p, v = np.array(seen.pose.position), np.array(seen.pose.velocity)
         if self._v_prev is not None:
             a_raw = (v - self._v_prev) / dt
@@ -156,8 +209,33 @@ class SyntheticHuman:
             self._acc += k * (a_raw - self._acc)
         self._v_prev = v
         d = self.model.prediction * self.delay_s
-        return Pose(tuple(p + v * d + 0.5 * self._acc * d * d), tuple(v + self._acc * d),
-                    seen.pose.yaw + seen.pose.yaw_rate * d, seen.pose.yaw_rate)
+        if not self.model.efference_copy or not self._sent:
+            return Pose(tuple(p + v * d + 0.5 * self._acc * d * d), tuple(v + self._acc * d),
+                        seen.pose.yaw + seen.pose.yaw_rate * d, seen.pose.yaw_rate)
+        return Pose(*self._carry(p, v, seen.t, seen.pose.yaw, now), seen.pose.yaw + seen.pose.yaw_rate * d,
+                    seen.pose.yaw_rate)
+
+    def _carry(self, p: np.ndarray, v: np.ndarray, t_seen: float, yaw: float, now: float):
+        """Position and velocity (T265) carried from t_seen to now: the seen acceleration, plus
+        the change of each later command against the one the seen motion answered (throttle ->
+        vertical acceleration; roll, pitch -> tilt -> horizontal acceleration, as the FC's
+        stabilize mode flies them), integrated per command period."""
+        m, sent = self.model, self._sent
+        while len(sent) > 1 and sent[1][0] <= t_seen:
+            sent.popleft()
+        u0 = sent[0][1]
+        g, max_angle = m.expert.gravity_m_s2, math.radians(m.expert.stick_max_angle_deg)
+        a_right0, a_fwd0 = g * math.tan(u0[0] * max_angle), g * math.tan(u0[1] * max_angle)
+        t_prev, u, p, v = t_seen, u0, p.copy(), v.copy()
+        for t_next, u_next in list(sent)[1:] + [(now, None)]:
+            h = t_next - t_prev  # the command given at t_prev acts until the next one
+            da = heading_to_t265((g * math.tan(u[0] * max_angle) - a_right0, 0.0,
+                                  -(g * math.tan(u[1] * max_angle) - a_fwd0)), yaw)  # fmt: skip
+            a = self._acc + da + np.array([0.0, m.throttle_accel_m_s2 * (u[2] - u0[2]), 0.0])
+            v += a * h
+            p += v * h
+            t_prev, u = t_next, u_next
+        return tuple(p), tuple(v)
 
     def sticks(self, now: float, view) -> Sticks:
         if self.rng is None:
@@ -179,8 +257,11 @@ class SyntheticHuman:
                 self.pid.engage(Sticks(throttle=m.expert.hover_throttle), seen.pose)
             e_dt = 0.01 if self._expert_t is None else max(seen.t - self._expert_t, 1e-4)
             self._expert_t = seen.t
-            pose = self._predict(seen, e_dt)
-            want = self.pid.compute(pose, seen.setpoint or Setpoint.hold(seen.pose), e_dt)
+            pose = self._predict(seen, e_dt, now)
+            sp = seen.setpoint or Setpoint.hold(seen.pose)
+            if m.setpoint_preview and seen.setpoint is not None:
+                sp = sp.ahead(now - seen.t)  # where the setpoint is now, by its feed-forward
+            want = self.pid.compute(pose, sp, e_dt)
             target = np.array([want.roll, want.pitch, want.throttle, want.yaw])
         # gain error around the neutral stick (hover throttle for the throttle stick)
         target = neutral + self.gains * (target - neutral) + self.offset
@@ -192,5 +273,7 @@ class SyntheticHuman:
         # to the wanted std (band-limited, not white: it stays near tremor_hz and below)
         rho = math.exp(-dt * 4.0 * m.tremor_hz)
         self._tremor = rho * self._tremor + math.sqrt(1.0 - rho * rho) * self.tremor_std * self.rng.standard_normal(4)
+        if m.efference_copy:  # the intended sticks (the pilot does not know its tremor)
+            self._sent.append((now, self._lp.copy()))
         out = self._lp + self._tremor
         return Sticks(roll=out[0], pitch=out[1], throttle=out[2], yaw=out[3])

@@ -55,9 +55,8 @@ class DemoConfig:
     workers: int | None = None
     # the sim's realism profile for the demonstrations and the validation (sim.realism):
     # "clean" or "paper" (as rough as the paper's drone); the paper's table is flown in both.
-    # Clean by default: the synthetic human cannot fly "paper" yet (12 of 33 demonstrations
-    # crashed 20-26 s into the circle), so the main job's demonstrations would be crashes
-    profile: str = "clean"
+    # "paper" by default: the synthetic human practised on that drone (sim.human.PAPER_HUMAN)
+    profile: str = "paper"
 
     @classmethod
     def quick(cls, out: str = "runs/demo-quick", seed: int = 0) -> "DemoConfig":
@@ -79,11 +78,11 @@ def _say(msg: str) -> None:
 def _record_flight(plan: list, cfg: DemoConfig, rec_dir: Path, k: int) -> dict:
     """Record demonstration k of the plan (a worker process runs it: module level, picklable)."""
     from sim.cli_record import record_episode
-    from sim.human import SyntheticHuman
+    from sim.human import SyntheticHuman, human_model_for
 
     name, mission, duration = plan[k]
     seed = cfg.seed * 1000 + k
-    summary = record_episode(rec_dir / f"{name}_{k:03d}.mcap", SyntheticHuman(skill=cfg.skill), mission, seed,
+    summary = record_episode(rec_dir / f"{name}_{k:03d}.mcap", SyntheticHuman(cfg.skill, human_model_for(cfg.profile)), mission, seed,
                              duration, cfg.video, extra_metadata={"task": f"fly the {name} mission"},
                              profile=cfg.profile)
     _say(f"  flight {k + 1}/{len(plan)} {name} seed {seed}: {summary['sim_s']:.0f} s"
@@ -324,9 +323,9 @@ def configure(p) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="validation flights per controller (default 50, with --quick 3)")
-    p.add_argument("--profile", choices=("clean", "paper"), default="clean",
-                   help="realism profile of the demonstrations and the validation (sim.realism; default clean: the "
-                        "synthetic human does not yet fly 'paper' without crashing)")
+    p.add_argument("--profile", choices=("clean", "paper"), default=DemoConfig.profile,
+                   help="realism profile of the demonstrations and the validation (sim.realism; default paper: as "
+                        "rough as the paper's drone)")
     p.set_defaults(func=_cmd_demo)
 
 

@@ -60,6 +60,55 @@ def test_human_model_is_delayed_and_band_limited():
         SyntheticHuman().sticks(0.0, None)
 
 
+def test_each_profile_has_its_pilot_and_clean_keeps_the_old_one():
+    from sim.human import HUMAN_MODELS, PAPER_HUMAN, human_model_for
+    from sim.realism import PROFILES
+
+    assert set(HUMAN_MODELS) == set(PROFILES)
+    assert human_model_for("clean") == HumanModel()  # the clean pilot is the one every recording had
+    paper = human_model_for("paper")
+    assert paper is PAPER_HUMAN and paper.efference_copy and paper.setpoint_preview
+    # human-like as before: the same delay, bandwidth and tremor
+    assert (paper.delay_s, paper.bandwidth_hz, paper.tremor_hz, paper.tremor_std_low_skill) == \
+        (0.2, 2.5, 9.0, HumanModel().tremor_std_low_skill)
+    with pytest.raises(KeyError, match="no synthetic-human model for realism profile 'rough'"):
+        human_model_for("rough")
+
+
+def test_efference_copy_predicts_what_the_own_commands_will_do():
+    """The pilot pushed the throttle up 0.1 after the moment it sees: it expects the climb
+    that push makes (15.7 m/s^2 per stick unit) before seeing it; without the copy it does not."""
+    from pilot.highlevel.shared import Pose
+    from sim.human import HumanView
+
+    seen = HumanView(0.0, Pose((0.0, 1.0, 0.0)), None, 16.0)
+    for copy in (True, False):
+        h = SyntheticHuman(1.0, HumanModel(efference_copy=copy))
+        h.reset(np.random.default_rng(0))
+        base = np.array([0.0, 0.0, -0.2, 0.0])
+        h._sent.extend([(0.0, base)] + [(0.01 * k, base + [0.0, 0.0, 0.1, 0.0]) for k in range(1, 21)])
+        pose = h._predict(seen, 0.01, 0.2)
+        want_vy = 15.7 * 0.1 * 0.19 if copy else 0.0  # 19 periods of the push before now
+        assert pose.velocity[1] == pytest.approx(want_vy, abs=1e-9)
+        assert pose.position[1] > 1.0 + 0.01 if copy else pose.position[1] == 1.0
+
+
+def test_the_paper_pilot_flies_the_rough_drone_where_the_clean_one_crashed():
+    """Seed 6: the clean pilot under "paper" hit the floor 20 s into the circle."""
+    from sim.human import human_model_for
+    from sim.realism import apply_profile
+
+    def fly(model):
+        cfg = apply_profile(StackConfig(mission="circle", seed=6, engage_at_s=None, plan_from_start=True,
+                                        randomize=True), "paper")
+        with SimStack(cfg, human=SyntheticHuman(0.7, model)) as st:
+            return st.run()
+
+    assert fly(HumanModel()).crashed
+    log = fly(human_model_for("paper"))
+    assert not log.crashed and log.t[-1] > 33.0 and (log.authority == 0).all()
+
+
 def test_calibration_and_channel_map(tmp_path):
     cmap = ChannelMap(roll=3, pitch=2, throttle=1, yaw=0, invert=("pitch", "yaw"))
     center = [0.05, -0.9, -0.1, 0.02]  # throttle rests low

@@ -140,8 +140,8 @@ def test_demo_options_make_its_config(capsys):
     assert demo_config_from_args(p.parse_args([])) == DemoConfig()
     cfg = demo_config_from_args(p.parse_args(["--quick", "--seed", "3", "--out", "runs/x", "--eval-episodes", "2"]))
     assert cfg == replace(DemoConfig.quick(seed=3), out="runs/x", eval_episodes=2)
-    assert cfg.profile == "clean"  # the documented default (the synthetic human cannot fly "paper" yet)
-    assert demo_config_from_args(p.parse_args(["--profile", "paper"])).profile == "paper"
+    assert cfg.profile == "paper"  # the documented default
+    assert demo_config_from_args(p.parse_args(["--profile", "clean"])).profile == "clean"
     rc, o = run(capsys, "demo", "--eval-episodes", "0")
     assert rc == 2 and "--eval-episodes must be >= 1" in o.err
 
