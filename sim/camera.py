@@ -47,6 +47,8 @@ class CameraRenderer:
         self._renderer: mujoco.Renderer | None = None
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
+        """A new H x W x 3 uint8 RGB array (mujoco.Renderer.render allocates one per call: the
+        caller may keep it, no copy needed)."""
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, self.height, self.width)
         self._renderer.update_scene(data, camera=self.camera)
@@ -75,7 +77,8 @@ class FpvCamera:
         self.latest = None
 
     def step(self, now: float) -> None:
-        self.latest = CameraFrame(now, self.renderer.render(self.physics.data).copy())
+        # render() hands over a fresh array each frame: the recorder and the vision task keep it as is
+        self.latest = CameraFrame(now, self.renderer.render(self.physics.data))
         self.frames += 1
 
     def close(self) -> None:

@@ -42,12 +42,20 @@ def _check_picklable(fn: Callable) -> None:
                         f"of one), got {fn!r}: {e}") from e
 
 
-def process_map(fn: Callable[[T], R], items: Sequence[T], workers: int | None = None) -> list[R]:
+def process_map(fn: Callable[[T], R], items: Sequence[T], workers: int | None = None,
+                on_result: Callable[[int, R], None] | None = None) -> list[R]:
     """[fn(x) for x in items], in order, on `workers` processes forked from a fork server
-    (default: one per core; 1, or a single item: in this process). fn must be picklable."""
+    (default: one per core; 1, or a single item: in this process). fn must be picklable.
+    on_result(k, result) is called in this process for each item in order, as soon as its
+    result and those before it are in (progress lines while the rest still run)."""
     n = default_workers() if workers is None else workers
+    out: list[R] = []
     if n <= 1 or len(items) <= 1:
-        return [fn(x) for x in items]
+        for k, x in enumerate(items):
+            out.append(fn(x))
+            if on_result is not None:
+                on_result(k, out[-1])
+        return out
     _check_picklable(fn)
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
@@ -55,4 +63,8 @@ def process_map(fn: Callable[[T], R], items: Sequence[T], workers: int | None = 
     else:  # not POSIX: spawn is the other start method that forks no threads
         ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(min(n, len(items))) as pool:
-        return pool.map(fn, items, chunksize=1)
+        for k, r in enumerate(pool.imap(fn, items, chunksize=1)):
+            out.append(r)
+            if on_result is not None:
+                on_result(k, r)
+    return out

@@ -22,6 +22,16 @@ config "task" (e.g. "fly the circle mission"). control_source: 0 human, 1 pid, 2
 (train.features.CONTROL_SOURCES; the cyber pilot's kind is the config's "controller");
 takeover: 1 at the first frame at or after each takeover event.
 
+Video: each episode's FPV frames go to lerobot's streaming encoder as they are added (no PNG
+file per frame written and read back), H.264 at crf 18 by default: about a tenth of the CPU
+of lerobot's default AV1 per frame here, at a higher PSNR against the recorded frames
+(bench/bench_mainjob.py measures both).
+
+In parallel (`workers`): the flights are cut, in order, into shards balanced by file size;
+worker processes (sim.parallel.process_map) convert one shard each into its own dataset and
+lerobot's aggregate merges them in shard order into `root`: the same episodes, frames and
+videos as one process writes (tests/train/test_convert.py compares them).
+
 Bad input never passes silently: unfinished files are recovered (or refused with
 allow_unfinished=False) and their losses reported; duplicate and out-of-order timestamps
 are dropped/sorted and counted per stream; missing channels are errors naming the file.
@@ -29,11 +39,13 @@ are dropped/sorted and counted per stream; missing channels are errors naming th
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
 import shutil
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -49,6 +61,13 @@ ARM_ON_US = 1500.0  # the arm switch counts as on above this (us)
 # the recording's topics the dataset is made of (the others are for Foxglove and analysis)
 CONVERTED_TOPICS = ("/pose/state", "/setpoint", "/rc/fc", "/rc/rx", "/switch/events", "/camera/fpv", "/camera/fpv/raw",
                     "/sticks/human", "/sticks/command", "/authority")  # the last three: fallback without RC frames
+# video codecs the converter offers (lerobot encoder names): H.264 (libx264) and AV1 (lerobot's default)
+VIDEO_CODECS = ("h264", "libsvtav1")
+# bytes of recordings from which ConvertConfig(workers=None) converts in parallel: a worker's
+# imports (torch, lerobot) cost ~20 s of CPU here (no bytecode cache), ~8000 video frames' work
+PARALLEL_MIN_BYTES = 40_000_000
+# shards per worker process: small enough that the last ones even out the workers' finish
+SHARDS_PER_WORKER = 4
 
 
 class ConversionError(TrainError, ValueError):
@@ -74,6 +93,22 @@ class ConvertConfig:
     allow_unfinished: bool = True
     # dataset's robot type (LeRobot metadata)
     robot_type: str = "cyberpilot_quad330"
+    # the FPV video's encoder (lerobot's RGBEncoderConfig vcodec): "h264" or "libsvtav1" (AV1,
+    # lerobot's default, ~10x the encoding CPU per frame here)
+    video_codec: str = "h264"
+    # constant rate factor (lower: better and bigger); h264 18: ~37.7 dB PSNR against the
+    # recorded frames, above AV1 at lerobot's crf 30 (~36.8 dB)
+    video_crf: int = 18
+    # encoder speed preset: "ultrafast".."veryslow" (h264), 0..13 (AV1); None: the codec's default
+    video_preset: str | int | None = "ultrafast"
+    # frames from one keyframe to the next (lerobot's default 2: every frame decodes fast)
+    video_gop: int = 2
+    # frames go to lerobot's streaming encoder as they are added; False: lerobot writes a PNG
+    # per frame and encodes them at the end of the episode (its default path)
+    video_streaming: bool = True
+    # processes converting side by side (the dataset is the same for any number); None: one
+    # per core when the recordings hold PARALLEL_MIN_BYTES or more, else 1
+    workers: int | None = 1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.fps, int) and 1 <= self.fps <= 1000):
@@ -84,6 +119,14 @@ class ConvertConfig:
             raise ValueError(f"max_gap_s ({self.max_gap_s} s) must be at least one frame (1/{self.fps} s)")
         if self.split not in ("armed", "file"):
             raise ValueError(f"split must be 'armed' or 'file', got {self.split!r}")
+        if self.video_codec not in VIDEO_CODECS:
+            raise ValueError(f"video_codec must be one of {VIDEO_CODECS}, got {self.video_codec!r}")
+        if not (isinstance(self.video_crf, int) and 0 <= self.video_crf <= 63):
+            raise ValueError(f"video_crf must be an integer in 0..63, got {self.video_crf!r}")
+        if not (isinstance(self.video_gop, int) and self.video_gop >= 1):
+            raise ValueError(f"video_gop must be an integer >= 1 frame, got {self.video_gop!r}")
+        if self.workers is not None and not (isinstance(self.workers, int) and self.workers >= 1):
+            raise ValueError(f"workers must be None (auto) or an integer >= 1, got {self.workers!r}")
 
 
 @dataclass
@@ -103,6 +146,12 @@ class ConversionReport:
     out_of_order: dict[str, int] = field(default_factory=dict)  # per stream, sorted back
     gaps: list[str] = field(default_factory=list)  # gaps/clock jumps that split episodes
     warnings: list[str] = field(default_factory=list)
+    # s of wall time: "convert" (read, resample, write; in parallel: all shards), "merge"
+    # (lerobot's aggregate of the shards; 0 in one process); workers: processes used
+    wall_s: dict[str, float] = field(default_factory=dict)
+    workers: int = 1
+    # s of CPU the writers used (all their threads; summed over the workers)
+    cpu_s: float = 0.0
 
     def lines(self) -> list[str]:
         out = [f"{self.files} file(s) -> {self.episodes} episode(s), {self.frames} frames, {self.duration_s:.1f} s "
@@ -407,12 +456,6 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
             repo_id: str | None = None, overwrite: bool = False,
             progress: Callable[[str], None] | None = None) -> ConversionReport:
     """Convert recordings into a new LeRobot dataset at `root` (repo_id default "local/<name>")."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder's per-video banner: errors only
-
-    from pilot.recorder.messages import decode_image
-
     cfg = config or ConvertConfig()
     root = Path(root)
     say = progress or (lambda msg: print(f"convert: {msg}", file=sys.stderr, flush=True))
@@ -422,11 +465,94 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
         if not overwrite:
             raise ConversionError(f"{root} already exists; choose a new dataset folder or pass overwrite")
         shutil.rmtree(root)
+    flights = [tuple(str(p) for p in flight_files(f)) for f in paths]
+    repo_id = repo_id or f"local/{root.name}"
+    workers = conversion_workers(cfg, flights)
+    t0 = time.perf_counter()
+    if workers == 1:
+        report = write_dataset(ShardJob(tuple(flights), str(root), cfg, repo_id), say)
+        report.wall_s = {"convert": time.perf_counter() - t0, "merge": 0.0}
+    else:
+        report = _convert_in_shards(flights, root, cfg, repo_id, workers, say)
+    if report.episodes == 0:
+        raise ConversionError(f"no episode came out of {len(paths)} recording(s): " + "; ".join(report.lines()[1:]))
+    (root / REPO_ID_FILE).write_text(json.dumps({"repo_id": repo_id}) + "\n")
+    return report
+
+
+def conversion_workers(cfg: ConvertConfig, flights: list[tuple[str, ...]]) -> int:
+    """Processes to convert with: cfg.workers, or (None) one per core for PARALLEL_MIN_BYTES of
+    recordings or more; never more than there are flights."""
+    from sim.parallel import default_workers
+
+    n = cfg.workers
+    if n is None:
+        size = sum(Path(p).stat().st_size for f in flights for p in f if Path(p).exists())
+        n = default_workers() if size >= PARALLEL_MIN_BYTES else 1
+    return max(1, min(n, len(flights)))
+
+
+def shard_groups(sizes: list[int], shards: int) -> list[range]:
+    """Contiguous index ranges of the flights, `shards` of them (fewer if there are fewer
+    flights), each cut where the running total of `sizes` (bytes) is nearest an equal share."""
+    n = len(sizes)
+    shards = max(1, min(shards, n))
+    total = float(sum(sizes)) or 1.0
+    cum = np.cumsum(sizes, dtype=np.float64)
+    cuts = [0]
+    for j in range(1, shards):
+        c = int(np.argmin(np.abs(cum - total * j / shards))) + 1
+        c = min(max(c, cuts[-1] + 1), n - (shards - j))  # every shard keeps at least one flight
+        cuts.append(c)
+    cuts.append(n)
+    return [range(a, b) for a, b in itertools.pairwise(cuts)]
+
+
+@dataclass(frozen=True)
+class ShardJob:
+    """One writer's part of a conversion: flights (each a tuple of its files) -> a dataset at root."""
+
+    flights: tuple[tuple[str, ...], ...]
+    root: str
+    config: ConvertConfig
+    repo_id: str
+
+
+def _writer_options(cfg: ConvertConfig) -> dict:
+    """LeRobotDataset.create's video options for cfg (none without video)."""
+    if not cfg.video:
+        return {}
+    import av
+    from lerobot.configs import RGBEncoderConfig
+
+    # libx264's per-video summary is libav "info"; lerobot hands logging back to libav's own
+    # printer after each video, which then prints it (warnings and errors still show)
+    av.logging.set_libav_level(av.logging.WARNING)
+
+    enc = RGBEncoderConfig(vcodec=cfg.video_codec, crf=cfg.video_crf, preset=cfg.video_preset, g=cfg.video_gop)
+    # one encoder thread: the converter's processes already fill the cores; libx264's default
+    # (1.5 threads per core) only adds frame latency at 128 x 96
+    opts = {"rgb_encoder": enc, "encoder_threads": 1 if cfg.video_codec == "h264" else None}
+    if cfg.video_streaming:
+        # an unbounded queue: lerobot's encoder drops a frame when its queue is full for 0.1 s
+        opts.update(streaming_encoding=True, encoder_queue_maxsize=0)
+    return opts
+
+
+def write_dataset(job: ShardJob, say: Callable[[str], None] | None = None) -> ConversionReport:
+    """Read and check every flight of the job, then write them as a LeRobot dataset at job.root."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder's per-video banner: errors only
+
+    from pilot.recorder.messages import decode_image
+
+    cfg, root = job.config, Path(job.root)
     report = ConversionReport()
+    cpu0 = time.process_time()
     # read and check everything first, so a bad file fails before anything is written
     flights = []
-    for flight in paths:
-        parts = flight_files(flight)
+    for parts in job.flights:
         recs = []
         for p in parts:
             try:
@@ -445,8 +571,8 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
         report.files += 1
     h, w = cfg.image_size
     features = dataset_features(with_video=cfg.video, image_shape=(h, w, 3))
-    ds = LeRobotDataset.create(repo_id or f"local/{root.name}", cfg.fps, features, root=root,
-                               robot_type=cfg.robot_type, use_videos=cfg.video, video_backend=VIDEO_BACKEND)
+    ds = LeRobotDataset.create(job.repo_id, cfg.fps, features, root=root, robot_type=cfg.robot_type,
+                               use_videos=cfg.video, video_backend=VIDEO_BACKEND, **_writer_options(cfg))
     try:
         for fs, spans in flights:
             for start, end in spans:
@@ -465,12 +591,78 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
                     c = int(np.sum(fr["control_source"] == k))
                     if c:
                         report.frames_by_source[name] = report.frames_by_source.get(name, 0) + c
-                say(f"episode {report.episodes}: {fs.path.name} {start:.2f}..{end:.2f} s, {n} frames")
+                if say is not None:
+                    say(_episode_line(report.episodes, fs.path, start, end, n))
     finally:
         ds.finalize()
-    if report.episodes == 0:
-        raise ConversionError(f"no episode came out of {len(paths)} recording(s): " + "; ".join(report.lines()[1:]))
-    (root / REPO_ID_FILE).write_text(json.dumps({"repo_id": ds.repo_id}) + "\n")
+    report.cpu_s = time.process_time() - cpu0
+    return report
+
+
+def _episode_line(k: int, path, start: float, end: float, n: int) -> str:
+    return f"episode {k}: {Path(path).name} {start:.2f}..{end:.2f} s, {n} frames"
+
+
+def _write_shard(job: ShardJob) -> ConversionReport:
+    """A worker's shard (module level: sim.parallel.process_map pickles it)."""
+    return write_dataset(job)
+
+
+def merge_reports(reports: list[ConversionReport]) -> ConversionReport:
+    """One report for shards converted apart, in their order."""
+    out = ConversionReport()
+    for r in reports:
+        out.files += r.files
+        out.episodes += r.episodes
+        out.frames += r.frames
+        out.duration_s += r.duration_s
+        out.takeovers += r.takeovers
+        out.cpu_s += r.cpu_s
+        for mine, theirs in ((out.frames_by_source, r.frames_by_source), (out.duplicates, r.duplicates),
+                             (out.out_of_order, r.out_of_order)):
+            for k, v in theirs.items():
+                mine[k] = mine.get(k, 0) + v
+        for name in ("spans", "skipped_short", "recovered", "gaps", "warnings"):
+            getattr(out, name).extend(getattr(r, name))
+    return out
+
+
+def _convert_in_shards(flights: list[tuple[str, ...]], root: Path, cfg: ConvertConfig, repo_id: str,
+                       workers: int, say: Callable[[str], None]) -> ConversionReport:
+    """Shards converted by `workers` processes into a scratch folder beside root, then merged
+    in order into root by lerobot's aggregate; the scratch folder goes either way."""
+    from sim.parallel import process_map
+    from train.dataset_tools import merge
+
+    sizes = [sum(Path(p).stat().st_size for p in f) for f in flights]
+    groups = shard_groups(sizes, SHARDS_PER_WORKER * workers)
+    scratch = root.parent / f".{root.name}.shards"
+    shutil.rmtree(scratch, ignore_errors=True)
+    jobs = [ShardJob(tuple(flights[i] for i in g), str(scratch / f"shard-{k:03d}"), cfg, repo_id)
+            for k, g in enumerate(groups)]
+    reports: list[ConversionReport] = []
+    episodes = 0
+
+    def done(k: int, r: ConversionReport) -> None:
+        nonlocal episodes
+        reports.append(r)
+        for path, a, b in r.spans:
+            episodes += 1
+            say(_episode_line(episodes, path, a, b, int(round((b - a) * cfg.fps)) + 1))
+
+    say(f"{len(flights)} flights in {len(jobs)} shards on {workers} processes")
+    t0 = time.perf_counter()
+    try:
+        process_map(_write_shard, jobs, workers, on_result=done)
+        t1 = time.perf_counter()
+        full = [Path(j.root) for j, r in zip(jobs, reports) if r.episodes]
+        if full:
+            merge(full, root, repo_id)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    report = merge_reports(reports)
+    report.wall_s = {"convert": t1 - t0, "merge": time.perf_counter() - t1}
+    report.workers = workers
     return report
 
 

@@ -20,6 +20,21 @@ def load(root: str | os.PathLike):
     return LeRobotDataset(f"local/{root.name}", root=root, video_backend=VIDEO_BACKEND)
 
 
+def merge(roots: list[str | os.PathLike], out: str | os.PathLike, repo_id: str | None = None) -> Path:
+    """Datasets (same fps, features and robot type) -> one new dataset at `out`, their episodes
+    in the order given, through lerobot's own aggregate (videos remuxed, not re-encoded)."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    roots, out = [Path(r) for r in roots], Path(out)
+    missing = [str(r) for r in roots if not (r / "meta" / "info.json").exists()]
+    if missing:
+        raise FileNotFoundError(f"not LeRobot datasets (no meta/info.json): {missing}")
+    if out.exists():
+        raise FileExistsError(f"{out} already exists; merge writes a new dataset")
+    aggregate_datasets([f"local/{r.name}" for r in roots], repo_id or f"local/{out.name}", roots=roots, aggr_root=out)
+    return out
+
+
 def _columns(ds) -> dict[str, np.ndarray]:
     hf = ds.hf_dataset
     cols = {}

@@ -121,16 +121,21 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
     _say(f"[2/{STAGES}] converting {len(flights)} recordings ({flight_s / 60:.1f} min of flight) to a LeRobot dataset")
     t0 = time.perf_counter()
     ds_root = out / "dataset"
-    report = convert([f["file"] for f in flights], ds_root, ConvertConfig(video=cfg.video), overwrite=True,
-                     progress=lambda m: _say(f"  {m}"))
+    # workers None: one per core once the recordings are big enough to pay for the workers
+    report = convert([f["file"] for f in flights], ds_root, ConvertConfig(video=cfg.video, workers=cfg.workers),
+                     overwrite=True, progress=lambda m: _say(f"  {m}"))
+    t1 = time.perf_counter()
     problems = dataset_tools.check(ds_root)
     info = dataset_tools.info(ds_root)
+    t2 = time.perf_counter()
+    dataset_tools.plot(ds_root, 0, out / "figures" / "dataset_episode0.png")
+    steps = {**report.wall_s, "check": t2 - t1, "plot": time.perf_counter() - t2}
     res.stages["dataset"] = {"wall_s": time.perf_counter() - t0, "episodes": info["episodes"], "frames": info["frames"],
                              "fps": info["fps"], "video": info["video"], "problems": problems,
+                             "steps_s": steps, "workers": report.workers, "cpu_s": report.cpu_s,
                              "report": _plain(asdict(report)) if hasattr(report, "__dataclass_fields__") else str(report)}
     if problems:
         res.problems += [f"dataset check: {p}" for p in problems]
-    dataset_tools.plot(ds_root, 0, out / "figures" / "dataset_episode0.png")
 
     # 3. training ---------------------------------------------------------------------------
     from train.trainer import TrainConfig, train
@@ -267,6 +272,16 @@ def sanity_problems(res: DemoResult) -> list[str]:
     return p
 
 
+def _steps(stage: dict) -> str:
+    """' (convert 80 s on 2 processes, merge 3 s, ...)': where a stage's wall time went."""
+    steps = stage.get("steps_s") or {}
+    if not steps:
+        return ""
+    parts = [f"{k} {v:.0f} s" + (f" on {stage.get('workers', 1)} processes" if k == "convert" else "")
+             for k, v in steps.items()]
+    return " (" + ", ".join(parts) + ")"
+
+
 def report_markdown(res: DemoResult, ev: dict, paper: dict) -> str:
     from sim.experiment import to_markdown as paper_md
     from train.evaluate import markdown_report
@@ -284,7 +299,8 @@ def report_markdown(res: DemoResult, ev: dict, paper: dict) -> str:
              f"{s['record']['crashed']} crashed, {s['record']['bytes'] / 1e6:.1f} MB of MCAP | {s['record']['wall_s']:.0f} s |",
              f"| 2 dataset | LeRobot v3, {s['dataset']['episodes']} episodes, {s['dataset']['frames']} frames at "
              f"{s['dataset']['fps']} fps{', FPV video' if s['dataset']['video'] else ''}; check: "
-             f"{'ok' if not s['dataset']['problems'] else '; '.join(s['dataset']['problems'])} | {s['dataset']['wall_s']:.0f} s |",
+             f"{'ok' if not s['dataset']['problems'] else '; '.join(s['dataset']['problems'])}{_steps(s['dataset'])} "
+             f"| {s['dataset']['wall_s']:.0f} s |",
              f"| 3 train | {s['train']['policy']} policy, {s['train']['epochs']} epochs, best validation loss "
              f"{s['train']['best_val_loss']:.3f}, {s['train']['samples_per_s']:.0f} samples/s | {s['train']['wall_s']:.0f} s |",
              f"| 4 export | `{rel(s['export']['model'])}` ({s['export']['bytes'] / 1e3:.0f} kB), torch vs onnxruntime max "

@@ -133,6 +133,27 @@ def test_fpv_camera_frame_shows_the_scene():
     cam.close()
 
 
+def test_each_fpv_frame_is_its_own_array_a_later_render_leaves_alone():
+    """FpvCamera keeps the renderer's array without a copy: a frame someone holds (the recorder's
+    queue, the vision task) must not change when the next frame is rendered."""
+    ph = DronePhysics()
+    ph.reset("hover")
+    cam = FpvCamera(ph, CameraConfig(width=128, height=96))
+    cam.step(0.0)
+    first = cam.latest.image
+    kept = first.copy()
+    ph.data.qpos[0] += 0.3  # move the drone: the next frame differs
+    ph.data.qpos[2] -= 0.2
+    import mujoco
+
+    mujoco.mj_forward(ph.model, ph.data)
+    cam.step(1 / 30)
+    second = cam.latest.image
+    assert not np.shares_memory(first, second) and first.flags.owndata
+    assert np.array_equal(first, kept) and not np.array_equal(first, second)
+    cam.close()
+
+
 def test_env_rgb_array_render():
     env = gym.make(HOVER_ID, render_mode="rgb_array", render_size=(160, 120))
     env.reset(seed=0)

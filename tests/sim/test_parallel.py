@@ -53,3 +53,10 @@ def test_parallel_flights_equal_serial_flights():
         for a, b in zip(serial, parallel):
             assert (a.rmse, a.std, a.max_abs, a.success, a.fallbacks) == (b.rmse, b.std, b.max_abs, b.success, b.fallbacks)
             assert (a.log.truth_position == b.log.truth_position).all() and (a.log.sticks_fc == b.log.sticks_fc).all()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_on_result_sees_each_result_in_order_as_it_comes(workers):
+    seen = []
+    out = process_map(_square_with_pid, [3, 1, 2], workers=workers, on_result=lambda k, r: seen.append((k, r[0])))
+    assert seen == [(0, 9), (1, 1), (2, 4)] and [v for v, _ in out] == [9, 1, 4]
