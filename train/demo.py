@@ -277,8 +277,8 @@ def _steps(stage: dict) -> str:
     steps = stage.get("steps_s") or {}
     if not steps:
         return ""
-    parts = [f"{k} {v:.0f} s" + (f" on {stage.get('workers', 1)} processes" if k == "convert" else "")
-             for k, v in steps.items()]
+    n = stage.get("workers", 1)
+    parts = [f"{k} {v:.0f} s" + (f" on {n} processes" if k == "convert" and n > 1 else "") for k, v in steps.items()]
     return " (" + ", ".join(parts) + ")"
 
 
