@@ -47,6 +47,8 @@ class CameraRenderer:
         self._renderer: mujoco.Renderer | None = None
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
+        """A new H x W x 3 uint8 RGB array (mujoco.Renderer.render allocates one per call: the
+        caller may keep it, no copy needed)."""
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, self.height, self.width)
         self._renderer.update_scene(data, camera=self.camera)
@@ -78,8 +80,9 @@ class FpvCamera:
         self.latest = None
 
     def step(self, now: float) -> None:
+        # render() hands over a fresh array each frame: the recorder and the vision task keep it as is
         img = self.renderer.render(self.physics.data)
-        self.latest = CameraFrame(now, img.copy() if self.postprocess is None else self.postprocess(img))
+        self.latest = CameraFrame(now, img if self.postprocess is None else self.postprocess(img))
         self.frames += 1
 
     def close(self) -> None:
