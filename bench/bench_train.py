@@ -13,7 +13,7 @@ policy flown closed loop through the whole stack, against the PID expert and the
    demonstrator, and the dataset's own tracking.
 
 5. with --dart (results in train_dart.*): the same recipe on DART-style demonstrations of the
-   PID expert (bench/train_demos.py NoisyExpert: noise on the sticks flown, clean expert
+   PID expert (sim.human.NoisyExpert: noise on the sticks flown, clean expert
    sticks as labels), flown beside the PID expert: what the learner reaches when the
    demonstrations are as good as the expert.
 

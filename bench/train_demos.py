@@ -13,33 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from deploy.contract import setpoint_vector, state_vector, sticks_to_action
+from sim.human import NoisyExpert
 from train.features import CONTROL_SOURCES, DEFAULT_FPS, dataset_features
-
-
-class NoisyExpert:
-    """DART-style demonstrations (Laskey et al. 2017): the PID expert (sim.human.ExpertHuman)
-    flies with slow AR(1) noise added to the sticks it sends (noise_std stick units, time
-    constant tau_s), so the drone visits states off the expert's own narrow path; the label
-    recorded is the expert's clean stick for the state it saw (`clean`)."""
-
-    def __init__(self, noise_std: float = 0.05, tau_s: float = 0.3):
-        from sim.human import ExpertHuman
-
-        self.expert, self.noise_std, self.tau_s = ExpertHuman(), noise_std, tau_s
-        self.clean = None
-
-    def reset(self, rng: np.random.Generator) -> None:
-        self.expert.reset(rng)
-        self.rng, self.n, self.clean = rng, np.zeros(4), None
-
-    def sticks(self, now: float, view):
-        from pilot.highlevel.shared import Sticks
-
-        c = self.expert.sticks(now, view)
-        self.clean = c
-        a = np.exp(-0.01 / self.tau_s)  # called at 100 Hz
-        self.n = a * self.n + np.sqrt(1.0 - a * a) * self.noise_std * self.rng.standard_normal(4)
-        return Sticks(c.roll + self.n[0], c.pitch + self.n[1], c.throttle + self.n[2], c.yaw + self.n[3])
 
 
 class _Tap:

@@ -20,6 +20,14 @@ the sticks; a channel 8 cycle forgives a PID fault) and, in shadow mode, runs th
 (through its own guard), the sticks actually flown (the cyber pilot's "sticks" when engaged,
 the human's "human_sticks" otherwise) and the difference go to `shadow` (a list of
 `ShadowSample`) and to `on_shadow` if given.
+
+With `shadow_when_not_flying` (interventions: the pilot lets the policy fly and takes over
+when it goes wrong) the policy flies as usual when engaged and selected, and whenever it does
+not fly (channel 8 low: the human has the sticks; or the guard handed them to the PID) it runs
+in shadow as above, so every tick has a ShadowSample: the policy's would-be sticks beside what
+flew. On the ticks it flies the sample is what it flew (would_be = actual, flying "policy").
+The shadow run never overlaps the guarded one (it waits while the guard's inference worker is
+busy), and its output goes only to the sample: nothing it computes reaches the command link.
 """
 
 from __future__ import annotations
@@ -59,6 +67,8 @@ class CyberPilotConfig:
     switch: SwitchConfig = field(default_factory=SwitchConfig)
     # the policy runs and is recorded but never flies
     shadow: bool = False
+    # the policy flies when selected; while it does not fly it runs in shadow (recorded, never flown)
+    shadow_when_not_flying: bool = False
     # the drone's channel map (the model's contract must match): a name or a pilot.rc.channels.ChannelMap
     channel_map: object = "AETR"
     # Hz: rate of CyberPilotTask (the control task's)
@@ -79,6 +89,9 @@ class CyberPilotConfig:
             raise ValueError(f"CyberPilotConfig.aux_unknown must be 'policy' or 'pid', got {self.aux_unknown!r}")
         if not self.rate_hz > 0:
             raise ValueError(f"CyberPilotConfig.rate_hz must be > 0 Hz, got {self.rate_hz!r}")
+        if self.shadow and self.shadow_when_not_flying:
+            raise ValueError("CyberPilotConfig: shadow (the policy never flies) and shadow_when_not_flying (it flies "
+                             "when selected) exclude each other")
 
 
 class PilotSelector:
@@ -135,7 +148,7 @@ class CyberPilotTask:
                  policy=None, on_shadow: Callable[[ShadowSample], None] | None = None):
         self.state, self.controller, self.config = state, controller, config
         self.rate_hz = config.rate_hz
-        self.policy = policy if config.shadow else None
+        self.policy = policy if (config.shadow or config.shadow_when_not_flying) else None
         self.guard = Guard(config.guard)
         self.on_shadow = on_shadow
         self.shadow: list[ShadowSample] = []
@@ -158,7 +171,13 @@ class CyberPilotTask:
             self.state.write("pilot_kind", int(kind), now)  # the communication task tells the mid-level
         dt = 1.0 / self.rate_hz if self._last_t is None else min(max(now - self._last_t, 1e-6), 5.0 / self.rate_hz)
         self._last_t = now
-        if self.policy is not None:
+        if self.policy is None:
+            return
+        if not self.config.shadow_when_not_flying:
+            self._shadow_tick(now, dt, snap, engaged)
+        elif engaged and self.controller.rung == Rung.POLICY:
+            self._flown_tick(now, snap)
+        elif not self.controller.watchdog.busy:  # never beside a guarded run still in flight
             self._shadow_tick(now, dt, snap, engaged)
 
     def pilot_kind(self) -> CyberPilotKind:
@@ -166,7 +185,21 @@ class CyberPilotTask:
         the policy on its rung; the PID otherwise, "shadow" when a policy runs beside it."""
         if self.controller.rung == Rung.POLICY:
             return CyberPilotKind.POLICY
-        return CyberPilotKind.SHADOW if self.policy is not None else CyberPilotKind.PID
+        return CyberPilotKind.SHADOW if self.policy is not None and self.config.shadow else CyberPilotKind.PID
+
+    def _flown_tick(self, now: float, snap: dict) -> None:
+        """The policy flies this tick (shadow_when_not_flying): the sample is what it flew."""
+        self._shadow_started = False  # the next shadow stretch restarts from what flies then
+        flown = snap["sticks"]
+        act = _t4(flown.value) if flown is not None else _NAN4
+        raw = tuple(float(x) for x in self.controller.last_policy_action)
+        self._emit(ShadowSample(now, Rung.POLICY.value, raw, act, act, (0.0,) * 4 if flown is not None else _NAN4,
+                                float(getattr(self.policy, "last_infer_s", math.nan))))
+
+    def _emit(self, sample: ShadowSample) -> None:
+        self.shadow.append(sample)
+        if self.on_shadow is not None:
+            self.on_shadow(sample)
 
     def _shadow_tick(self, now: float, dt: float, snap: dict, engaged: bool) -> None:
         pose_s = snap["pose"]
@@ -192,11 +225,8 @@ class CyberPilotTask:
             self.guard.start(actual or Sticks())  # the would-be sticks restart from what flies
         would = _t4(sticks) if sticks is not None else _NAN4
         act = _t4(actual) if actual is not None else _NAN4
-        sample = ShadowSample(now, self.controller.rung.value if engaged else Rung.HUMAN.value, a, would, act,
-                              tuple(w - x for w, x in zip(would, act)), infer_s, breach)  # type: ignore[arg-type]
-        self.shadow.append(sample)
-        if self.on_shadow is not None:
-            self.on_shadow(sample)
+        self._emit(ShadowSample(now, self.controller.rung.value if engaged else Rung.HUMAN.value, a, would, act,
+                                tuple(w - x for w, x in zip(would, act)), infer_s, breach))  # type: ignore[arg-type]
 
     def shadow_summary(self) -> dict:
         """Ticks, breaches, RMS and max |would-be - actual| per stick, inference p50/p99 (us)."""

@@ -15,7 +15,8 @@ and velocity gains) so the loop stays stable with 0.2 s of delay and the 2.5 Hz 
 it. All randomness comes from the Generator given to reset(): same seed, same flight.
 Here too: `HumanPilot`, the interface every simulated human implements (reset(rng),
 sticks(now, view), called at 100 Hz by sim.stack's human task), `HumanView` (what a human
-perceives) and `ExpertHuman` (an ideal human: the PID expert, no delay, no noise).
+perceives), `ExpertHuman` (an ideal human: the PID expert, no delay, no noise) and
+`NoisyExpert` (DART demonstrations: the expert with noise injected into what it flies).
 """
 
 from __future__ import annotations
@@ -194,3 +195,28 @@ class SyntheticHuman:
         self._tremor = rho * self._tremor + math.sqrt(1.0 - rho * rho) * self.tremor_std * self.rng.standard_normal(4)
         out = self._lp + self._tremor
         return Sticks(roll=out[0], pitch=out[1], throttle=out[2], yaw=out[3])
+
+
+# --- DART: the expert with noise injected ---------------------------------------------------
+
+
+class NoisyExpert:
+    """DART-style demonstrations (Laskey et al. 2017): the PID expert (sim.human.ExpertHuman)
+    flies with slow AR(1) noise added to the sticks it sends (noise_std stick units, time
+    constant tau_s), so the drone visits states off the expert's own narrow path; the label
+    recorded is the expert's clean stick for the state it saw (`clean`)."""
+
+    def __init__(self, noise_std: float = 0.05, tau_s: float = 0.3):
+        self.expert, self.noise_std, self.tau_s = ExpertHuman(), noise_std, tau_s
+        self.clean = None
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.expert.reset(rng)
+        self.rng, self.n, self.clean = rng, np.zeros(4), None
+
+    def sticks(self, now: float, view):
+        c = self.expert.sticks(now, view)
+        self.clean = c
+        a = np.exp(-0.01 / self.tau_s)  # called at 100 Hz
+        self.n = a * self.n + np.sqrt(1.0 - a * a) * self.noise_std * self.rng.standard_normal(4)
+        return Sticks(c.roll + self.n[0], c.pitch + self.n[1], c.throttle + self.n[2], c.yaw + self.n[3])

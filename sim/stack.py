@@ -8,8 +8,9 @@
 Everything between the human's sticks and the motors is the code that flies on the drone:
 the same MidLevel core, the same CommandGate and datagram encoding (over an in-memory
 `LoopbackLink` instead of UDP), the same high-level tasks; only the clock is simulated. The
-simulated human holds channel 8 on a schedule (`engage_at_s`, `takeback_at_s`) and flies
-the drone whenever the mid-level gives it the sticks.
+simulated human holds channel 8 on a schedule (`engage_at_s`, `takeback_at_s`), or by its
+own rule (sim.supervisor.Supervisor: takeover and hand-back), and flies the drone whenever
+the mid-level gives it the sticks.
 
     stack = SimStack(StackConfig(mission="circle", seed=0))
     log = stack.run()          # FlightLog: truth, estimate, setpoints, sticks, authority
@@ -146,21 +147,26 @@ class MidLevelTask:
 
 
 class _HumanTask:
-    """The human at the transmitter: ch8 on the schedule, sticks from the HumanPilot."""
+    """The human at the transmitter: ch8 on the schedule, or decided by the HumanPilot when it
+    has `engage_high(now, view) -> bool` (sim.supervisor.Supervisor); sticks from the HumanPilot."""
 
     name = "human"
 
     def __init__(self, stack: "SimStack", human: HumanPilot, rate_hz: float):
         self.stack, self.human, self.rate_hz = stack, human, rate_hz
         self.last_sticks: Sticks | None = None
+        self._decide_ch8 = getattr(human, "engage_high", None)
 
     def step(self, now: float) -> None:
         st, cfg = self.stack, self.stack.config
-        high = cfg.engage_at_s is not None and now >= cfg.engage_at_s and (cfg.takeback_at_s is None or now < cfg.takeback_at_s)
-        sw = cfg.switch  # the mid-level's own switch config: its channel, its switch positions
-        st.sim.source.set_channel(sw.engage_channel - 1, sw.switch_us(high))
         sp = st.state.read("setpoint")
         view = HumanView(now, st.truth_pose(), sp.value if sp is not None else None, st.sim.battery.voltage)
+        if self._decide_ch8 is not None:
+            high = bool(self._decide_ch8(now, view))
+        else:
+            high = cfg.engage_at_s is not None and now >= cfg.engage_at_s and (cfg.takeback_at_s is None or now < cfg.takeback_at_s)
+        sw = cfg.switch  # the mid-level's own switch config: its channel, its switch positions
+        st.sim.source.set_channel(sw.engage_channel - 1, sw.switch_us(high))
         s = self.human.sticks(now, view)
         self.last_sticks = s
         st.sim.source.set_sticks(s.roll, s.pitch, s.throttle, s.yaw)

@@ -17,3 +17,5 @@ EVAL = Subcommand("evaluate a policy in the sim through the whole stack", "train
                   extras=("train", "sim"))
 POLICY_SYNTH = Subcommand("write a small synthetic ONNX policy with a contract (test models; no torch)",
                           "train.cli_policy:configure_synth", extras=("train",))
+IMPROVE = Subcommand("learn from the pilot's takeovers: rounds of supervised flights -> aggregate -> retrain -> evaluate",
+                     "train.cli_improve:configure_improve", extras=("train", "sim"))

@@ -22,6 +22,15 @@ config "task" (e.g. "fly the circle mission"). control_source: 0 human, 1 pid, 2
 (train.features.CONTROL_SOURCES; the cyber pilot's kind is the config's "controller");
 takeover: 1 at the first frame at or after each takeover event.
 
+Interventions (ConvertConfig.interventions: train.features' `complementary_info.*` columns):
+is_intervention is 1 on the frames the human flew (control_source 0) inside an intervention,
+from a takeover switch event (channel 8 low while engaged) to the next engage (the hand-back;
+`handback` is 1 at its first frame, as `takeover`); teleop_action is the receiver frames'
+sticks (the human's transmitter, zero-order hold, whoever flew); policy_action is
+/policy/shadow's would_be (deploy.cyber_pilot: what the policy flew or would have flown),
+expert_action /expert/sticks (the sim's privileged expert), each held at most max_gap_s and
+marked unknown (value 0, *_known 0) where older, missing or non-finite.
+
 Bad input never passes silently: unfinished files are recovered (or refused with
 allow_unfinished=False) and their losses reported; duplicate and out-of-order timestamps
 are dropped/sorted and counted per stream; missing channels are errors naming the file.
@@ -48,7 +57,8 @@ from train.errors import TrainError
 ARM_ON_US = 1500.0  # the arm switch counts as on above this (us)
 # the recording's topics the dataset is made of (the others are for Foxglove and analysis)
 CONVERTED_TOPICS = ("/pose/state", "/setpoint", "/rc/fc", "/rc/rx", "/switch/events", "/camera/fpv", "/camera/fpv/raw",
-                    "/sticks/human", "/sticks/command", "/authority")  # the last three: fallback without RC frames
+                    "/sticks/human", "/sticks/command", "/authority",  # the last three: fallback without RC frames
+                    "/policy/shadow", "/expert/sticks")  # interventions
 
 
 class ConversionError(TrainError, ValueError):
@@ -74,6 +84,8 @@ class ConvertConfig:
     allow_unfinished: bool = True
     # dataset's robot type (LeRobot metadata)
     robot_type: str = "cyberpilot_quad330"
+    # write the intervention features (train.features: is_intervention, teleop/policy/expert actions)
+    interventions: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.fps, int) and 1 <= self.fps <= 1000):
@@ -201,9 +213,60 @@ class FlightStreams:
     images: list  # [(t_s, message dict)] or []
     task: str
     cyber_source: int  # CONTROL_SOURCES index of the cyber pilot
+    interventions: "InterventionStreams | None" = None
 
 
-def flight_streams(rec: Recording, report: ConversionReport, need_images: bool) -> FlightStreams:
+@dataclass
+class InterventionStreams:
+    teleop: Stream  # (N, 4) the human's sticks (receiver frames, or /sticks/human without them)
+    policy: Stream | None  # (N, 4) the policy's would-be sticks, NaN where it gave none
+    expert: Stream | None  # (N, 4) the privileged expert's sticks (sim)
+    takeovers: np.ndarray  # s: switch events "takeover"
+    engages: np.ndarray  # s: switch events "engage"
+
+
+def _sticks_of(msgs) -> np.ndarray:
+    return np.array([[m.get("roll", math.nan), m.get("pitch", math.nan), m.get("throttle", math.nan),
+                      m.get("yaw", math.nan)] for _, m in msgs], np.float64).reshape(-1, 4)
+
+
+def intervention_streams(rec: Recording, report: ConversionReport, cmap: ChannelMap) -> InterventionStreams:
+    rx = [(t, m) for t, m in rec.topic("/rc/rx") if m.get("channels_us")]
+    if rx:
+        ch = np.array([m["channels_us"] for _, m in rx], np.float64).reshape(-1, 16)
+        teleop = clean_stream(np.array([t for t, _ in rx]), np.clip((ch[:, list(cmap.stick_indices)] - 1500.0) / 512.0,
+                                                                    -1.0, 1.0), "teleop", report)
+    elif rec.topic("/sticks/human"):
+        msgs = rec.topic("/sticks/human")
+        teleop = clean_stream(np.array([t for t, _ in msgs]), _sticks_of(msgs), "teleop", report)
+    else:
+        raise ConversionError(f"{rec.path}: interventions need the human's sticks (/rc/rx or /sticks/human)")
+    shadow = rec.topic("/policy/shadow")
+    policy = None
+    if shadow:
+        would = np.array([(m.get("would_be") or [math.nan] * 4) for _, m in shadow], np.float64).reshape(-1, 4)
+        policy = clean_stream(np.array([t for t, _ in shadow]), would, "policy_action", report)
+    else:
+        report.warnings.append(f"{rec.path}: no /policy/shadow: policy_action unknown (record with the policy in "
+                               "shadow_when_not_flying mode)")
+    exp = rec.topic("/expert/sticks")
+    expert = clean_stream(np.array([t for t, _ in exp]), _sticks_of(exp), "expert_action", report) if exp else None
+    ev = rec.topic("/switch/events")
+    return InterventionStreams(teleop, policy, expert,
+                               np.array([t / 1e9 for t, m in ev if m["kind"] == "takeover"]),
+                               np.array([t / 1e9 for t, m in ev if m["kind"] == "engage"]))
+
+
+def flight_streams(rec: Recording, report: ConversionReport, need_images: bool,
+                   interventions: bool = False) -> FlightStreams:
+    fs = _flight_streams(rec, report, need_images)
+    if interventions:
+        cmap = ChannelMap.from_name(rec.config.get("channel_map", "AETR"))
+        fs.interventions = intervention_streams(rec, report, cmap)
+    return fs
+
+
+def _flight_streams(rec: Recording, report: ConversionReport, need_images: bool) -> FlightStreams:
     name = str(rec.path)
     missing = [t for t in ("/pose/state", "/setpoint") if not rec.topic(t)]
     high_level_only = not rec.topic("/rc/fc") and not rec.topic("/rc/rx")
@@ -355,11 +418,53 @@ def resample(fs: FlightStreams, start: float, end: float, fps: int) -> dict[str,
         if start <= te <= end:
             take[min(n - 1, int(math.ceil((te - start) * fps - 1e-9)))] = 1
     out["takeover"] = take
+    if fs.interventions is not None:
+        out.update(_intervention_columns(fs.interventions, tk, out["control_source"], start, end, fps))
     if fs.images:
         it = np.array([t for t, _ in fs.images])
         out["image_index"] = hold_index(it, tk)
         out["image_index.age"] = tk - it[np.maximum(out["image_index"], 0)]
     return out
+
+
+def _event_frame(te: float, start: float, n: int, fps: int) -> int:
+    return min(n - 1, int(math.ceil((te - start) * fps - 1e-9)))
+
+
+def _held(s: Stream | None, tk: np.ndarray, max_age_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(values (K, 4) with 0 where unknown, known (K,) 0/1): the newest sample at or before
+    each tk, known when it is at most max_age_s old and finite."""
+    if s is None or not len(s.t):
+        return np.zeros((len(tk), 4)), np.zeros(len(tk))
+    i = hold_index(s.t, tk)
+    v = s.values[np.maximum(i, 0)]
+    known = (i >= 0) & (tk - s.t[np.maximum(i, 0)] <= max_age_s) & np.isfinite(v).all(axis=1)
+    return np.where(known[:, None], v, 0.0), known.astype(np.float64)
+
+
+def _intervention_columns(iv: InterventionStreams, tk: np.ndarray, source: np.ndarray, start: float, end: float,
+                          fps: int, max_age_s: float = 0.1) -> dict[str, np.ndarray]:
+    """The intervention features of one episode's frames (the module doc)."""
+    from train.features import (EXPERT_ACTION, EXPERT_ACTION_KNOWN, HANDBACK, INTERVENTION, POLICY_ACTION,
+                                POLICY_ACTION_KNOWN, TELEOP_ACTION)
+
+    n = len(tk)
+    i = hold_index(iv.teleop.t, tk)
+    if (i < 0).any():
+        raise ConversionError(f"the human's sticks have no sample before {tk[np.argmax(i < 0)]:.3f} s")
+    # inside an intervention: the newest of (takeover, engage) at or before the frame is a takeover
+    it, ie = hold_index(iv.takeovers, tk), hold_index(iv.engages, tk)
+    t_take = np.where(it >= 0, iv.takeovers[np.maximum(it, 0)] if len(iv.takeovers) else -np.inf, -np.inf)
+    t_eng = np.where(ie >= 0, iv.engages[np.maximum(ie, 0)] if len(iv.engages) else -np.inf, -np.inf)
+    inside = (t_take > t_eng) & (source == 0)
+    hand = np.zeros(n, np.int64)
+    for te in iv.engages:  # an engage after a takeover is a hand-back
+        if start <= te <= end and len(iv.takeovers) and (iv.takeovers < te).any():
+            hand[_event_frame(te, start, n, fps)] = 1
+    pol, pol_known = _held(iv.policy, tk, max_age_s)
+    exp, exp_known = _held(iv.expert, tk, max_age_s)
+    return {INTERVENTION: inside.astype(np.float64), TELEOP_ACTION: iv.teleop.values[i], POLICY_ACTION: pol,
+            POLICY_ACTION_KNOWN: pol_known, HANDBACK: hand, EXPERT_ACTION: exp, EXPERT_ACTION_KNOWN: exp_known}
 
 
 def flight_files(flight) -> list[Path]:
@@ -440,11 +545,11 @@ def convert(paths: list[str | os.PathLike], root: str | os.PathLike, config: Con
                                         f"messages up to {(s.last_time_ns or 0) / 1e9:.3f} s")
             recs.append(rec)
         rec = merge_recordings(recs)
-        fs = flight_streams(rec, report, cfg.video)
+        fs = flight_streams(rec, report, cfg.video, cfg.interventions)
         flights.append((fs, episodes_of(fs, cfg, report)))
         report.files += 1
     h, w = cfg.image_size
-    features = dataset_features(with_video=cfg.video, image_shape=(h, w, 3))
+    features = dataset_features(with_video=cfg.video, image_shape=(h, w, 3), interventions=cfg.interventions)
     ds = LeRobotDataset.create(repo_id or f"local/{root.name}", cfg.fps, features, root=root,
                                robot_type=cfg.robot_type, use_videos=cfg.video, video_backend=VIDEO_BACKEND)
     try:
@@ -479,11 +584,16 @@ def _frames(fs: FlightStreams, fr: dict, cfg: ConvertConfig, decode_image):
     state = fr["observation.state"].astype(np.float32)
     sp = fr["observation.setpoint"].astype(np.float32)
     act = fr["action"].astype(np.float32)
+    from train.features import HANDBACK, intervention_features
+
+    intervention_keys = tuple(intervention_features()) if fs.interventions is not None else ()
     img_cache: dict[int, np.ndarray] = {}
     for k in range(n):
         frame = {"observation.state": state[k], "observation.setpoint": sp[k], "action": act[k],
                  "control_source": np.array([fr["control_source"][k]], np.int64),
                  "takeover": np.array([fr["takeover"][k]], np.int64), "task": fs.task}  # fmt: skip
+        for key in intervention_keys:
+            frame[key] = np.asarray(fr[key][k], np.int64 if key == HANDBACK else np.float32).reshape(-1)
         if cfg.video:
             i = int(fr["image_index"][k])
             if i < 0:

@@ -19,7 +19,15 @@ the batch order of epoch e from numpy's default_rng([seed, e])).
 Checkpoints (a folder): `model.safetensors` (weights and normalization buffers) and
 `config.json` (policy type and config, training config, feature stats, dataset, contract
 fields, losses) for the best validation loss; `last/` holds the latest epoch plus
-`training_state.pt` (optimizer, scheduler, counters) to resume from.
+`training_state.pt` (optimizer, scheduler, counters) to resume from. With `keep_every` = k,
+every k-th epoch's weights are also kept in `epochs/epoch_NNN/` (same format): candidates to
+choose by flying (train.select), since the lowest validation loss is not always the policy
+that flies best.
+
+Row weights (`train(..., row_weights=w)`, w[i] >= 0 an integer per dataset frame): a state row
+is trained on w[label row] times per epoch (its action row's weight; 0 leaves it out, as a
+frame the policy flew itself, whose action is no label); validation counts rows the same way.
+train.improve weights intervention frames this way.
 
 Data parallel: under `torchrun --nproc_per_node=N` (env WORLD_SIZE > 1) each process trains
 on its 1/N share of every global batch inside DistributedDataParallel (gloo on CPU, nccl on
@@ -43,7 +51,7 @@ import torch
 from torch import nn
 
 from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
-from train.data import PolicyData, load_dataset, rows_of, shifted_rows, split_episodes, window_indices
+from train.data import DatasetError, PolicyData, load_dataset, rows_of, shifted_rows, split_episodes, window_indices
 from train.policies import (DEFAULT_HISTORY, FEATURE_NAMES, POLICIES, PilotPolicy, build_policy,
                             observation_features)
 from train.errors import TrainError
@@ -100,6 +108,8 @@ class TrainConfig:
     threads: int | None = None
     # minutes of wall time after which training stops at the end of an epoch (None: no limit)
     max_minutes: float | None = None
+    # keep every k-th epoch's weights in epochs/epoch_NNN (0: only the best and the last)
+    keep_every: int = 0
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -121,6 +131,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.val_fraction must be in [0, 1), got {self.val_fraction!r}")
         if self.patience < 0:
             raise ValueError(f"TrainConfig.patience must be >= 0 epochs, got {self.patience!r}")
+        if not (isinstance(self.keep_every, int) and self.keep_every >= 0):
+            raise ValueError(f"TrainConfig.keep_every must be an integer >= 0 epochs, got {self.keep_every!r}")
 
     @property
     def frames(self) -> int:
@@ -307,16 +319,18 @@ def _batches(n: int, global_batch: int, seed: int, epoch: int) -> np.ndarray:
 
 
 def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainConfig | None = None,
-          resume: str | Path | None = None, progress: bool = True) -> TrainResult:
+          resume: str | Path | None = None, progress: bool = True,
+          row_weights: np.ndarray | None = None) -> TrainResult:
     """Train a policy on a dataset folder (or loaded PolicyData); checkpoints go to out_dir.
-    resume: a checkpoint folder written by an earlier run (out_dir/last) to continue from."""
+    resume: a checkpoint folder written by an earlier run (out_dir/last) to continue from.
+    row_weights: [N] integer weights per frame (the module doc; None: every frame once)."""
     cfg = config or TrainConfig()
     dist = _init_distributed()
     torch.set_num_threads(cfg.threads or 1)
     data = dataset if isinstance(dataset, PolicyData) else load_dataset(dataset)
     out = Path(out_dir)
 
-    rows = _training_rows(data, cfg)
+    rows = _training_rows(data, cfg, row_weights)
     stats = dataset_stats(data, rows.train, rows.train_labels)
     policy = _new_policy(cfg, stats)
     global_batch, local_batch = _batch_sizes(len(rows.train), cfg.batch_size, dist)
@@ -330,6 +344,10 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
     if resume is not None:
         start_epoch, best, bad_epochs, log = _resume(Path(resume), cfg, policy, opt, dist.device)
     meta = _checkpoint_meta(cfg, policy, stats, data, rows)
+    if row_weights is not None:
+        w = np.asarray(row_weights)
+        meta["row_weights"] = {"frames_by_weight": {str(int(k)): int(n) for k, n in zip(*np.unique(w, return_counts=True))},
+                               "train_samples": len(rows.train), "val_samples": len(rows.val)}
 
     steps_per_epoch = len(rows.train) // global_batch
     bar = _progress_bar(cfg, steps_per_epoch * (cfg.epochs - start_epoch)) if progress and dist.main else None
@@ -360,7 +378,8 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
         else:
             bad_epochs += 1
         if dist.main:
-            _checkpoint_epoch(out, policy, meta, opt, epoch, best, bad_epochs, log, improved)
+            _checkpoint_epoch(out, policy, meta, opt, epoch, best, bad_epochs, log, improved,
+                              keep=bool(cfg.keep_every) and (epoch + 1) % cfg.keep_every == 0)
         if bar is not None:
             bar.set_postfix(epoch=epoch, loss=f"{train_loss:.4f}", val=f"{val_loss:.4f}",
                             samples_s=f"{rec['samples_per_s']:.0f}", refresh=False)
@@ -398,15 +417,32 @@ class _Rows:
     delay_fit: dict
 
 
-def _training_rows(data: PolicyData, cfg: TrainConfig) -> _Rows:
+def _weighted(rows: np.ndarray, labels: np.ndarray, weights: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Each (state row, label row) pair repeated weights[label row] times (0: left out)."""
+    if weights is None:
+        return rows, labels
+    k = np.rint(weights[labels]).astype(np.int64)
+    return np.repeat(rows, k), np.repeat(labels, k)
+
+
+def _training_rows(data: PolicyData, cfg: TrainConfig, row_weights: np.ndarray | None = None) -> _Rows:
+    if row_weights is not None:
+        row_weights = np.asarray(row_weights, np.float64).reshape(-1)
+        if len(row_weights) != len(data):
+            raise ValueError(f"row_weights has {len(row_weights)} values for {len(data)} frames")
+        if not (np.isfinite(row_weights).all() and (row_weights >= 0).all()
+                and np.array_equal(row_weights, np.rint(row_weights))):
+            raise ValueError("row_weights must be integers >= 0 (times a frame counts per epoch)")
+        if not row_weights.any():
+            raise DatasetError(f"{data.root}: every frame has weight 0: nothing to train on")
     train_eps, val_eps = split_episodes(data.episodes, cfg.val_fraction, cfg.seed)
     train_rows, val_rows = rows_of(data, train_eps), rows_of(data, val_eps)
     if cfg.action_delay_s is None:
         shift, delay_fit = estimate_action_delay(data, train_rows, cfg.max_action_delay_s)
     else:
         shift, delay_fit = int(round(cfg.action_delay_s * data.fps)), {}
-    train_rows, train_lbl = shifted_rows(data.episode_index, train_rows, shift)
-    val_rows, val_lbl = shifted_rows(data.episode_index, val_rows, shift)
+    train_rows, train_lbl = _weighted(*shifted_rows(data.episode_index, train_rows, shift), row_weights)
+    val_rows, val_lbl = _weighted(*shifted_rows(data.episode_index, val_rows, shift), row_weights)
     return _Rows(train_eps, val_eps, train_rows, train_lbl, val_rows, val_lbl, shift, delay_fit)
 
 
@@ -519,12 +555,14 @@ def _validation_loss(policy: PilotPolicy, t: _Tensors, loss_fn: nn.Module) -> fl
 
 
 def _checkpoint_epoch(out: Path, policy: PilotPolicy, meta: dict, opt, epoch: int, best: float, bad_epochs: int,
-                      log: list, improved: bool) -> None:
+                      log: list, improved: bool, keep: bool = False) -> None:
     """After an epoch (rank 0): out/ gets the weights if they are the best so far, out/last
-    always (with the optimizer state to resume from)."""
+    always (with the optimizer state to resume from), out/epochs/epoch_NNN when keep."""
     meta.update(epoch=epoch, best_val_loss=best, epochs_log=log)
     if improved:
         save_checkpoint(out, policy, meta)
+    if keep:
+        save_checkpoint(out / "epochs" / f"epoch_{epoch:03d}", policy, meta)
     _save_last(out / "last", policy, meta, opt, epoch, best, bad_epochs, log)
 
 

@@ -116,6 +116,11 @@ SHADOW = _obj("cyberpilot.ShadowSample", "The policy's would-be sticks beside th
     "actual": _NUMBERS, "diff": {**_NUMBERS, "description": "would_be - actual; absent with would_be"},
     "infer_s": {"type": "number", "description": "s of inference; absent when the policy raised"}},
     optional=("would_be", "diff", "infer_s"))  # fmt: skip
+INTERVENTION_EVENT = _obj("cyberpilot.InterventionEvent", "The supervising pilot's channel-8 decisions while a "
+                          "policy flies (sim.supervisor): the first hand-over, each takeover and hand-back", {
+    "kind": {"type": "string", "enum": ["engage", "takeover", "handback"]},
+    "reason": {"type": "string", "description": "the condition noticed (takeover) or the recovery (handback)"},
+    "noticed_t": _num("s, recording clock: when the condition was noticed (takeover: the reaction time before)")})
 
 # topic -> (schema name, schema); the recorder registers a channel when it first writes one
 TOPICS: dict[str, dict] = {
@@ -137,6 +142,8 @@ TOPICS: dict[str, dict] = {
     "/camera/fpv/raw": RAW_IMAGE,
     "/guard/events": GUARD_EVENT,  # deploy: every change of rung, with its reason
     "/policy/shadow": SHADOW,  # deploy: shadow mode, each control tick
+    "/intervention/events": INTERVENTION_EVENT,  # a supervised policy flight: takeover and hand-back
+    "/expert/sticks": STICKS,  # sim only: the privileged expert (PID on the true pose) at every control tick
 }
 
 

@@ -126,6 +126,11 @@ def write_every_topic(path, duration_s: float = 1.0, **rec_kw) -> set[str]:
                 rec.relay_hook(SwitchEvent(t, EventKind.ENGAGE if k == 40 else EventKind.TAKEOVER, "channel 8"))
                 rec.write("/guard/events", t, {"from": "human" if k == 40 else "policy",
                                                "to": "policy" if k == 40 else "human", "reason": "channel 8"})
+            if k in (40, 100, 120):  # a supervised flight: the first hand-over, a takeover, a hand-back
+                kind = {40: "engage", 100: "takeover", 120: "handback"}[k]
+                rec.write("/intervention/events", t, {"kind": kind, "reason": "rule", "noticed_t": t - 0.25 * (k == 100)})
+            if k % 2 == 0:
+                rec.write("/expert/sticks", t, m.sticks(m.seconds_to_ns(t), sticks_at(t)))
             if 40 <= k < 120 and k % 2 == 0:  # at k = 60 the policy gives NaN, at k = 62 it raises
                 nan = float("nan")
                 would = [nan] * 4 if k in (60, 62) else [0.1, 0.0, -0.1, 0.0]

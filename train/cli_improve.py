@@ -1,0 +1,121 @@
+"""`cyberpilot improve`: rounds of (fly the policy with the supervisor -> convert -> aggregate ->
+retrain with weighted interventions -> pick by flying -> evaluate), train.improve.
+
+    cyberpilot improve --dataset runs/demo/dataset --policy runs/demo/policy --rounds 3 --out runs/improve
+    cyberpilot improve --labels expert --rounds 3 --out runs/dagger          # DART base recorded, PID labels
+    cyberpilot improve --dataset D --policy P --recordings r1/*.mcap --out runs/real   # a round from real flights
+
+Prints the per-round table (Markdown, or the report with --json); the run folder holds
+report.json, report.md, rounds.png and each round's recordings, datasets and checkpoints.
+Exit status 0 done, 1 the loop failed (the message says why), 2 an option that does not apply.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def configure_improve(p: argparse.ArgumentParser) -> None:
+    """The `improve` parser (train/commands.py declares the command)."""
+    from sim.supervisor import SupervisorConfig
+    from train.improve import LABELS, ImproveConfig
+
+    d, s = ImproveConfig(), SupervisorConfig()
+    p.add_argument("--out", required=True, help="run folder (must be new or empty, or give --overwrite)")
+    p.add_argument("--dataset", default=None, help="the base demonstrations (LeRobot dataset); optional with "
+                   "--labels expert (DART demonstrations are recorded)")
+    p.add_argument("--policy", default=None, help="the starting policy: checkpoint folder or .onnx (default: "
+                   "trained on the base)")
+    p.add_argument("--labels", choices=LABELS, default=d.labels,
+                   help="human: HG-DAgger on the supervisor's interventions; expert: DAgger, the sim's PID labels")
+    p.add_argument("--rounds", type=int, default=d.rounds)
+    p.add_argument("--flights", type=int, default=d.flights, help="supervised flights per round")
+    p.add_argument("--mission", default=d.mission)
+    p.add_argument("--seed", type=int, default=d.seed, help="round r's flight k flies seed + 1000 r + k")
+    p.add_argument("--skill", type=float, default=d.skill, help="the supervisor's flying skill (0..1)")
+    p.add_argument("--engage-at", type=float, default=s.engage_at_s, help="s: the first hand-over to the policy")
+    p.add_argument("--takeover-error", type=float, default=s.takeover_error_m,
+                   help="m: the supervisor takes over above this 3-D error")
+    p.add_argument("--handback-error", type=float, default=s.handback_error_m,
+                   help="m: ... and hands back once below this for the hold time")
+    p.add_argument("--reaction", type=float, default=s.reaction_s, help="s: the supervisor's reaction time")
+    p.add_argument("--intervention-weight", type=int, default=d.intervention_weight,
+                   help="times an intervention frame counts in training (--labels human)")
+    p.add_argument("--human-weight", type=int, default=d.human_weight,
+                   help="times the human's other frames count (--labels human)")
+    p.add_argument("--epochs", type=int, default=None, help="training epochs per round (default: the recipe's)")
+    p.add_argument("--keep-every", type=int, default=d.train.keep_every,
+                   help="keep every k-th epoch as a checkpoint candidate")
+    p.add_argument("--select-episodes", type=int, default=d.select.episodes,
+                   help="held-out flights per candidate checkpoint (0: pick the lowest validation loss)")
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
+    p.add_argument("--eval-seed", type=int, default=d.eval_seed)
+    p.add_argument("--profile", choices=("paper", "clean"), default=d.profile, help="the sim's realism profile")
+    p.add_argument("--duration", type=float, default=None, help="s of sim time per flight (default: the mission's)")
+    p.add_argument("--dart-demos", type=int, default=None,
+                   help="--labels expert without --dataset: DART demonstrations to record (default 10)")
+    p.add_argument("--recordings", nargs="+", action="append", default=None, metavar="MCAP",
+                   help="real supervised flights for a round instead of the sim (repeat: round 1, round 2, ...)")
+    p.add_argument("--workers", type=int, default=1, help="processes flying side by side")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=_cmd_improve)
+
+
+def refused_option(args) -> str | None:
+    """Why an option does not apply (None: all apply), naming it."""
+    if args.labels == "expert" and (args.intervention_weight != 3 or args.human_weight != 1):
+        return "--intervention-weight/--human-weight: only for --labels human (expert labels weigh every frame 1)"
+    if args.dart_demos is not None and (args.labels != "expert" or args.dataset is not None):
+        return "--dart-demos: only for --labels expert without --dataset (the DART base it records)"
+    if args.labels == "human" and args.dataset is None:
+        return "--labels human needs --dataset (the base demonstrations)"
+    if args.recordings and len(args.recordings) > args.rounds:
+        return f"--recordings given for {len(args.recordings)} rounds, but --rounds is {args.rounds}"
+    return None
+
+
+def _cmd_improve(args) -> int:
+    from sim.supervisor import SupervisorConfig
+    from train.improve import ImproveConfig, ImproveError, improve, markdown
+    from train.select import SelectConfig
+    from train.trainer import TrainConfig
+
+    def say(msg: str) -> None:
+        print(f"improve: {msg}", file=sys.stderr, flush=True)
+
+    refused = refused_option(args)
+    if refused:
+        say(f"error: {refused}")
+        return 2
+    try:
+        if args.select_episodes < 0:
+            raise ValueError(f"--select-episodes must be >= 0, got {args.select_episodes}")
+        sup = SupervisorConfig(engage_at_s=args.engage_at, takeover_error_m=args.takeover_error,
+                               handback_error_m=args.handback_error, reaction_s=args.reaction)
+        tc = TrainConfig(keep_every=args.keep_every, **({"epochs": args.epochs} if args.epochs is not None else {}))
+        sel = SelectConfig(episodes=args.select_episodes) if args.select_episodes > 0 else None
+        cfg = ImproveConfig(rounds=args.rounds, flights=args.flights, mission=args.mission, seed=args.seed,
+                            skill=args.skill, supervisor=sup, labels=args.labels,
+                            intervention_weight=args.intervention_weight, human_weight=args.human_weight, train=tc,
+                            select=sel, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
+                            profile=args.profile, duration_s=args.duration, workers=args.workers,
+                            **({"dart_demos": args.dart_demos} if args.dart_demos is not None else {}))
+    except ValueError as e:
+        say(f"error: {e}")
+        return 1
+    try:
+        report = improve(cfg, args.out, policy=args.policy, base=args.dataset, recordings=args.recordings,
+                         overwrite=args.overwrite)
+    except (ImproveError, FileNotFoundError) as e:
+        say(f"error: {e}")
+        return 1
+    if args.json:
+        from train.improve import _jsonable
+
+        print(json.dumps(_jsonable(report), default=str))
+    else:
+        print(markdown(report))
+    return 0

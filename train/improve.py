@@ -1,0 +1,488 @@
+"""`cyberpilot improve`: learn from the pilot's takeovers (HG-DAgger, Kelly et al. 2019), or
+from a privileged expert's labels on the states the policy visits (DAgger, Ross et al. 2011).
+
+    report = improve(ImproveConfig(rounds=3), base="datasets/circle", policy="runs/mlp", out="runs/improve")
+
+Round r = 1..N:
+1. fly: the current policy (ONNX, under its guard: deploy.cyber_pilot with
+   shadow_when_not_flying, so its would-be sticks are recorded while the human flies too)
+   flies `flights` missions with the synthetic supervisor on channel 8 (sim.supervisor: takes
+   over by its rule after a reaction delay, hands back once recovered), each an MCAP file in
+   round_r/recordings/; or, from real flights, the MCAP files given for the round;
+2. convert: train.convert with the intervention features -> round_r/dataset;
+3. aggregate: the base demonstrations (given the intervention columns once, data/base) and
+   every round's dataset so far, merged by lerobot's own tools (train.aggregate) -> round_r/aggregate;
+4. retrain from scratch on the aggregate with per-frame weights (the rule below), keeping
+   every `keep_every`-th epoch, and pick the checkpoint by flying (train.select) -> round_r/policy;
+5. evaluate the pick (evaluate_policy: the circle through train.evaluate, paired seeds) and
+   export it as the next round's ONNX.
+
+Weights (labels="human", HG-DAgger): a frame the cyber pilot flew weighs 0 (its action is
+the policy's own, no label); a frame of an intervention (complementary_info.is_intervention)
+weighs `intervention_weight`; every other frame the human flew (the demonstrations, the
+stretch before the first hand-over) weighs `human_weight`.
+Labels="expert" (DAgger): the action of every frame becomes the sim's PID expert's on the
+true pose (complementary_info.expert_action, train.relabel) and weighs 1 where it is known,
+0 elsewhere; the base is DART demonstrations of the same expert (sim.human.NoisyExpert,
+recorded here when no base is given).
+
+Per round (report.json, report.md, rounds.png): the policy's success and RMSE after the
+round's retraining; the intervention rate (share of the supervised time the human flew,
+after the first hand-over) and the human's minutes of flying in that round's flights.
+Round 0 is the starting policy.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+from dataclasses import asdict, dataclass, field, replace
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from sim.supervisor import SupervisorConfig
+from train.errors import TrainError
+from train.select import SelectConfig
+from train.trainer import TrainConfig
+
+LABELS = ("human", "expert")
+
+
+class ImproveError(TrainError, ValueError):
+    """The intervention loop cannot run (a missing base, a policy that does not load, ...)."""
+
+
+@dataclass(frozen=True)
+class ImproveConfig:
+    rounds: int = 3
+    # supervised flights per round
+    flights: int = 6
+    mission: str = "circle"
+    # flight k of round r flies seed + 1000 * r + k (the evaluation flies eval_seed.., selection its own)
+    seed: int = 20_000
+    # the supervisor's flying skill (sim.human.SyntheticHuman)
+    skill: float = 0.7
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    # "human": HG-DAgger on the supervisor's interventions; "expert": DAgger with the sim's PID labels
+    labels: str = "human"
+    # integer weights (times a frame counts per epoch): the module doc's rule
+    intervention_weight: int = 3
+    human_weight: int = 1
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(keep_every=10))
+    # checkpoint choice by flying (None: the lowest validation loss)
+    select: SelectConfig | None = field(default_factory=SelectConfig)
+    # evaluation of each round's policy: episodes from eval_seed (paired with the demo's validation)
+    eval_episodes: int = 20
+    eval_seed: int = 10_000
+    # the sim's realism profile of the flights and the evaluation (sim.realism)
+    profile: str = "clean"
+    # s of sim time per flight (None: the mission's length)
+    duration_s: float | None = None
+    # DART demonstrations recorded when labels="expert" and no base dataset is given
+    dart_demos: int = 10
+    # processes flying side by side (None: one per core)
+    workers: int | None = 1
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "flights", "eval_episodes", "dart_demos"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"ImproveConfig.{name} must be an integer >= 1, got {v!r}")
+        for name in ("intervention_weight", "human_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 0):
+                raise ValueError(f"ImproveConfig.{name} must be an integer >= 0, got {v!r}")
+        if self.labels not in LABELS:
+            raise ValueError(f"ImproveConfig.labels must be one of {LABELS}, got {self.labels!r}")
+        if not 0.0 <= self.skill <= 1.0:
+            raise ValueError(f"ImproveConfig.skill must be in [0, 1], got {self.skill!r}")
+
+
+def _say(msg: str) -> None:
+    print(f"improve: {msg}", file=sys.stderr, flush=True)
+
+
+# --- flying -----------------------------------------------------------------------------------
+
+
+def fly_supervised(out: str | Path, model: str | Path, mission: str, seed: int, cfg: ImproveConfig,
+                   expert_labels: bool = False, metadata: dict | None = None) -> dict:
+    """One mission flown by the ONNX policy at `model` (None: the PID expert in its seat, a
+    perfect policy) under its guard, the synthetic supervisor
+    on channel 8, recorded to `out` (MCAP: the RC frames, the shared variables, the policy's
+    would-be sticks on /policy/shadow, the guard's events, the supervisor's on
+    /intervention/events and, with expert_labels, the PID expert's on /expert/sticks).
+    Returns the flight's summary (the supervisor's figures, crash, sim s)."""
+    from deploy.cyber_pilot import CyberPilotConfig, build_cyber_pilot
+    from deploy.watchdog import InferenceTiming
+    from pilot.highlevel.control import CascadePid
+    from pilot.highlevel.shared import high_level_state
+    from pilot.recorder import Recorder
+    from sim.human import SyntheticHuman
+    from sim.realism import apply_profile
+    from sim.simulator import SimConfig
+    from sim.stack import SimStack, StackConfig
+    from sim.supervisor import Supervisor
+    from train.relabel import ExpertLabelTask
+
+    sup_cfg = cfg.supervisor
+    cp_cfg = CyberPilotConfig(inference=InferenceTiming(clock="modelled"), shadow_when_not_flying=True)
+    base = StackConfig()
+    aux = {cp_cfg.aux_channel: base.switch.switch_us(True)} if cp_cfg.aux_channel else {}  # the policy selected
+    scfg = StackConfig(mission=mission, seed=seed, randomize=True, engage_at_s=sup_cfg.engage_at_s,
+                       plan_from_start=True, duration_s=cfg.duration_s, sim=apply_profile(SimConfig(), cfg.profile),
+                       aux_channels_us=aux)  # fmt: skip
+    fcc = scfg.sim.flight_controller
+    meta = {"source": "sim", "mission": mission, "seed": seed, "pilot": "Supervisor(SyntheticHuman)", "skill": cfg.skill,
+            "controller": "pid" if model is None else "policy", "policy": str(model), "channel_map": fcc.channel_map.name,
+            "arm_channel": fcc.arm_channel + 1, "engage_channel": scfg.switch.engage_channel, "camera": None,
+            "task": f"fly the {mission} mission", "profile": cfg.profile, "supervisor": asdict(sup_cfg),
+            "expert_labels": expert_labels, **(metadata or {})}  # fmt: skip
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with Recorder(out, meta, clock="sim") as rec:
+        state = high_level_state()
+
+        def on_event(e):
+            rec.write("/guard/events", e.t, {"from": e.from_, "to": e.to, "reason": e.reason})
+
+        def on_shadow(s):
+            rec.write("/policy/shadow", s.t, {"flying": s.flying, "would_be": list(s.would_be),
+                                              "actual": list(s.actual), "diff": list(s.diff), "infer_s": s.infer_s})
+
+        cp = build_cyber_pilot(None if model is None else str(model), CascadePid(), state, cp_cfg, on_event=on_event,
+                               on_shadow=on_shadow)
+        if cp.error:
+            raise ImproveError(f"the policy {model} does not load: {cp.error}")
+        sup = Supervisor(SyntheticHuman(cfg.skill), sup_cfg, on_event=lambda e: rec.write(
+            "/intervention/events", e.t, {"kind": e.kind, "reason": e.reason, "noticed_t": e.noticed_t}))
+        stack = SimStack(scfg, controller=cp.controller, human=sup, state=state)
+        stack.hook = rec.relay_hook  # after arming (t < 0): the flight starts at t = 0
+        try:
+            for t in cp.tasks:
+                stack.add_task(t)
+            stack.add_task(rec.task(state, rate_hz=scfg.pose_hz))
+            if expert_labels:
+                stack.add_task(ExpertLabelTask(stack, rec))
+            log = stack.run()
+        finally:
+            stack.close()
+    return {"file": str(out), "seed": seed, "sim_s": float(log.t[-1]) if len(log.t) else 0.0,
+            "crashed": bool(log.crashed), "guard_events": len(cp.events), **sup.summary()}
+
+
+def record_dart(out: str | Path, mission: str, seed: int, cfg: ImproveConfig) -> dict:
+    """One DART demonstration (sim.human.NoisyExpert flies, channel 8 low) recorded with the
+    expert's clean labels on /expert/sticks (train.relabel.ExpertLabelTask)."""
+    from pilot.recorder import Recorder
+    from sim.human import NoisyExpert
+    from sim.realism import apply_profile
+    from sim.simulator import SimConfig
+    from sim.stack import SimStack, StackConfig
+    from train.relabel import ExpertLabelTask
+
+    scfg = StackConfig(mission=mission, seed=seed, randomize=True, engage_at_s=None, plan_from_start=True,
+                       duration_s=cfg.duration_s, sim=apply_profile(SimConfig(), cfg.profile))
+    fcc = scfg.sim.flight_controller
+    meta = {"source": "sim", "mission": mission, "seed": seed, "pilot": "NoisyExpert", "controller": "pid",
+            "channel_map": fcc.channel_map.name, "arm_channel": fcc.arm_channel + 1,
+            "engage_channel": scfg.switch.engage_channel, "camera": None, "task": f"fly the {mission} mission",
+            "profile": cfg.profile, "expert_labels": True}
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with Recorder(out, meta, clock="sim") as rec:
+        stack = SimStack(scfg, human=NoisyExpert())
+        stack.hook = rec.relay_hook
+        try:
+            stack.add_task(rec.task(stack.state, rate_hz=scfg.pose_hz))
+            stack.add_task(ExpertLabelTask(stack, rec, resync_s=None))  # its clean twin flies
+            log = stack.run()
+        finally:
+            stack.close()
+    return {"file": str(out), "seed": seed, "sim_s": float(log.t[-1]) if len(log.t) else 0.0,
+            "crashed": bool(log.crashed)}
+
+
+def _fly_one(model: str, folder: Path, cfg: ImproveConfig, r: int, k: int) -> dict:
+    seed = cfg.seed + 1000 * r + k
+    s = fly_supervised(folder / f"{cfg.mission}_{k:03d}.mcap", model, cfg.mission, seed, cfg,
+                       expert_labels=cfg.labels == "expert", metadata={"round": r})
+    _say(f"  round {r} flight {k + 1}/{cfg.flights} seed {seed}: {s['takeovers']} takeover(s), human "
+         f"{s['human_s']:.1f} s of {s['human_s'] + s['cyber_s']:.1f} s{' CRASHED' if s['crashed'] else ''}")
+    return s
+
+
+# --- data ---------------------------------------------------------------------------------------
+
+
+def _convert(recordings: list[Path], root: Path, robot_type: str | None) -> dict:
+    from train.convert import ConvertConfig, convert
+
+    cfg = ConvertConfig(video=False, interventions=True, **({"robot_type": robot_type} if robot_type else {}))
+    rep = convert([str(p) for p in recordings], root, cfg, repo_id=f"local/{root.name}", overwrite=True,
+                  progress=lambda msg: None)
+    return {"episodes": rep.episodes, "frames": rep.frames, "frames_by_source": rep.frames_by_source,
+            "takeovers": rep.takeovers, "warnings": rep.warnings[:5]}
+
+
+def frame_weights(cols: dict, cfg: ImproveConfig) -> np.ndarray:
+    """The module doc's rule, per frame: cols holds control_source, is_intervention and
+    expert_action_known (train.features names)."""
+    from train.features import CONTROL_SOURCES, EXPERT_ACTION_KNOWN, INTERVENTION
+
+    if cfg.labels == "expert":
+        return (cols[EXPERT_ACTION_KNOWN].reshape(-1) > 0.5).astype(np.float64)
+    human = cols["control_source"].reshape(-1) == CONTROL_SOURCES.index("human")
+    inter = cols[INTERVENTION].reshape(-1) > 0.5
+    return np.where(human & inter, cfg.intervention_weight, np.where(human, cfg.human_weight, 0)).astype(np.float64)
+
+
+def training_data(root: Path, cfg: ImproveConfig):
+    """(PolicyData, row weights) of an aggregate: relabelled by the expert for labels="expert"."""
+    from train.aggregate import read_columns
+    from train.data import load_dataset
+    from train.features import EXPERT_ACTION, EXPERT_ACTION_KNOWN, INTERVENTION
+    from train.relabel import relabel
+
+    data = load_dataset(root)
+    cols = read_columns(root, ["control_source", INTERVENTION, EXPERT_ACTION, EXPERT_ACTION_KNOWN])
+    w = frame_weights(cols, cfg)
+    if cfg.labels == "expert":
+        data, _ = relabel(data, cols[EXPERT_ACTION], cols[EXPERT_ACTION_KNOWN])
+    return data, w
+
+
+# --- evaluation -----------------------------------------------------------------------------
+
+
+def evaluate_policy(model: str | Path, cfg: ImproveConfig) -> dict:
+    """A round's policy (ONNX, its contract's trim, as it flies on the drone) on the mission from
+    cfg.eval_episodes randomized starts (train.evaluate: the whole stack, seeds eval_seed..,
+    paired with the demo's validation). The one place to swap in the mission suite
+    (train.suite) once it is on main."""
+    from train.evaluate import EvalConfig, fly_controller, make_policy_factory, summarize
+
+    ecfg = EvalConfig(mission=cfg.mission, episodes=cfg.eval_episodes, seed=cfg.eval_seed, profile=cfg.profile,
+                      duration_s=cfg.duration_s, with_pid=False, with_demonstrator=False, plot_episodes=0)
+    factory, _ = make_policy_factory(model, trim=True)
+    row = summarize(fly_controller(factory, ecfg, None, "policy", workers=cfg.workers))
+    return {"mission": cfg.mission, "success_rate": row["success_rate"], "rmse_3d_cm": row["rmse_3d_cm"],
+            "max_error_3d_cm": row["max_error_3d_cm"], "crash_rate": row["crash_rate"], "episodes": row["episodes"]}
+
+
+# --- the loop -------------------------------------------------------------------------------------
+
+
+def _train_round(data, weights, folder: Path, cfg: ImproveConfig) -> tuple[Path, dict]:
+    """Train on the round's aggregate; pick a checkpoint (by flying when cfg.select)."""
+    from train.select import select_checkpoint
+    from train.trainer import train
+
+    res = train(data, folder, cfg.train, progress=False, row_weights=weights)
+    info = {"epochs": len(res.epochs), "best_val_loss": res.best_val_loss, "wall_s": res.wall_s}
+    if cfg.select is None:
+        return res.checkpoint, {**info, "picked": str(res.checkpoint), "why": "lowest validation loss"}
+    sel = select_checkpoint(folder, replace(cfg.select, mission=cfg.mission, profile=cfg.profile,
+                                            duration_s=cfg.duration_s, workers=cfg.workers))
+    return Path(sel["picked"]), {**info, "picked": sel["picked"], "why": sel["why"]}
+
+
+def _human_minutes_of(root: Path) -> float:
+    from train.aggregate import read_columns
+    from train.data import load_dataset
+    from train.features import CONTROL_SOURCES
+
+    data = load_dataset(root)
+    src = read_columns(root, ["control_source"])["control_source"].reshape(-1)
+    return float(np.sum(src == CONTROL_SOURCES.index("human")) / data.fps / 60.0)
+
+
+def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = None, base: str | Path | None = None,
+            recordings: list[list[str]] | None = None, overwrite: bool = False) -> dict:
+    """Run the loop (module doc) into the folder `out`. policy: the starting checkpoint folder
+    or .onnx (None: trained here on the base); base: the demonstration dataset (None with
+    labels="expert": DART demonstrations are recorded); recordings: per round, MCAP files of
+    real supervised flights to use instead of flying the sim (a round without: flown)."""
+    from sim.parallel import process_map
+    from train.aggregate import aggregate, open_dataset, with_intervention_features
+    from train.export import export_onnx
+
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise ImproveError(f"{out} exists and is not empty; choose a new folder or pass overwrite")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data_dir = out / "data"
+    report: dict = {"config": _jsonable(asdict(cfg)), "policy": str(policy) if policy else None,
+                    "base": str(base) if base else None, "rounds": []}
+
+    # the base: demonstrations with the intervention columns
+    if base is None:
+        if cfg.labels != "expert":
+            raise ImproveError("labels='human' needs the base demonstrations (a LeRobot dataset)")
+        _say(f"recording {cfg.dart_demos} DART demonstrations of the PID expert")
+        fly = partial(_dart_one, data_dir / "dart_recordings", cfg)
+        process_map(fly, list(range(cfg.dart_demos)), cfg.workers)
+        _convert(sorted((data_dir / "dart_recordings").glob("*.mcap")), data_dir / "base", None)
+    else:
+        if not (Path(base) / "meta" / "info.json").is_file():
+            raise ImproveError(f"{base}: not a LeRobot dataset (no meta/info.json)")
+        with_intervention_features(base, data_dir / "base", expert=False)
+    robot_type = open_dataset(data_dir / "base").meta.robot_type
+    base_minutes = _human_minutes_of(data_dir / "base")
+    report["base_human_minutes"] = base_minutes
+
+    # round 0: the starting policy
+    if policy is None:
+        _say("training the starting policy on the base")
+        d, w = training_data(data_dir / "base", cfg)
+        ckpt, info0 = _train_round(d, w, out / "round_0" / "policy", cfg)
+        policy = ckpt
+    else:
+        info0 = {"picked": str(policy), "why": "given"}
+    model = _as_onnx(Path(policy), out / "round_0" / "policy.onnx", export_onnx)
+    ev = evaluate_policy(model, cfg)
+    report["rounds"].append({"round": 0, "policy": str(model), "train": info0, "eval": ev, "flights": [],
+                             "intervention_rate": math.nan, "human_minutes": 0.0, "human_minutes_total": 0.0})
+    _say(f"round 0: success {ev['success_rate']:.2f}, RMSE {ev['rmse_3d_cm']:.2f} cm")
+    rounds_data = [data_dir / "base"]
+    human_total = 0.0
+    for r in range(1, cfg.rounds + 1):
+        rd = out / f"round_{r}"
+        given = recordings[r - 1] if recordings and r - 1 < len(recordings) and recordings[r - 1] else None
+        if given is None:
+            _say(f"round {r}: flying {cfg.flights} supervised flights with {model}")
+            flights = process_map(partial(_fly_one, str(model), rd / "recordings", cfg, r), list(range(cfg.flights)),
+                                  cfg.workers)
+            files = [Path(f["file"]) for f in flights]
+        else:
+            flights, files = [], [Path(p) for p in given]
+        conv = _convert(files, rd / "dataset", robot_type)
+        rounds_data.append(rd / "dataset")
+        aggregate(rounds_data, rd / "aggregate")
+        d, w = training_data(rd / "aggregate", cfg)
+        rate, minutes = _intervention_figures(rd / "dataset", flights)
+        human_total += minutes
+        ckpt, info = _train_round(d, w, rd / "policy", cfg)
+        model = export_onnx(ckpt, rd / "policy.onnx")
+        ev = evaluate_policy(model, cfg)
+        report["rounds"].append({"round": r, "policy": str(model), "flown_by": report["rounds"][-1]["policy"],
+                                 "convert": conv, "train": info, "eval": ev, "flights": flights,
+                                 "intervention_rate": rate, "human_minutes": minutes,
+                                 "human_minutes_total": human_total,
+                                 "added_human_fraction": human_total / base_minutes if base_minutes > 0 else math.nan,
+                                 "aggregate_frames": len(d), "weighted_frames": int(np.sum(w > 0))})
+        _say(f"round {r}: intervention rate {rate:.3f}, human {minutes:.2f} min; retrained: success "
+             f"{ev['success_rate']:.2f}, RMSE {ev['rmse_3d_cm']:.2f} cm")
+        _write(out, report)
+    _write(out, report)
+    return report
+
+
+def _dart_one(folder: Path, cfg: ImproveConfig, k: int) -> dict:
+    seed = cfg.seed + k
+    s = record_dart(folder / f"{cfg.mission}_{k:03d}.mcap", cfg.mission, seed, cfg)
+    _say(f"  DART demonstration {k + 1}/{cfg.dart_demos} seed {seed}{' CRASHED' if s['crashed'] else ''}")
+    return s
+
+
+def _as_onnx(policy: Path, out: Path, export_onnx) -> Path:
+    if policy.suffix == ".onnx":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(policy, out)
+        return out
+    return export_onnx(policy, out)
+
+
+def _intervention_figures(root: Path, flights: list[dict]) -> tuple[float, float]:
+    """(intervention rate, minutes the human flew) of a round's supervised flights: from the
+    supervisor's own clock when the sim flew them, else from the converted frames (after the
+    first hand-over: the frames from the first cyber frame on)."""
+    if flights:
+        human = sum(f["human_s"] for f in flights)
+        total = human + sum(f["cyber_s"] for f in flights)
+        return (human / total if total > 0 else 0.0), human / 60.0
+    from train.aggregate import read_columns
+    from train.data import load_dataset
+
+    data = load_dataset(root)
+    src = read_columns(root, ["control_source"])["control_source"].reshape(-1)
+    human = total = 0
+    for e in data.episodes:
+        s = src[data.episode_index == e]
+        cyber = np.flatnonzero(s != 0)
+        if cyber.size:
+            after = s[cyber[0]:]
+            human += int(np.sum(after == 0))
+            total += after.size
+    return (human / total if total else 0.0), human / data.fps / 60.0
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {k: _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def _write(out: Path, report: dict) -> None:
+    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=1, default=str))
+    (out / "report.md").write_text(markdown(report))
+    plot_rounds(report, out / "rounds.png")
+
+
+def _f(v, nd: int = 2) -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def markdown(report: dict) -> str:
+    c = report["config"]
+    lines = [f"# Intervention rounds ({c['labels']} labels): {c['mission']}, {c['flights']} supervised flights per "
+             f"round, evaluation on {c['eval_episodes']} seeds from {c['eval_seed']}", "",
+             f"Base: `{report['base']}` ({_f(report.get('base_human_minutes'))} min of human flying); "
+             f"start: `{report['policy']}`. Weights: intervention frames x{c['intervention_weight']}, other human "
+             f"frames x{c['human_weight']}, the cyber pilot's own frames x0" if c["labels"] == "human" else
+             f"Base: `{report['base'] or 'DART demonstrations'}`; every frame labelled by the PID expert on the true pose.",
+             "", "| round | success | RMSE 3-D cm | max 3-D cm | intervention rate | human min (round) | "
+                 "human min (added, total) | added / base human | checkpoint picked |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in report["rounds"]:
+        e = r["eval"]
+        lines.append(f"| {r['round']} | {_f(e['success_rate'])} | {_f(e['rmse_3d_cm'])} | {_f(e['max_error_3d_cm'])} | "
+                     f"{_f(r['intervention_rate'], 3)} | {_f(r['human_minutes'])} | {_f(r['human_minutes_total'])} | "
+                     f"{_f(r.get('added_human_fraction'), 3)} | {Path(r['train'].get('picked', '')).name or '-'} |")
+    lines += ["", "The intervention rate of round r is that of the flights of round r - 1's policy (the share of the "
+              "supervised time after the first hand-over in which the human flew); success and RMSE are of the policy "
+              "retrained after round r's flights.", ""]
+    return "\n".join(lines)
+
+
+def plot_rounds(report: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rs = report["rounds"]
+    x = [r["round"] for r in rs]
+    fig, ax = plt.subplots(1, 4, figsize=(15, 3.5))
+    series = [("success", [r["eval"]["success_rate"] for r in rs], "fraction"),
+              ("RMSE 3-D", [r["eval"]["rmse_3d_cm"] for r in rs], "cm"),
+              ("intervention rate", [r["intervention_rate"] for r in rs], "fraction"),
+              ("human flying (added)", [r["human_minutes_total"] for r in rs], "min")]
+    for a, (name, ys, unit) in zip(ax, series):
+        a.plot(x, [math.nan if y is None else y for y in ys], "o-")
+        a.set(title=name, xlabel="round", ylabel=unit)
+        a.set_xticks(x)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
