@@ -159,6 +159,9 @@ class CyberPilotTask:
     def step(self, now: float) -> None:
         snap = self.state.snapshot("pose", "setpoint", "engaged", "engage_high", "sticks", "human_sticks")
         engaged = snap["engaged"] is not None and bool(snap["engaged"].value)
+        # the policy's rung now means it flew this tick (the control task ran first), even when
+        # the mid-level's status that arrived since says the human took the sticks
+        policy_flew = self.controller.rung == Rung.POLICY
         # the mid-level's switch reads the engage channel low (unknown before its first status)
         low = snap["engage_high"] is not None and not snap["engage_high"].value
         if low:
@@ -175,7 +178,7 @@ class CyberPilotTask:
             return
         if not self.config.shadow_when_not_flying:
             self._shadow_tick(now, dt, snap, engaged)
-        elif engaged and self.controller.rung == Rung.POLICY:
+        elif policy_flew:
             self._flown_tick(now, snap)
         elif not self.controller.watchdog.busy:  # never beside a guarded run still in flight
             self._shadow_tick(now, dt, snap, engaged)
@@ -218,7 +221,10 @@ class CyberPilotTask:
             action = self.policy.infer(pose, setpoint, dt)
             infer_s = self.policy.last_infer_s
             a = tuple(float(x) for x in action)
-            sticks, breach = self.guard.check(action, infer_s, pose, setpoint, dt)
+            # the deadline on the clock the guarded run uses (lockstep: the modelled latency, so a
+            # busy machine's slow tick is no breach and the same flight records the same samples)
+            timed_s = infer_s if self.config.inference.clock == "wall" else self.config.inference.modelled_latency_s
+            sticks, breach = self.guard.check(action, timed_s, pose, setpoint, dt)
         except Exception as e:  # noqa: BLE001 - recorded, never raised: the policy has no authority
             a, infer_s, sticks, breach = _NAN4, math.nan, None, f"policy raised {type(e).__name__}: {e}"
         if sticks is None:

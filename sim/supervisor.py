@@ -31,8 +31,8 @@ derivative of the seen velocity (a pilot reads the attitude off the drone's moti
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

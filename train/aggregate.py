@@ -23,9 +23,19 @@ from pathlib import Path
 
 import numpy as np
 
-from train.features import (CONTROL_SOURCES, EXPERT_ACTION, EXPERT_ACTION_KNOWN, HANDBACK, IMAGE_KEY, INTERVENTION,
-                            POLICY_ACTION, POLICY_ACTION_KNOWN, TELEOP_ACTION, VIDEO_BACKEND,
-                            intervention_features)  # fmt: skip
+from train.features import (
+    CONTROL_SOURCES,
+    EXPERT_ACTION,
+    EXPERT_ACTION_KNOWN,
+    HANDBACK,
+    IMAGE_KEY,
+    INTERVENTION,
+    POLICY_ACTION,
+    POLICY_ACTION_KNOWN,
+    TELEOP_ACTION,
+    VIDEO_BACKEND,
+    intervention_features,  # fmt: skip
+)
 
 
 def open_dataset(root: str | os.PathLike, repo_id: str | None = None):

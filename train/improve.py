@@ -264,7 +264,12 @@ def evaluate_policy(model: str | Path, cfg: ImproveConfig) -> dict:
     cfg.eval_episodes randomized starts (train.evaluate: the whole stack, seeds eval_seed..,
     paired with the demo's validation). The one place to swap in the mission suite
     (train.suite) once it is on main."""
-    from train.evaluate import EvalConfig, fly_controller, make_policy_factory, summarize
+    from train.evaluate import (
+        EvalConfig,
+        fly_controller,
+        make_policy_factory,
+        summarize,
+    )
 
     ecfg = EvalConfig(mission=cfg.mission, episodes=cfg.eval_episodes, seed=cfg.eval_seed, profile=cfg.profile,
                       duration_s=cfg.duration_s, with_pid=False, with_demonstrator=False, plot_episodes=0)
@@ -285,10 +290,11 @@ def _train_round(data, weights, folder: Path, cfg: ImproveConfig) -> tuple[Path,
     res = train(data, folder, cfg.train, progress=False, row_weights=weights)
     info = {"epochs": len(res.epochs), "best_val_loss": res.best_val_loss, "wall_s": res.wall_s}
     if cfg.select is None:
-        return res.checkpoint, {**info, "picked": str(res.checkpoint), "why": "lowest validation loss"}
+        return res.checkpoint, {**info, "picked": str(res.checkpoint), "picked_name": "best",
+                                "why": "lowest validation loss"}
     sel = select_checkpoint(folder, replace(cfg.select, mission=cfg.mission, profile=cfg.profile,
                                             duration_s=cfg.duration_s, workers=cfg.workers))
-    return Path(sel["picked"]), {**info, "picked": sel["picked"], "why": sel["why"]}
+    return Path(sel["picked"]), {**info, "picked": sel["picked"], "picked_name": sel["picked_name"], "why": sel["why"]}
 
 
 def _human_minutes_of(root: Path) -> float:
@@ -344,7 +350,7 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         ckpt, info0 = _train_round(d, w, out / "round_0" / "policy", cfg)
         policy = ckpt
     else:
-        info0 = {"picked": str(policy), "why": "given"}
+        info0 = {"picked": str(policy), "picked_name": "given", "why": "given"}
     model = _as_onnx(Path(policy), out / "round_0" / "policy.onnx", export_onnx)
     ev = evaluate_policy(model, cfg)
     report["rounds"].append({"round": 0, "policy": str(model), "train": info0, "eval": ev, "flights": [],
@@ -367,6 +373,7 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         aggregate(rounds_data, rd / "aggregate")
         d, w = training_data(rd / "aggregate", cfg)
         rate, minutes = _intervention_figures(rd / "dataset", flights)
+        human_frames_min = _human_minutes_of(rd / "dataset")  # interventions and the stretch before the hand-over
         human_total += minutes
         ckpt, info = _train_round(d, w, rd / "policy", cfg)
         model = export_onnx(ckpt, rd / "policy.onnx")
@@ -376,6 +383,7 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
                                  "intervention_rate": rate, "human_minutes": minutes,
                                  "human_minutes_total": human_total,
                                  "added_human_fraction": human_total / base_minutes if base_minutes > 0 else math.nan,
+                                 "human_frames_minutes": human_frames_min,
                                  "aggregate_frames": len(d), "weighted_frames": int(np.sum(w > 0))})
         _say(f"round {r}: intervention rate {rate:.3f}, human {minutes:.2f} min; retrained: success "
              f"{ev['success_rate']:.2f}, RMSE {ev['rmse_3d_cm']:.2f} cm")
@@ -445,23 +453,29 @@ def _f(v, nd: int = 2) -> str:
 
 def markdown(report: dict) -> str:
     c = report["config"]
-    lines = [f"# Intervention rounds ({c['labels']} labels): {c['mission']}, {c['flights']} supervised flights per "
-             f"round, evaluation on {c['eval_episodes']} seeds from {c['eval_seed']}", "",
-             f"Base: `{report['base']}` ({_f(report.get('base_human_minutes'))} min of human flying); "
-             f"start: `{report['policy']}`. Weights: intervention frames x{c['intervention_weight']}, other human "
-             f"frames x{c['human_weight']}, the cyber pilot's own frames x0" if c["labels"] == "human" else
-             f"Base: `{report['base'] or 'DART demonstrations'}`; every frame labelled by the PID expert on the true pose.",
-             "", "| round | success | RMSE 3-D cm | max 3-D cm | intervention rate | human min (round) | "
-                 "human min (added, total) | added / base human | checkpoint picked |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    if c["labels"] == "human":
+        base = (f"Base: `{report['base']}` ({_f(report.get('base_human_minutes'))} min of human flying); start: "
+                f"`{report['policy']}`. Weights: intervention frames x{c['intervention_weight']}, the human's other "
+                f"frames x{c['human_weight']}, the cyber pilot's own frames x0.")
+    else:
+        base = (f"Base: `{report['base'] or 'DART demonstrations'}`; every frame labelled by the PID expert on the "
+                "true pose (DAgger).")
+    title = (f"# Intervention rounds ({c['labels']} labels): {c['mission']}, {c['flights']} supervised flights per "
+             f"round, evaluation on {c['eval_episodes']} seeds from {c['eval_seed']}")
+    head = ("| round | success | RMSE 3-D cm | max 3-D cm | intervention rate | human min (interventions) | "
+            "added human min (total) | added / base | human frames added min | checkpoint picked |")
+    lines = [title, "", base, "", head, "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in report["rounds"]:
-        e = r["eval"]
+        e, t = r["eval"], r["train"]
         lines.append(f"| {r['round']} | {_f(e['success_rate'])} | {_f(e['rmse_3d_cm'])} | {_f(e['max_error_3d_cm'])} | "
                      f"{_f(r['intervention_rate'], 3)} | {_f(r['human_minutes'])} | {_f(r['human_minutes_total'])} | "
-                     f"{_f(r.get('added_human_fraction'), 3)} | {Path(r['train'].get('picked', '')).name or '-'} |")
-    lines += ["", "The intervention rate of round r is that of the flights of round r - 1's policy (the share of the "
-              "supervised time after the first hand-over in which the human flew); success and RMSE are of the policy "
-              "retrained after round r's flights.", ""]
+                     f"{_f(r.get('added_human_fraction'), 3)} | {_f(r.get('human_frames_minutes'))} | "
+                     f"{t.get('picked_name', t.get('why', '-'))} |")
+    note = ("The intervention rate of round r is that of the flights of round r - 1's policy (the share of the "
+            "supervised time after the first hand-over in which the human flew); success and RMSE are of the policy "
+            "retrained after round r's flights. Human frames added: every frame the human flew in the round's "
+            "flights (the interventions and the stretch before the first hand-over).")
+    lines += ["", note, ""]
     return "\n".join(lines)
 
 

@@ -1,4 +1,4 @@
-"""`cyberpilot train`, `export`, `eval`, `policy-synth` and `demo`: each option changes what it
+"""`cyberpilot train`, `export`, `eval`, `policy-synth`, `demo` and `improve`: each option changes what it
 says it changes, or is refused (exit 2, named) where it does not apply. Tiny datasets and
 checkpoints from tests/train/conftest.py; 1-episode hover evaluations."""
 
@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
 import pytest
 
 from pilot.cli import main
@@ -144,3 +145,80 @@ def test_demo_options_make_its_config(capsys):
     assert demo_config_from_args(p.parse_args(["--profile", "paper"])).profile == "paper"
     rc, o = run(capsys, "demo", "--eval-episodes", "0")
     assert rc == 2 and "--eval-episodes must be >= 1" in o.err
+
+
+def _improve(*argv) -> tuple[int, argparse.Namespace]:
+    """`cyberpilot improve` through its own parser (train.cli_improve), as main() builds it."""
+    from train.cli_improve import configure_improve
+
+    p = argparse.ArgumentParser()
+    configure_improve(p)
+    args = p.parse_args(list(argv))
+    return args.func(args), args
+
+
+def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, capsys):
+    """One round: fly (a policy holding a 0.3 roll stick: it drifts, the supervisor takes
+    over), convert, aggregate, retrain with weights, pick by flying, evaluate; every option
+    reaches where it says."""
+    from pilot.highlevel.control import CascadeConfig
+    from pilot.recorder import read_recording
+    from train import synthetic_models as syn
+    from train.features import INTERVENTION
+    from train.improve import ImproveConfig, frame_weights
+
+    roll = syn.constant_model([0.3, 0.0, CascadeConfig().hover_throttle, 0.0], tmp_path / "roll.onnx")
+    out = tmp_path / "run"
+    rc, _ = _improve("--out", str(out), "--dataset", str(dataset_dir), "--policy", str(roll),
+                     "--rounds", "1", "--flights", "1", "--mission", "hover", "--duration", "4", "--seed", "5",
+                     "--engage-at", "1.5", "--takeover-error", "0.15", "--handback-error", "0.12", "--reaction", "0.2",
+                     "--intervention-weight", "4", "--human-weight", "2", "--epochs", "2", "--keep-every", "1",
+                     "--select-episodes", "1", "--eval-episodes", "1", "--eval-seed", "3", "--profile", "clean",
+                     "--skill", "0.9", "--json")
+    o = capsys.readouterr()
+    assert rc == 0, o.err
+    report = json.loads(o.out)
+    assert json.loads((out / "report.json").read_text())["rounds"][1]["round"] == 1
+    assert (out / "report.md").is_file() and (out / "rounds.png").stat().st_size > 1000
+    r0, r1 = report["rounds"]
+    assert r0["eval"]["episodes"] == 1 and r0["eval"]["mission"] == "hover"  # --eval-episodes, --mission
+    f = r1["flights"][0]
+    assert f["seed"] == 5 + 1000 and f["sim_s"] == pytest.approx(4.0)  # --seed, --duration
+    assert f["events"][0]["t"] == pytest.approx(1.5)  # --engage-at
+    take = next(e for e in f["events"] if e["kind"] == "takeover")
+    assert take["t"] - take["noticed_t"] == pytest.approx(0.2) and "> 15 cm" in take["reason"]  # --reaction, --takeover-error
+    rec = read_recording(f["file"])
+    assert rec.config["skill"] == 0.9 and rec.config["supervisor"]["handback_error_m"] == 0.12  # --skill, --handback-error
+    assert rec.config["profile"] == "clean"
+    assert r1["intervention_rate"] > 0.3 and r1["human_minutes"] > 0  # the roll policy is taken over
+    from train.aggregate import read_columns
+    from train.trainer import read_checkpoint_config
+
+    agg = read_columns(out / "round_1" / "aggregate", ["episode_index", "control_source", INTERVENTION])
+    assert np.unique(agg["episode_index"]).size == 7  # the base's 6 and the round's flight
+    w = frame_weights(agg, ImproveConfig(intervention_weight=4, human_weight=2))
+    meta = read_checkpoint_config(out / "round_1" / "policy" / "last")
+    by_w = meta["row_weights"]["frames_by_weight"]
+    assert set(by_w) == {"0", "2", "4"} and by_w["4"] == int(np.sum(w == 4)) > 0  # --*-weight
+    assert meta["train_config"]["epochs"] == 2 and meta["train_config"]["keep_every"] == 1  # --epochs, --keep-every
+    sel = json.loads((out / "round_1" / "policy" / "selection.json").read_text())
+    assert sel["config"]["episodes"] == 1 and sel["picked"] == r1["train"]["picked"]  # --select-episodes
+    assert {k["name"] for k in sel["candidates"]} >= {"best", "last"} and sel["why"]
+    assert (out / "round_1" / "policy.onnx").is_file() and r1["eval"]["episodes"] == 1
+    ev = json.loads((out / "report.json").read_text())["config"]
+    assert ev["eval_seed"] == 3 and ev["labels"] == "human"  # --eval-seed
+
+
+@pytest.mark.parametrize("argv, words", [
+    (("--labels", "expert", "--intervention-weight", "5"), "only for --labels human"),
+    (("--dart-demos", "3"), "only for --labels expert without --dataset"),
+    (("--rounds", "1", "--recordings", "a.mcap", "--recordings", "b.mcap"), "given for 2 rounds"),
+])
+def test_improve_refuses_options_that_do_not_apply(argv, words, dataset_dir, tmp_path, capsys):
+    rc, _ = _improve("--out", str(tmp_path / "x"), "--dataset", str(dataset_dir), *argv)
+    assert rc == 2 and words in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_improve_without_a_base_for_human_labels_is_refused(tmp_path, capsys):
+    rc, _ = _improve("--out", str(tmp_path / "x"))
+    assert rc == 2 and "--labels human needs --dataset" in capsys.readouterr().err
