@@ -46,7 +46,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 DEFAULT_AUX_CHANNEL = CyberPilotConfig().aux_channel
 DEFAULT_DEADLINE_MS = GuardConfig().deadline_s * 1e3
 DEFAULT_MODELLED_LATENCY_MS = InferenceTiming().modelled_latency_s * 1e3
-POLICY_ONLY_OPTIONS = ("shadow", "aux_channel", "deadline_ms", "modelled_latency_ms")
+POLICY_ONLY_OPTIONS = ("shadow", "interventions", "aux_channel", "deadline_ms", "modelled_latency_ms")
 
 
 def add_policy_arguments(p: argparse.ArgumentParser, sim_clock: bool = True) -> None:
@@ -57,6 +57,10 @@ def add_policy_arguments(p: argparse.ArgumentParser, sim_clock: bool = True) -> 
                    help="fly this ONNX policy under its guard, the PID as fallback (a bad model: PID only)")
     g.add_argument("--shadow", action="store_true",
                    help="with --policy: the policy runs and is recorded (would-be sticks, difference) but never flies")
+    g.add_argument("--interventions", action="store_true",
+                   help="with --policy: the policy flies when selected and runs in shadow whenever it does not (channel "
+                        "8 low: the pilot took over; or the PID), so --log records its would-be sticks on every tick "
+                        "(for `cyberpilot improve --recordings`)")
     g.add_argument("--aux-channel", type=int, default=None, metavar="N",
                    help="with --policy: 1-based channel choosing policy (high) or PID (low) while channel 8 is high; "
                         f"0: always the policy (default: {DEFAULT_AUX_CHANNEL})")
@@ -92,7 +96,8 @@ def cyber_pilot_from_args(args: argparse.Namespace, pid, state, channel_map="AET
     latency_ms = DEFAULT_MODELLED_LATENCY_MS if latency_ms is None else latency_ms
     timing = InferenceTiming(clock="modelled" if lockstep else "wall", modelled_latency_s=latency_ms / 1e3)
     config = CyberPilotConfig(guard=replace(GuardConfig(), deadline_s=deadline_ms / 1e3), inference=timing,
-                              aux_channel=aux or None, shadow=args.shadow, channel_map=channel_map)
+                              aux_channel=aux or None, shadow=args.shadow,
+                              shadow_when_not_flying=bool(getattr(args, "interventions", False)), channel_map=channel_map)
     return build_cyber_pilot(args.policy, pid, state, config, **kw)
 
 

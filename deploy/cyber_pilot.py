@@ -179,7 +179,7 @@ class CyberPilotTask:
         if not self.config.shadow_when_not_flying:
             self._shadow_tick(now, dt, snap, engaged)
         elif policy_flew:
-            self._flown_tick(now, snap)
+            self._flown_tick(now, dt, snap)
         elif not self.controller.watchdog.busy:  # never beside a guarded run still in flight
             self._shadow_tick(now, dt, snap, engaged)
 
@@ -190,9 +190,11 @@ class CyberPilotTask:
             return CyberPilotKind.POLICY
         return CyberPilotKind.SHADOW if self.policy is not None and self.config.shadow else CyberPilotKind.PID
 
-    def _flown_tick(self, now: float, snap: dict) -> None:
+    def _flown_tick(self, now: float, dt: float, snap: dict) -> None:
         """The policy flies this tick (shadow_when_not_flying): the sample is what it flew."""
         self._shadow_started = False  # the next shadow stretch restarts from what flies then
+        if snap["pose"] is not None:  # the shadow guard's tilt estimate stays current (no stale jump)
+            self.guard.observe(snap["pose"].value, dt)
         flown = snap["sticks"]
         act = _t4(flown.value) if flown is not None else _NAN4
         raw = tuple(float(x) for x in self.controller.last_policy_action)

@@ -38,6 +38,7 @@ def test_policy_check_options(models, capsys):
 
 FLY_REFUSED = [
     (("--shadow",), "--shadow applies only with --policy"),
+    (("--interventions",), "--interventions applies only with --policy"),
     (("--aux-channel", "10", "--deadline-ms", "3"), "--aux-channel, --deadline-ms apply only with --policy"),
     (("--mission-name", "b"), "--mission-name 'b' picks a mission of a .json/.toml file"),
     (("--pose", "udp:banana"), "expected udp:PORT"),

@@ -137,6 +137,17 @@ def test_policy_options_change_the_guards_decisions(pilot_onnx, capsys, tmp_path
     s, p, ev = policy("--shadow")  # runs beside, never flies
     assert p["shadow"] and "policy" not in {to for _, to in ev} and len(p["shadow_mean_abs_difference"]) == 4
     assert s["controller"].startswith("PID expert (policy")
+    # --interventions: it flies, and after the human takes the sticks back it runs in shadow, recorded
+    from pilot.recorder import read_recording
+
+    log = tmp_path / "interventions.mcap"
+    s, p, ev = policy("--interventions", "--takeback-at", "2.0", "--log", str(log))
+    assert ev == [("human", "policy"), ("policy", "human")]
+    shadow = [(t / 1e9, m) for t, m in read_recording(log).topic("/policy/shadow")]
+    flying = {m["flying"] for _, m in shadow}
+    assert flying == {"human", "policy"}
+    after = [m for t, m in shadow if t > 2.1]
+    assert after and all(m["flying"] == "human" and len(m["would_be"]) == 4 for m in after)
 
 
 def test_repeat_flies_the_policy_and_says_so(pilot_onnx, capsys, tmp_path):
@@ -170,6 +181,8 @@ REFUSED = [
     (("--repeat", "2"), "add --lockstep"),
     (("--lockstep", "--shadow"), "--shadow applies only with --policy"),
     (("--lockstep", "--aux-channel", "10"), "--aux-channel applies only with --policy"),
+    (("--lockstep", "--interventions"), "--interventions applies only with --policy"),
+    (("--lockstep", "--policy", "{model}", "--shadow", "--interventions", "--duration", "1"), "exclude each other"),
     (("--lockstep", "--deadline-ms", "3", "--modelled-latency-ms", "2"), "--deadline-ms, --modelled-latency-ms apply only"),
     (("--policy", "{model}", "--modelled-latency-ms", "2"), "--modelled-latency-ms is for lockstep runs"),
     (("--lockstep", "--no-plots"), "--no-plots only applies with --out"),

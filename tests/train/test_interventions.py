@@ -35,7 +35,7 @@ HOVER = ImproveConfig(duration_s=10.0, supervisor=SupervisorConfig(handback_erro
 
 
 @pytest.fixture(scope="module")
-def flights(tmp_path_factory):
+def supervised(tmp_path_factory):
     """Supervised hover flights: a broken policy (a constant 0.3 roll stick: it drifts sideways),
     a NaN policy and the PID expert in the policy's seat (a perfect policy)."""
     d = tmp_path_factory.mktemp("supervised")
@@ -54,18 +54,18 @@ def _fc_channels(path) -> np.ndarray:
     return np.array([m["channels_us"] for _, m in rec.topic("/rc/fc") if m.get("channels_us")], float)
 
 
-def test_a_perfect_policy_draws_no_interventions(flights):
-    s = flights["pid"]
+def test_a_perfect_policy_draws_no_interventions(supervised):
+    s = supervised["pid"]
     assert s["takeovers"] == 0 and s["human_s"] == 0.0 and s["cyber_s"] > 3.5 and not s["crashed"]
     assert [e["kind"] for e in s["events"]] == ["engage"]
 
 
-def test_a_broken_policy_is_taken_over_within_the_reaction_time(flights):
-    s, cfg = flights["roll"], HOVER.supervisor
+def test_a_broken_policy_is_taken_over_within_the_reaction_time(supervised):
+    s, cfg = supervised["roll"], HOVER.supervisor
     assert [e["kind"] for e in s["events"]][:3] == ["engage", "takeover", "handback"]
     take = next(e for e in s["events"] if e["kind"] == "takeover")
     assert take["t"] - take["noticed_t"] == pytest.approx(cfg.reaction_s, abs=1e-6)
-    rec = read_recording(flights["dir"] / "roll.mcap")
+    rec = read_recording(supervised["dir"] / "roll.mcap")
     # the supervisor noticed on the first 10 ms tick its rule was met: the true error above 20 cm
     truth = [(t / 1e9, m["position"]) for t, m in rec.topic("/truth/state")]
     sp = [(t / 1e9, m["position"]) for t, m in rec.topic("/setpoint")]
@@ -82,33 +82,33 @@ def test_a_broken_policy_is_taken_over_within_the_reaction_time(flights):
     debounce = SwitchConfig().debounce_s
     assert switch and take["t"] <= switch[0] <= take["noticed_t"] + cfg.reaction_s + debounce + 0.015
     assert [m["kind"] for _, m in rec.topic("/intervention/events")] == [e["kind"] for e in s["events"]]
-    ch = _fc_channels(flights["dir"] / "roll.mcap")
+    ch = _fc_channels(supervised["dir"] / "roll.mcap")
     assert len(ch) > 500 and np.isfinite(ch).all() and ch.min() >= 988 - 1e-6 and ch.max() <= 2012 + 1e-6
 
 
-def test_a_nan_policy_never_reaches_the_encoder(flights):
-    rec = read_recording(flights["dir"] / "nan.mcap")
+def test_a_nan_policy_never_reaches_the_encoder(supervised):
+    rec = read_recording(supervised["dir"] / "nan.mcap")
     assert any("non-finite" in m["reason"] for _, m in rec.topic("/guard/events"))  # the guard caught it
-    ch = _fc_channels(flights["dir"] / "nan.mcap")
+    ch = _fc_channels(supervised["dir"] / "nan.mcap")
     assert len(ch) > 300 and np.isfinite(ch).all() and ch.min() >= 988 - 1e-6 and ch.max() <= 2012 + 1e-6
     shadow = [m for _, m in rec.topic("/policy/shadow")]
     assert shadow and all("would_be" not in m for m in shadow if m["flying"] != "policy")  # NaN: left out
 
 
 @pytest.fixture(scope="module")
-def converted(flights, tmp_path_factory):
+def converted(supervised, tmp_path_factory):
     from train.aggregate import read_columns
     from train.convert import ConvertConfig, convert
 
     root = tmp_path_factory.mktemp("conv") / "round"
-    rep = convert([str(flights["dir"] / "roll.mcap")], root, ConvertConfig(video=False, interventions=True),
+    rep = convert([str(supervised["dir"] / "roll.mcap")], root, ConvertConfig(video=False, interventions=True),
                   progress=lambda m: None)
     return root, rep, read_columns(root, ALL_COLUMNS)
 
 
-def test_intervention_columns_follow_the_authority_stream(flights, converted):
+def test_intervention_columns_follow_the_authority_stream(supervised, converted):
     root, rep, c = converted
-    rec = read_recording(flights["dir"] / "roll.mcap")
+    rec = read_recording(supervised["dir"] / "roll.mcap")
     start = rep.spans[0][1]
     t = start + c["frame_index"].reshape(-1) / 50.0
     # who flew each frame, from the mid-level's own frames to the FC (the authority stream)
@@ -141,8 +141,10 @@ def test_intervention_columns_follow_the_authority_stream(flights, converted):
     switch_near = np.convolve(np.abs(np.diff(src, prepend=src[0])) > 0, np.ones(5), "same") > 0
     pol = (src == 2) & ~switch_near
     assert pol.sum() > 50 and np.abs(c[POLICY_ACTION][pol] - c["action"][pol]).max() < 0.02
-    # in shadow (the human flies) it is the constant policy's answer through its guard: roll 0.3
-    assert np.abs(c[POLICY_ACTION][iv & ~switch_near, 0] - 0.3).max() < 1e-3
+    # in shadow (the human flies) it is the constant policy's answer through its guard: roll 0.3,
+    # after the guard's rate limit (8 stick/s) brought it there from the human's stick (< 0.1 s)
+    ramp = np.convolve(np.abs(np.diff(src, prepend=src[0])) > 0, np.ones(11), "same") > 0
+    assert np.abs(c[POLICY_ACTION][iv & ~ramp, 0] - 0.3).max() < 1e-3
     assert (c[EXPERT_ACTION_KNOWN] > 0.5).all() and np.isfinite(c[EXPERT_ACTION]).all()
 
 
