@@ -167,7 +167,8 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     from train.features import INTERVENTION
     from train.improve import ImproveConfig, frame_weights
 
-    roll = syn.constant_model([0.3, 0.0, CascadeConfig().hover_throttle, 0.0], tmp_path / "roll.onnx")
+    roll = tmp_path / "roll.onnx"
+    syn.constant_model([0.3, 0.0, CascadeConfig().hover_throttle, 0.0], roll)
     out = tmp_path / "run"
     rc, _ = _improve("--out", str(out), "--dataset", str(dataset_dir), "--policy", str(roll),
                      "--rounds", "1", "--flights", "1", "--mission", "hover", "--duration", "4", "--seed", "5",
