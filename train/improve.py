@@ -219,10 +219,12 @@ def _fly_one(model: str, folder: Path, cfg: ImproveConfig, r: int, k: int) -> di
 # --- data ---------------------------------------------------------------------------------------
 
 
-def _convert(recordings: list[Path], root: Path, robot_type: str | None) -> dict:
+def _convert(recordings: list[Path], root: Path, **robot_type) -> dict:
+    """The recordings as a dataset with the intervention features, no video; robot_type=...:
+    the base's (lerobot aggregates only datasets of one robot type; None is one)."""
     from train.convert import ConvertConfig, convert
 
-    cfg = ConvertConfig(video=False, interventions=True, **({"robot_type": robot_type} if robot_type else {}))
+    cfg = ConvertConfig(video=False, interventions=True, **robot_type)
     rep = convert([str(p) for p in recordings], root, cfg, repo_id=f"local/{root.name}", overwrite=True,
                   progress=lambda msg: None)
     return {"episodes": rep.episodes, "frames": rep.frames, "frames_by_source": rep.frames_by_source,
@@ -334,7 +336,7 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         _say(f"recording {cfg.dart_demos} DART demonstrations of the PID expert")
         fly = partial(_dart_one, data_dir / "dart_recordings", cfg)
         process_map(fly, list(range(cfg.dart_demos)), cfg.workers)
-        _convert(sorted((data_dir / "dart_recordings").glob("*.mcap")), data_dir / "base", None)
+        _convert(sorted((data_dir / "dart_recordings").glob("*.mcap")), data_dir / "base")
     else:
         if not (Path(base) / "meta" / "info.json").is_file():
             raise ImproveError(f"{base}: not a LeRobot dataset (no meta/info.json)")
@@ -368,7 +370,7 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
             files = [Path(f["file"]) for f in flights]
         else:
             flights, files = [], [Path(p) for p in given]
-        conv = _convert(files, rd / "dataset", robot_type)
+        conv = _convert(files, rd / "dataset", robot_type=robot_type)
         rounds_data.append(rd / "dataset")
         aggregate(rounds_data, rd / "aggregate")
         d, w = training_data(rd / "aggregate", cfg)

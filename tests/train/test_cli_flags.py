@@ -204,7 +204,9 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert meta["train_config"]["epochs"] == 2 and meta["train_config"]["keep_every"] == 1  # --epochs, --keep-every
     sel = json.loads((out / "round_1" / "policy" / "selection.json").read_text())
     assert sel["config"]["episodes"] == 1 and sel["picked"] == r1["train"]["picked"]  # --select-episodes
-    assert {k["name"] for k in sel["candidates"]} >= {"best", "last"} and sel["why"]
+    cands = sel["candidates"]  # one per epoch: best, last and the kept epochs, duplicates dropped
+    assert "best" in {k["name"] for k in cands} and len({k["epoch"] for k in cands}) == len(cands) == 2
+    assert sel["why"].startswith("highest success")
     assert (out / "round_1" / "policy.onnx").is_file() and r1["eval"]["episodes"] == 1
     ev = json.loads((out / "report.json").read_text())["config"]
     assert ev["eval_seed"] == 3 and ev["labels"] == "human"  # --eval-seed
