@@ -24,7 +24,7 @@ def test_record_synthetic_then_playback_then_convert(tmp_path, capsys):
     assert main(["record", "--pilot", "synthetic", "--mission", "hover", "--episodes", "2", "--duration", "3",
                  "--no-camera", "--takeover-every", "2", "--seed", "5", "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "episode 1/2 seed 5" in err and "episode 2/2 seed 6" in err and "done: 2 episodes" in err
+    assert "episode 1/2 hover seed 5" in err and "episode 2/2 hover seed 6" in err and "done: 2 episodes" in err
     summary = json.loads((out / "record_summary.json").read_text())
     assert [s["crashed"] for s in summary] == [False, False]
     ep1 = read_recording(out / "episode_001.mcap")

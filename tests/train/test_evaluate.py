@@ -71,7 +71,9 @@ def test_train_cli(dataset_dir, tmp_path, capsys):
     assert rc == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert (tmp_path / "o" / "model.safetensors").is_file() and res["epochs"] == 1
-    assert main(["train", "--dataset", str(dataset_dir), "--policy", "cnn", "--out", str(tmp_path / "c")]) == 2
+    # a cnn needs the camera: a dataset without video is refused with what is missing
+    assert main(["train", "--dataset", str(dataset_dir), "--policy", "cnn", "--out", str(tmp_path / "c")]) == 1
+    assert "no video feature 'observation.images.fpv'" in capsys.readouterr().err
     assert main(["train", "--dataset", str(tmp_path), "--out", str(tmp_path / "x")]) == 1
     assert "not a LeRobot dataset" in capsys.readouterr().err
     assert main(["export", str(tmp_path / "nothing"), str(tmp_path / "m.onnx")]) == 1
