@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from train.data import dataset_column
 from train.features import (
     CONTROL_SOURCES,
     EXPERT_ACTION,
@@ -50,10 +51,10 @@ def open_dataset(root: str | os.PathLike, repo_id: str | None = None):
 
 def read_columns(root: str | os.PathLike, keys) -> dict[str, np.ndarray]:
     """Columns of a dataset as numpy arrays, rows in the dataset's order (train.data.load_dataset's)."""
-    h = open_dataset(root).hf_dataset.with_format("numpy")
+    h = open_dataset(root).hf_dataset
     out = {}
     for k in keys:
-        a = np.asarray(h[k])
+        a = dataset_column(h, k)
         out[k] = a.reshape(len(a), -1) if a.ndim == 1 or a.shape[-1:] != (1,) else a
     return out
 
@@ -65,10 +66,9 @@ def with_intervention_features(src: str | os.PathLike, out: str | os.PathLike, e
     from lerobot.datasets.dataset_tools import modify_features, recompute_stats
 
     ds = open_dataset(src)
-    h = ds.hf_dataset.with_format("numpy")
     n = ds.num_frames
-    action = np.asarray(h["action"], np.float32).reshape(n, -1)
-    source = np.asarray(h["control_source"]).reshape(n)
+    action = dataset_column(ds.hf_dataset, "action").astype(np.float32).reshape(n, -1)
+    source = dataset_column(ds.hf_dataset, "control_source").reshape(n)
     human = (source == CONTROL_SOURCES.index("human")).astype(np.float32)
     zeros4, zero1 = np.zeros((n, action.shape[1]), np.float32), np.zeros((n, 1), np.float32)
     known = np.full((n, 1), 1.0 if expert else 0.0, np.float32)

@@ -48,6 +48,8 @@ are dropped/sorted and counted per stream; missing channels are errors naming th
 
 from __future__ import annotations
 
+import contextlib
+import io
 import itertools
 import json
 import math
@@ -644,11 +646,24 @@ def _writer_options(cfg: ConvertConfig) -> dict:
     return opts
 
 
+def _quiet_libraries() -> None:
+    """The user sees our one progress line per episode: datasets' per-episode "Map" bars and
+    FFmpeg's muxer notes ("Starting second pass", "Auto-inserting ...") are errors-only here.
+    An explicit HF_DATASETS_DISABLE_PROGRESS_BARS=0 in the environment still wins."""
+    import av.logging
+    from datasets.utils import disable_progress_bars
+
+    if os.environ.get("HF_DATASETS_DISABLE_PROGRESS_BARS") is None:
+        disable_progress_bars()
+    av.logging.set_level(av.logging.ERROR)
+
+
 def write_dataset(job: ShardJob, say: Callable[[str], None] | None = None) -> ConversionReport:
     """Read and check every flight of the job, then write them as a LeRobot dataset at job.root."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder's per-video banner: errors only
+    _quiet_libraries()
 
     from pilot.recorder.messages import decode_image
 
@@ -762,7 +777,9 @@ def _convert_in_shards(flights: list[tuple[str, ...]], root: Path, cfg: ConvertC
         t1 = time.perf_counter()
         full = [Path(j.root) for j, r in zip(jobs, reports) if r.episodes]
         if full:
-            merge(full, root, repo_id)
+            _quiet_libraries()
+            with contextlib.redirect_stderr(io.StringIO()):  # lerobot's aggregate draws its own tqdm bar
+                merge(full, root, repo_id)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     report = merge_reports(reports)

@@ -105,8 +105,7 @@ def load_dataset(path: str | Path, repo_id: str | None = None, expected_fps: flo
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     repo_id = repo_id or _repo_id_for(root)
     ds = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
-    h = ds.hf_dataset.with_format("numpy")
-    cols = {k: np.asarray(h[k]) for k in (*REQUIRED_FEATURES, "episode_index", "frame_index", "timestamp")}
+    cols = {k: dataset_column(ds.hf_dataset, k) for k in (*REQUIRED_FEATURES, "episode_index", "frame_index", "timestamp")}
     state = cols["observation.state"].astype(np.float32).reshape(-1, len(STATE_NAMES))
     setpoint = cols["observation.setpoint"].astype(np.float32).reshape(-1, len(SETPOINT_NAMES))
     action = cols["action"].astype(np.float32).reshape(-1, len(ACTION_NAMES))
@@ -124,6 +123,20 @@ def load_dataset(path: str | Path, repo_id: str | None = None, expected_fps: flo
                                f"at episode {episode[row]} frame {frame[row]} in {cols_bad}")
     _check_order_and_timing(root, episode, frame, timestamp, fps)
     return PolicyData(state, setpoint, action, episode, frame, fps, repo_id, str(root))
+
+
+def dataset_column(hf, key: str) -> np.ndarray:
+    """Column `key` of a LeRobotDataset's hf_dataset as numpy, as `np.asarray(hf.with_format("numpy")[key])`
+    gives it, read from the Arrow table: datasets' numpy formatter takes ~6 s per column of 50k rows
+    here, Arrow ~10 ms. A selection of rows (an index map) goes through the formatter, which knows it."""
+    if getattr(hf, "_indices", None) is not None:
+        return np.asarray(hf.with_format("numpy")[key])
+    import pyarrow as pa
+
+    col = hf.data.column(key).combine_chunks()
+    if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type) or pa.types.is_large_list(col.type):
+        return col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), -1)
+    return col.to_numpy(zero_copy_only=False)
 
 
 def _check_features(root: Path, features: dict) -> None:

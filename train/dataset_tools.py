@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from train.data import dataset_column
 from train.features import CONTROL_SOURCES, REQUIRED_FEATURES, VIDEO_BACKEND, dataset_features
 
 
@@ -41,7 +42,7 @@ def _columns(ds) -> dict[str, np.ndarray]:
     for key in ("observation.state", "observation.setpoint", "action", "control_source", "takeover",
                 "episode_index", "frame_index", "timestamp"):
         if key in hf.column_names:
-            cols[key] = np.asarray(hf.with_format("numpy")[key])
+            cols[key] = dataset_column(hf, key)
     return cols
 
 

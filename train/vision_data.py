@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train.data import DatasetError, PolicyData
+from train.data import DatasetError, PolicyData, dataset_column
 from train.features import IMAGE_KEY, VIDEO_BACKEND
 
 CACHE_VERSION = 1
@@ -103,7 +103,7 @@ def load_frames(data: PolicyData, key: str = IMAGE_KEY, cache_dir: str | Path | 
             if arr.shape == (len(data), h, w, 3):
                 return arr, FrameReport(len(data), (h, w), 0.0, float("nan"), True, str(cache_path))
     ds = _open(data)
-    ts_all = np.asarray(ds.hf_dataset.with_format("numpy")["timestamp"], dtype=np.float64).reshape(-1)
+    ts_all = dataset_column(ds.hf_dataset, "timestamp").astype(np.float64).reshape(-1)
     if len(ts_all) != len(data):
         raise DatasetError(f"{root}: {len(ts_all)} timestamps but {len(data)} rows")
     out = np.empty((len(data), h, w, 3), np.uint8)

@@ -94,3 +94,18 @@ def test_empty_dataset(tmp_path):
     ds.finalize()
     with pytest.raises(DatasetError, match="empty"):
         load_dataset(tmp_path / "e")
+
+
+def test_dataset_column_reads_what_the_numpy_formatter_reads(dataset_dir):
+    """The Arrow fast path gives datasets' own numpy view bit for bit (dtype, shape, values),
+    for vector and scalar columns, and for a selection of rows (an index map)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from train.data import _repo_id_for, dataset_column
+
+    hf = LeRobotDataset(_repo_id_for(dataset_dir), root=dataset_dir).hf_dataset
+    for view in (hf, hf.select(range(3, 40, 2))):
+        for key in ("observation.state", "action", "control_source", "episode_index", "timestamp"):
+            want = np.asarray(view.with_format("numpy")[key])
+            got = dataset_column(view, key)
+            assert got.dtype == want.dtype and got.shape == want.shape and np.array_equal(got, want), key
