@@ -113,9 +113,9 @@ def _cmd_improve(args) -> int:
         say(f"error: {e}")
         return 1
     if args.json:
-        from train.improve import _jsonable
+        from train.report_json import jsonable
 
-        print(json.dumps(_jsonable(report), default=str))
+        print(json.dumps(jsonable(report), default=str))
     else:
         print(markdown(report))
     return 0

@@ -46,6 +46,7 @@ import numpy as np
 
 from sim.supervisor import SupervisorConfig
 from train.errors import TrainError
+from train.report_json import jsonable
 from train.select import SelectConfig
 from train.trainer import TrainConfig
 
@@ -326,7 +327,7 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     data_dir = out / "data"
-    report: dict = {"config": _jsonable(asdict(cfg)), "policy": str(policy) if policy else None,
+    report: dict = {"config": jsonable(asdict(cfg)), "policy": str(policy) if policy else None,
                     "base": str(base) if base else None, "rounds": []}
 
     # the base: demonstrations with the intervention columns
@@ -433,18 +434,8 @@ def _intervention_figures(root: Path, flights: list[dict]) -> tuple[float, float
     return (human / total if total else 0.0), human / data.fps / 60.0
 
 
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {k: _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
-
-
 def _write(out: Path, report: dict) -> None:
-    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=1, default=str))
+    (out / "report.json").write_text(json.dumps(jsonable(report), indent=1, default=str))
     (out / "report.md").write_text(markdown(report))
     plot_rounds(report, out / "rounds.png")
 

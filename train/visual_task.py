@@ -47,9 +47,16 @@ import numpy as np
 
 from pilot.highlevel.frames import wrap_angle
 from pilot.highlevel.shared import Pose, Setpoint
+from sim.domain_randomization import (
+    DomainRandomization,
+    ImageCorruption,
+    Scenario,
+    apply_to_model,
+    sample_scenario,
+    scenario_seed,
+)
 from sim.stack import SimStack, StackConfig
-from sim.domain_randomization import (DomainRandomization, ImageCorruption, Scenario, apply_to_model,
-                                      sample_scenario, scenario_seed)
+from train.report_json import jsonable
 
 Vec3 = tuple[float, float, float]
 
@@ -442,7 +449,7 @@ def evaluate(task: MarkerHoldTask, policies: dict[str, object], episodes: int, s
         rows["vision_pid"] = ("baseline", None)
     if demonstrator:
         rows["demonstrator"] = ("demonstrator", None)
-    out = {"rows": {}, "episodes": {}, "seed": seed, "held_out": held_out, "task": _jsonable(asdict(task))}
+    out = {"rows": {}, "episodes": {}, "seed": seed, "held_out": held_out, "task": jsonable(asdict(task))}
     for name, (kind, arg) in rows.items():
         t0 = time.perf_counter()
         res = process_map(partial(_fly_row, kind, task, held_out, seed, arg), list(range(episodes)), workers)
@@ -453,16 +460,6 @@ def evaluate(task: MarkerHoldTask, policies: dict[str, object], episodes: int, s
             progress(f"{name}: success {s['success_rate']:.0%}, final error {s['final_error_cm_mean']:.1f} cm, "
                      f"settle {s['settle_s_median']:.1f} s ({s['wall_s']:.0f} s)")
     return out
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {k: _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
 
 
 def table(report: dict) -> str:
@@ -522,7 +519,7 @@ def main(argv: list[str] | None = None) -> int:
     rep = evaluate(task, policies, args.episodes, args.seed, held_out=not args.training_scenarios,
                    baseline=not args.no_baseline, demonstrator=args.demonstrator, workers=args.workers,
                    progress=_say)  # fmt: skip
-    rep = _jsonable(rep)
+    rep = jsonable(rep)
     if args.out:
         o = Path(args.out)
         o.mkdir(parents=True, exist_ok=True)
