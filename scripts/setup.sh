@@ -25,9 +25,10 @@ fi
 echo "setup: installing cyberpilot[$extras] into $venv"
 # --compile-bytecode: every process (tests, demo workers, CLI calls) imports torch and lerobot;
 # from source that costs ~12 s of CPU per process, from bytecode a few (the venv is never
-# written to at run time when PYTHONDONTWRITEBYTECODE is set, as it is in CI)
+# written to at run time when PYTHONDONTWRITEBYTECODE is set, as it is on these machines)
 "$venv/bin/uv" pip install --compile-bytecode --python "$venv/bin/python" -e ".[$extras]"
 # uv compiles only what it installed this time: a venv made before this recipe gets the rest here
+# (a few packages ship files that do not compile, e.g. templates: compileall's status is not ours)
 "$venv/bin/python" -m compileall -q -j 0 "$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" >/dev/null || true
 rm -f "$venv"/.installed-*
 echo "$want" > "$stamp"
