@@ -139,10 +139,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     _quiet_lerobot()
-    from deploy.contract import ContractError
-    from train.data import DatasetError
     from train.evaluate import EvalConfig, evaluate, markdown_report
-    from train.trainer import CheckpointError
 
     if args.no_trim and args.policy is None:
         print("cyberpilot eval: --no-trim is about the policy's trim; give --policy (without it only the baselines fly)",
@@ -154,30 +151,43 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         print(f"cyberpilot eval: {len(args.policy)} policies given; one mission evaluates one --policy (several "
               f"fly side by side with --suite)", file=sys.stderr)
         return 2
-    try:
+    def fly():
         cfg = EvalConfig(mission=args.mission or EvalConfig.mission, episodes=args.episodes, seed=args.seed,
                          bound_m=EvalConfig.bound_m if args.bound is None else args.bound, profile=args.profile,
                          engage_at_s=args.engage_at, duration_s=args.duration, with_pid=not args.no_pid,
                          with_demonstrator=not args.no_demonstrator, trim=not args.no_trim)  # fmt: skip
-        report = evaluate(args.policy[0] if args.policy else None, cfg, out_dir=args.out, dataset=args.dataset)
-    except (CheckpointError, ContractError, DatasetError, ValueError, OSError) as e:
-        print(f"cyberpilot eval: {e}", file=sys.stderr)
+        return evaluate(args.policy[0] if args.policy else None, cfg, out_dir=args.out, dataset=args.dataset)
+
+    ok, report = _flown_or_reported(fly)
+    if not ok:
         return 1
-    except Exception as e:  # deploy.runtime.PolicyLoadError and friends
-        if type(e).__name__ == "PolicyLoadError":
-            print(f"cyberpilot eval: {e}", file=sys.stderr)
-            return 1
-        raise
     print(json.dumps(report["rows"], indent=1) if args.json else markdown_report(report))
     return 0
 
 
+def _flown_or_reported(fly) -> tuple[bool, object]:
+    """(True, fly()), or (False, None) after printing what was wrong with the inputs (a bad
+    checkpoint, contract, dataset, value or file, or a policy onnxruntime cannot load)."""
+    from deploy.contract import ContractError
+    from train.data import DatasetError
+    from train.trainer import CheckpointError
+
+    try:
+        return True, fly()
+    except (CheckpointError, ContractError, DatasetError, ValueError, OSError) as e:
+        print(f"cyberpilot eval: {e}", file=sys.stderr)
+        return False, None
+    except Exception as e:  # deploy.runtime.PolicyLoadError (deploy.runtime imports onnxruntime)
+        if type(e).__name__ == "PolicyLoadError":
+            print(f"cyberpilot eval: {e}", file=sys.stderr)
+            return False, None
+        raise
+
+
 def _cmd_suite(args: argparse.Namespace) -> int:
     """`eval --suite [MISSION ...]`: train.suite.fly_suite over every row."""
-    from deploy.contract import ContractError
     from train.evaluate import Progress
     from train.suite import SuiteConfig, default_rows, fly_suite
-    from train.trainer import CheckpointError
 
     for flag, given in (("--mission", args.mission is not None), ("--dataset", args.dataset is not None)):
         if given:
@@ -188,7 +198,7 @@ def _cmd_suite(args: argparse.Namespace) -> int:
         print("cyberpilot eval: --suite with --no-pid and --no-demonstrator and no --policy has nothing to fly",
               file=sys.stderr)
         return 2
-    try:
+    def fly():
         cfg = SuiteConfig(missions=tuple(args.suite), episodes=args.episodes, seed=args.seed,
                           engage_at_s=args.engage_at, profile=args.profile, duration_s=args.duration,
                           bound_m=args.bound)  # fmt: skip
@@ -197,14 +207,11 @@ def _cmd_suite(args: argparse.Namespace) -> int:
         report = fly_suite(rows, cfg, Progress("eval --suite"))
         if args.out is not None:
             report.write(args.out)
-    except (CheckpointError, ContractError, ValueError, OSError) as e:
-        print(f"cyberpilot eval: {e}", file=sys.stderr)
+        return report
+
+    ok, report = _flown_or_reported(fly)
+    if not ok:
         return 1
-    except Exception as e:  # deploy.runtime.PolicyLoadError and friends
-        if type(e).__name__ == "PolicyLoadError":
-            print(f"cyberpilot eval: {e}", file=sys.stderr)
-            return 1
-        raise
     print(json.dumps(report.to_json(per_episode=False), indent=1) if args.json else report.table())
     return 0
 
