@@ -27,4 +27,4 @@ peers:
 	@scripts/setup_peers.sh
 
 clean:
-	rm -rf $(VENV) .pytest_cache .hypothesis
+	rm -rf $(VENV) .venv-peers .pytest_cache .hypothesis

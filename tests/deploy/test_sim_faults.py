@@ -220,5 +220,8 @@ def test_shadow_mode_records_the_policy_while_the_human_and_pid_fly(models):
     # the PD policy and the PID expert agree roughly at hover; the throttle differs (no integrator)
     assert np.sqrt(np.mean(d[:, :2] ** 2)) < 0.1
     summ = f.cp.shadow.shadow_summary()
-    assert summ["ticks"] == len(samples) and summ["infer_p99_us"] < 5000
+    # the inference times are measured (their bound lives in bench_policy, not in a timed test)
+    infer_us = np.array([s.infer_s for s in samples]) * 1e6
+    assert summ["ticks"] == len(samples) and np.all(infer_us[np.isfinite(infer_us)] > 0)
+    assert summ["infer_p99_us"] == pytest.approx(np.percentile(infer_us[np.isfinite(infer_us)], 99))
     assert_takeback_on_the_next_frame(f)
