@@ -494,6 +494,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     e = sub.add_parser("eval", help="fly policies beside the ArUco + PID pipeline on held-out seeds")
     e.add_argument("--policy", action="append", default=[], help="an .onnx image policy (repeatable)")
+    e.add_argument("--lerobot", action="append", default=[], metavar="CHECKPOINT_DIR",
+                   help="a lerobot-train checkpoint (ACT, ...; train.lerobot_policy) flown under the same guard (repeatable)")
     e.add_argument("--episodes", type=int, default=20)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--training-scenarios", action="store_true", help="fly training scenarios instead of held-out ones")
@@ -516,6 +518,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.wider:
         task = replace(task, dr=task.dr.held_out())
     policies = {Path(pth).stem: GuardedOnnx(str(pth)) for pth in args.policy}
+    if args.lerobot:
+        from train.lerobot_policy import GuardedLerobot, row_name
+
+        policies.update({row_name(pth): GuardedLerobot(str(pth)) for pth in args.lerobot})
     rep = evaluate(task, policies, args.episodes, args.seed, held_out=not args.training_scenarios,
                    baseline=not args.no_baseline, demonstrator=args.demonstrator, workers=args.workers,
                    progress=_say)  # fmt: skip
