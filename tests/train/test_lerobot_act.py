@@ -213,3 +213,40 @@ def test_visual_task_eval_flies_a_lerobot_row(act_run, tmp_path, capsys):
     ep = rep["episodes"]["lerobot_act_run"][0]
     assert ep["seed"] == 1 and not ep["crashed"]
     assert "| lerobot_act_run |" in (tmp_path / "eval" / "marker_hold_eval.md").read_text()
+
+
+def test_act_chunk_exports_to_onnx_with_parity_and_the_contract_says_why_it_cannot_fly_it(act_run, tmp_path, capsys):
+    """`python -m train.lerobot_policy export`: onnxruntime matches lerobot's torch path on
+    dataset rows; our loader refuses the graph for its type and for its chunk output."""
+    import onnxruntime as ort
+
+    from train.lerobot_policy import main
+
+    out, _ = act_run
+    onnx_path = tmp_path / "x" / "act_chunk.onnx"
+    assert main(["export", str(out), "--out", str(onnx_path), "--samples", "3", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["onnx"] == str(onnx_path) and rep["samples"] == 3  # --out, --samples
+    assert rep["output"] == ["batch", CHUNK, 4] and rep["parity_max_abs"] < 1e-4
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    assert [(i.name, i.shape[1:]) for i in sess.get_inputs()] == [("state", [1, 8]), ("setpoint", [1, 8]),
+                                                                 ("image", [3, 24, 32])]  # the contract's inputs
+    act, cnn = rep["contract"]
+    assert "policy_type must be one of" in act["contract_error"] and "'act'" in act["load_session_error"]
+    assert cnn["contract_error"] == "" and "outputs ['action_chunk'], the contract needs ['action']" in cnn["load_session_error"]
+    assert any("queue" in n for n in rep["contract_needs"])
+    assert main(["export", str(tmp_path / "nowhere"), "--out", str(onnx_path)]) == 1
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_time_flies_held_out_episodes_and_reports_per_tick_wall_time(act_run, capsys):
+    from train.lerobot_policy import main
+
+    out, _ = act_run
+    assert main(["time", str(out), "--episodes", "1", "--seed", "2", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert [e["seed"] for e in rep["episodes"]] == [2]  # --episodes, --seed
+    t = rep["tick_ms"]
+    assert t["all"]["ticks"] == t["chunk"]["ticks"] + t["other"]["ticks"] > 1000  # ~13 s of 100 Hz ticks
+    assert t["chunk"]["ticks"] == math.ceil(math.ceil(t["all"]["ticks"] / 2) / N_ACTION_STEPS)
+    assert t["chunk"]["p50_ms"] > t["other"]["p50_ms"]  # a chunk costs a forward pass, a pop does not
