@@ -36,16 +36,16 @@ OPSET = 17
 
 CONTRACT_NEEDS = (
     "a policy type for chunking policies ('act'): POLICY_TYPES is ('mlp', 'history', 'cnn')",
-    "a chunk output: 'action_chunk' [B, chunk_size, 4] beside or instead of 'action' [B, 4], with chunk_size and "
-    "n_action_steps in the contract (steps flown from one chunk before the next inference), each step 1 / rate_hz s",
-    "a runtime queue (deploy.runtime): infer when it is empty, pop one step per 1 / rate_hz s of policy time, hold "
-    "it between ticks, empty it on engage and on any breach; the guard checks every popped step as it does an action",
-    "freshness rules for open-loop steps: the popped steps were planned from an image up to "
-    "n_action_steps / rate_hz s old (0.1 s here), so max_image_age_s applies at the inference, and a stale camera "
-    "must also empty the queue",
-    "a deadline per inference rather than per tick: one chunk takes far longer than the 5 ms tick deadline "
-    "(the export report's ort_chunk_ms) while the other ticks take microseconds; on board that means an inference "
-    "started ahead of the queue running dry (lerobot's async inference) or a chunk deadline in the watchdog",
+    ("a chunk output: 'action_chunk' [B, chunk_size, 4] beside or instead of 'action' [B, 4], with chunk_size and "
+     "n_action_steps in the contract (steps flown from one chunk before the next inference), each step 1 / rate_hz s"),
+    ("a runtime queue (deploy.runtime): infer when it is empty, pop one step per 1 / rate_hz s of policy time, hold "
+     "it between ticks, empty it on engage and on any breach; the guard checks every popped step as it does an action"),
+    ("freshness rules for open-loop steps: the popped steps were planned from an image up to "
+     "n_action_steps / rate_hz s old (0.1 s here), so max_image_age_s applies at the inference, and a stale camera "
+     "must also empty the queue"),
+    ("a deadline per inference rather than per tick: one chunk takes far longer than the 5 ms tick deadline "
+     "(the export report's ort_chunk_ms) while the other ticks take microseconds; on board that means an inference "
+     "started ahead of the queue running dry (lerobot's async inference) or a chunk deadline in the watchdog"),
 )
 
 
@@ -172,7 +172,7 @@ def export_act_chunk(checkpoint: str | Path, out_path: str | Path, samples: int 
         diffs.append(float(np.max(np.abs(ref - got))))
         t_torch.append(t1 - t0)
         t_ort.append(t2 - t1)
-    return {"onnx": str(out), "bytes": out.stat().st_size, "checkpoint": info.path, "samples": int(len(rows)),
+    return {"onnx": str(out), "bytes": out.stat().st_size, "checkpoint": info.path, "samples": len(rows),
             "output": ["batch", info.chunk_size, 4], "parity_max_abs": max(diffs),
             "torch_chunk_ms_p50": 1e3 * float(np.median(t_torch[1:] or t_torch)),
             "ort_chunk_ms_p50": 1e3 * float(np.median(t_ort[1:] or t_ort)),

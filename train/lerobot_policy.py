@@ -57,7 +57,15 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES, action_is_finite, action_to_sticks
+from deploy.contract import (
+    ACTION_NAMES,
+    SETPOINT_NAMES,
+    STATE_NAMES,
+    action_is_finite,
+    action_to_sticks,
+    setpoint_vector,
+    state_vector,
+)
 from pilot.highlevel.shared import Pose, Setpoint, SharedState, Sticks
 from train.errors import TrainError
 from train.features import IMAGE_KEY
@@ -119,7 +127,6 @@ def load_lerobot(path: str | Path, rate_hz: float | None = None, goal_blind: boo
     lerobot's own loaders (PreTrainedConfig / policy class from_pretrained, strict; the saved
     processor pipelines). Raises LerobotCheckpointError with what was wrong."""
     ckpt = checkpoint_dir(path)
-    import torch
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies import get_policy_class, make_pre_post_processors
 
@@ -172,7 +179,6 @@ def load_lerobot(path: str | Path, rate_hz: float | None = None, goal_blind: boo
     steps = int(getattr(cfg, "n_action_steps", 1) or 1)
     info = CheckpointInfo(str(ckpt), cfg.type, rate, inputs, image_size, chunk, steps,
                           int(sum(p.numel() for p in policy.parameters())))
-    del torch
     return policy, pre, post, info
 
 
@@ -269,12 +275,8 @@ class LerobotPolicy:
         inputs = self.info.inputs
         obs: dict[str, np.ndarray] = {}
         if STATE_KEY in inputs:
-            from deploy.contract import state_vector
-
             obs[STATE_KEY] = state_vector(pose, self._state_vec).copy()
         if SETPOINT_KEY in inputs:
-            from deploy.contract import setpoint_vector
-
             obs[SETPOINT_KEY] = setpoint_vector(setpoint, self._setpoint_vec).copy()
         if IMAGE_KEY in inputs:
             obs[IMAGE_KEY] = self._read_image()
@@ -340,7 +342,7 @@ def tick_stats(tick_ms: np.ndarray, chunk: np.ndarray) -> dict:
     def s(x):
         if len(x) == 0:
             return {"ticks": 0, "mean_ms": math.nan, "p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
-        return {"ticks": int(len(x)), "mean_ms": float(np.mean(x)), "p50_ms": float(np.percentile(x, 50)),
+        return {"ticks": len(x), "mean_ms": float(np.mean(x)), "p50_ms": float(np.percentile(x, 50)),
                 "p99_ms": float(np.percentile(x, 99)), "max_ms": float(np.max(x))}
 
     return {"all": s(tick_ms), "chunk": s(tick_ms[chunk]), "other": s(tick_ms[~chunk])}

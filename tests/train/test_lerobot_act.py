@@ -48,7 +48,7 @@ def act_run(tmp_path_factory):
             "--steps=3", "--batch_size=2", "--num_workers=0", "--env_eval_freq=0", "--save_freq=3", "--log_freq=1",
             "--wandb.enable=false", f"--output_dir={out}"]  # fmt: skip
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, root
 
@@ -247,6 +247,7 @@ def test_time_flies_held_out_episodes_and_reports_per_tick_wall_time(act_run, ca
     rep = json.loads(capsys.readouterr().out)
     assert [e["seed"] for e in rep["episodes"]] == [2]  # --episodes, --seed
     t = rep["tick_ms"]
-    assert t["all"]["ticks"] == t["chunk"]["ticks"] + t["other"]["ticks"] > 1000  # ~13 s of 100 Hz ticks
+    # the ticks the policy flew (3 steps of training: the guard may hand the PID the sticks early)
+    assert t["all"]["ticks"] == t["chunk"]["ticks"] + t["other"]["ticks"] > 50
     assert t["chunk"]["ticks"] == math.ceil(math.ceil(t["all"]["ticks"] / 2) / N_ACTION_STEPS)
     assert t["chunk"]["p50_ms"] > t["other"]["p50_ms"]  # a chunk costs a forward pass, a pop does not
