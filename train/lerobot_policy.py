@@ -50,6 +50,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -122,22 +123,32 @@ class CheckpointInfo:
     parameters: int
 
 
-def load_lerobot(path: str | Path, rate_hz: float | None = None, goal_blind: bool = False):
+def load_lerobot(path: str | Path, rate_hz: float | None = None, goal_blind: bool = False,
+                 n_action_steps: int | None = None):
     """(policy, preprocessor, postprocessor, CheckpointInfo) of a lerobot checkpoint, through
     lerobot's own loaders (PreTrainedConfig / policy class from_pretrained, strict; the saved
-    processor pipelines). Raises LerobotCheckpointError with what was wrong."""
+    processor pipelines). n_action_steps: steps flown from each chunk (an inference-time
+    setting of lerobot's chunking policies; None: the checkpoint's). Raises
+    LerobotCheckpointError with what was wrong."""
     ckpt = checkpoint_dir(path)
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies import get_policy_class, make_pre_post_processors
 
-    # lerobot prints "Loading weights from local directory" on stdout, which is --json's
-    with contextlib.redirect_stdout(sys.stderr):
+    # lerobot prints "Loading weights from local directory" on stdout (--json's) at every load
+    with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
         try:
             cfg = PreTrainedConfig.from_pretrained(ckpt)
         except Exception as e:  # noqa: BLE001 - draccus/json/os errors all mean the same: not readable
             raise LerobotCheckpointError(f"{ckpt}/config.json is not a lerobot policy config: "
                                          f"{type(e).__name__}: {e}") from None
         cfg.device = "cpu"
+        if n_action_steps is not None:
+            if not hasattr(cfg, "n_action_steps"):
+                raise LerobotCheckpointError(f"{ckpt}: a {cfg.type} policy has no n_action_steps to set")
+            if not (isinstance(n_action_steps, int) and 1 <= n_action_steps <= getattr(cfg, "chunk_size", n_action_steps)):
+                raise LerobotCheckpointError(f"{ckpt}: n_action_steps must be 1..chunk_size "
+                                             f"({getattr(cfg, 'chunk_size', '?')}), got {n_action_steps!r}")
+            cfg.n_action_steps = n_action_steps
         inputs = tuple(cfg.input_features)
         unknown = [k for k in inputs if k not in FEEDABLE]
         if unknown:
@@ -193,13 +204,13 @@ class LerobotPolicy:
 
     def __init__(self, path: str | Path, state: SharedState | None = None, rate_hz: float | None = None,
                  goal_blind: bool = False, threads: int | None = 1, max_image_age_s: float = 0.5,
-                 max_frozen_s: float = 0.5):
+                 max_frozen_s: float = 0.5, n_action_steps: int | None = None):
         import torch
 
         if threads is not None:
             torch.set_num_threads(threads)
         self._torch = torch
-        self.policy, self.pre, self.post, self.info = load_lerobot(path, rate_hz, goal_blind)
+        self.policy, self.pre, self.post, self.info = load_lerobot(path, rate_hz, goal_blind, n_action_steps)
         self.state = state
         self.period_s = 1.0 / self.info.rate_hz
         self.max_image_age_s = max_image_age_s
@@ -357,14 +368,16 @@ class GuardedLerobot:
 
     path: str
     goal_blind: bool = True
+    # steps flown from each chunk (None: the checkpoint's)
+    n_action_steps: int | None = None
 
     def __call__(self):
         from deploy.guard import GuardedController
         from deploy.watchdog import InferenceTiming
         from pilot.highlevel.control import CascadePid
 
-        return GuardedController(LerobotPolicy(self.path, goal_blind=self.goal_blind), CascadePid(),
-                                 timing=InferenceTiming(clock="modelled"))
+        policy = LerobotPolicy(self.path, goal_blind=self.goal_blind, n_action_steps=self.n_action_steps)
+        return GuardedController(policy, CascadePid(), timing=InferenceTiming(clock="modelled"))
 
 
 def row_name(path: str | Path) -> str:
@@ -383,8 +396,8 @@ def row_name(path: str | Path) -> str:
 class _Keeping:
     """A GuardedLerobot factory that keeps what it built (for the timings after the flight)."""
 
-    def __init__(self, path: str):
-        self.make, self.built = GuardedLerobot(path), []
+    def __init__(self, path: str, n_action_steps: int | None = None):
+        self.make, self.built = GuardedLerobot(path, n_action_steps=n_action_steps), []
 
     def __call__(self):
         ctrl = self.make()
@@ -392,7 +405,7 @@ class _Keeping:
         return ctrl
 
 
-def time_in_flight(path: str | Path, episodes: int = 2, seed: int = 0) -> dict:
+def time_in_flight(path: str | Path, episodes: int = 2, seed: int = 0, n_action_steps: int | None = None) -> dict:
     """Fly the checkpoint on `episodes` held-out visual-task episodes (train.visual_task's
     fly_policy, as its eval does) and report the adapter's wall time per tick (ms)."""
     from dataclasses import asdict
@@ -400,7 +413,7 @@ def time_in_flight(path: str | Path, episodes: int = 2, seed: int = 0) -> dict:
     from train.visual_task import MarkerHoldTask, episode_setup, fly_policy
 
     task = MarkerHoldTask()
-    make = _Keeping(str(path))
+    make = _Keeping(str(path), n_action_steps)
     results = [asdict(fly_policy(task, episode_setup(task, seed + k, held_out=True), make)) for k in range(episodes)]
     ticks = np.concatenate([np.asarray(c.policy.tick_s) for c in make.built]) * 1e3
     chunk = np.concatenate([np.asarray(c.policy.chunk_ticks, bool) for c in make.built])
@@ -421,6 +434,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("checkpoint")
     t.add_argument("--episodes", type=int, default=2)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--n-action-steps", type=int, default=None,
+                   help="steps flown from each chunk (default: the checkpoint's; 1: a new chunk every policy step)")
     t.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
     x = sub.add_parser("export", help="ACT's chunk inference as ONNX, parity against torch, the contract's findings")
     x.add_argument("checkpoint")
@@ -432,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "time":
             if args.episodes < 1:
                 p.error("--episodes must be >= 1")
-            rep = time_in_flight(args.checkpoint, args.episodes, args.seed)
+            rep = time_in_flight(args.checkpoint, args.episodes, args.seed, args.n_action_steps)
             s = rep["tick_ms"]
             text = (f"{rep['policy_type']} ({rep['parameters']} parameters, chunk {rep['chunk_size']}, "
                     f"{rep['n_action_steps']} steps per chunk at {rep['rate_hz']:g} Hz), {s['all']['ticks']} ticks: "

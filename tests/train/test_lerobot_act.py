@@ -251,3 +251,10 @@ def test_time_flies_held_out_episodes_and_reports_per_tick_wall_time(act_run, ca
     assert t["all"]["ticks"] == t["chunk"]["ticks"] + t["other"]["ticks"] > 50
     assert t["chunk"]["ticks"] == math.ceil(math.ceil(t["all"]["ticks"] / 2) / N_ACTION_STEPS)
     assert t["chunk"]["p50_ms"] > t["other"]["p50_ms"]  # a chunk costs a forward pass, a pop does not
+    # --n-action-steps 1: a new chunk on every policy step
+    assert main(["time", str(out), "--episodes", "1", "--seed", "2", "--n-action-steps", "1", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    t = rep["tick_ms"]
+    assert rep["n_action_steps"] == 1 and t["chunk"]["ticks"] == math.ceil(t["all"]["ticks"] / 2)
+    assert main(["time", str(out), "--n-action-steps", str(CHUNK + 1)]) == 1
+    assert "n_action_steps must be 1..chunk_size" in capsys.readouterr().err
