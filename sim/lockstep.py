@@ -8,12 +8,41 @@ and tasks due at the same tick run in the order given, exactly as the reference 
 `now` is computed the same way (tick * resolution_s), so a run through either is bit for bit
 the same. Falls back to building events lazily in chunks when the hyperperiod is huge.
 With the native module (sim/native) the event loop itself runs in C, same calls, same times.
+
+A task with a `wake` (Wake: its inputs and its own timer) is woken instead of polled: in the C
+loop its step runs only at those of its poll instants where it has work (bytes arrived, a
+datagram waiting, its timer come). Such a step does nothing at the polls it skips (its first
+lines are the same test), so the calls that are made, and every flight, stay the same. The
+Python loop polls it at every instant as the reference does (the test costs a call either way).
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Wake:
+    """When a polled task has work (sim/native's run_events tests it before each poll):
+    timed: deques of chunks (available_t s, ...), oldest first: work once the head has arrived;
+    inboxes: lists (or deques): work while one is not empty;
+    timer_s: [s], the task's own next deadline, kept by the task (early is harmless, late
+    would skip a poll that acts: it must never be later than the first instant its step
+    would act without new input)."""
+
+    timed: tuple = ()
+    inboxes: tuple = ()
+    timer_s: list = field(default_factory=lambda: [-math.inf])  # -inf: at the first poll
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.timer_s, list) and len(self.timer_s) == 1):
+            raise ValueError(f"Wake.timer_s must be a one-element list [s], got {self.timer_s!r}")
+
+    def rule(self, step) -> tuple:
+        """The woken step as run_events takes it: (step, timed, inboxes, timer_s)."""
+        return (step, tuple(self.timed), tuple(self.inboxes), self.timer_s)
 
 
 def _fuse(steps: list):
@@ -65,13 +94,18 @@ class CompiledLockstep:
                 if key not in fused:
                     fused[key] = _fuse([self.tasks[i].step for i in key])
                 self._events.append((tick, fused[key]))
-                self._steps_at.append((tick, tuple(self.tasks[i].step for i in key)))
+                self._steps_at.append((tick, tuple(self._c_step(self.tasks[i]) for i in key)))
         self._run_events = _native_run_events() if self._steps_at else None
         self.tick = 0
         self._pos = 0  # index of the next event within the current cycle
         self._cycle_base = 0
         self._heap = [(0, i) for i in range(len(self.tasks))]  # fallback: (next tick, task index)
         heapq.heapify(self._heap)
+
+    @staticmethod
+    def _c_step(task):
+        wake = getattr(task, "wake", None)
+        return task.step if wake is None else wake.rule(task.step)
 
     @property
     def now(self) -> float:

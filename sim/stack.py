@@ -49,7 +49,7 @@ from pilot.rc.sbus import FRAME_WIRE_TIME_S
 from sim.flight_log import FlightLog, FlightLogTask
 from sim.frames import T265Reference, euler_from_quat
 from sim.human import ExpertHuman, HumanPilot, HumanView
-from sim.lockstep import CompiledLockstep
+from sim.lockstep import CompiledLockstep, Wake
 from sim.sensor_sources import CameraImageTask, GnssSource, InertialSource, T265Source
 from sim.simulator import SimConfig, Simulator
 
@@ -82,7 +82,8 @@ class StackConfig:
     control_hz: float = 100.0
     communication_hz: float = 100.0
     human_hz: float = 100.0
-    # Hz: how often the mid-level polls the receiver wire (a real one wakes on bytes)
+    # Hz: the mid-level's poll grid: it acts at the first poll instant after bytes or a
+    # command arrive or its timeout is due (the idle polls are skipped: MidLevelTask)
     midlevel_poll_hz: float = 1000.0
     # s: the mid-level's processing time before its output frame starts on the wire
     midlevel_latency_s: float = 100e-6
@@ -118,16 +119,24 @@ class MidLevelTask:
 
     Polls the receiver link; every chunk that has arrived is fed to MidLevel.on_rx_bytes with
     the newest accepted command; output frames go on the FC link `latency_s` later, taking
-    the SBUS wire time to arrive. Replies with a status after each frame, like SerialRelay."""
+    the SBUS wire time to arrive. Replies with a status after each frame, like SerialRelay.
+
+    Woken, not polled, in the C lockstep loop (`wake`, sim.lockstep.Wake): a poll acts only
+    when receiver bytes have arrived, a datagram waits, or the receiver-silence timeout is
+    due (MidLevel.rx_timeout_after_s); the step's first lines are that same test, so the polls
+    skipped are the ones that do nothing. Nothing else here depends on the time of a poll:
+    status replies follow frames, and commands are judged fresh when a frame is decided."""
 
     name = "midlevel"
 
     def __init__(self, core: MidLevel, rx_link, fc_link, link: LoopbackLink, rate_hz: float, latency_s: float):
         self.core, self.rx, self.fc, self.link = core, rx_link, fc_link, link
         self.rate_hz, self.latency_s = rate_hz, latency_s
-        # the two inboxes, looked at on every poll (most polls find both empty)
+        # the two inboxes, looked at on every poll the runner makes
         self._q = rx_link._timed
         self._datagrams = link._to_mid
+        self.wake = Wake(timed=(self._q,), inboxes=(self._datagrams,))
+        self._timer = self.wake.timer_s
         self.command = None
         self._status_seq = 0
 
@@ -142,9 +151,11 @@ class MidLevelTask:
             last = core.last_rx_t
             if last is not None and now - last > core.rx_timeout_s:  # (check_rx_timeout's own test)
                 core.check_rx_timeout(now)
+                self._timer[0] = core.rx_timeout_after_s()
             return
         data = b"".join([d for _, d in self.rx.read_until(now)])
         out = self.core.on_rx_bytes(data, now, self.command)
+        self._timer[0] = self.core.rx_timeout_after_s()
         if out:
             t0 = now + self.latency_s
             self.fc.write_at(out, t0 + FRAME_WIRE_TIME_S * (len(out) / 25.0), t0)

@@ -16,6 +16,7 @@ or failing recorder never stops or delays the relay (output is written before it
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import selectors
@@ -270,6 +271,15 @@ class MidLevel:
         """Call periodically: a silent receiver releases the cyber pilot (nothing is sent)."""
         if self.last_rx_t is not None and now - self.last_rx_t > self.rx_timeout_s:
             self._offer(list(self.switch.rx_timeout(now)))
+
+    def rx_timeout_after_s(self) -> float:
+        """s: check_rx_timeout does nothing before this (inf: nothing until a frame arrives);
+        a hair early (1 ns plus 1e-12 relative), so a clock read there rounds on its side."""
+        last = self.last_rx_t
+        if last is None or self.switch.rx_lost:
+            return math.inf
+        t = last + self.rx_timeout_s
+        return t - (1e-9 + 1e-12 * abs(t))
 
     def status(self, now: float, seq: int, command_stats_rejected: int, command: StickCommand | None) -> MidLevelStatus:
         flags = 0  # StatusFlag bits, as an int until the end (IntFlag arithmetic is slow)

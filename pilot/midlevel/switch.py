@@ -214,6 +214,12 @@ class MidLevelSwitch:
         out = RcFrame(tuple(ch), frame.ch17, frame.ch18, frame.frame_lost, frame.failsafe)
         return Decision(out, Authority.CYBER, False, tuple(events))
 
+    @property
+    def rx_lost(self) -> bool:
+        """The receiver's silence was reported (rx_timeout) and no frame came since: a further
+        rx_timeout does nothing."""
+        return self._rx_lost
+
     def rx_timeout(self, now: float) -> tuple[SwitchEvent, ...]:
         """The receiver went silent: never override, and debounce again once it is back."""
         if self._rx_lost:

@@ -1347,8 +1347,51 @@ static PyTypeObject ReceiverType = {
 
 /* --- the compiled lockstep's event loop (sim/lockstep.py CompiledLockstep.run_until) -- */
 
+/* A woken task's step is due at a poll instant `now` when it has work: a chunk at the head of
+ * one of its timed channels has arrived (head[0] <= now), one of its inboxes is not empty, or
+ * its own timer has come (now >= timer[0]). rule: (step, timed deques, inbox lists, [timer s]),
+ * as sim.lockstep.Wake builds it. 1: due, 0: not, -1: error. */
+static int wake_due(PyObject *rule, double now) {
+    if (PyTuple_GET_SIZE(rule) != 4 || !PyTuple_Check(PyTuple_GET_ITEM(rule, 1))
+        || !PyTuple_Check(PyTuple_GET_ITEM(rule, 2)) || !PyList_Check(PyTuple_GET_ITEM(rule, 3))
+        || PyList_GET_SIZE(PyTuple_GET_ITEM(rule, 3)) != 1) {
+        PyErr_SetString(PyExc_TypeError, "a woken step must be (step, (deques...), (lists...), [timer_s])");
+        return -1;
+    }
+    PyObject *timer = PyList_GET_ITEM(PyTuple_GET_ITEM(rule, 3), 0);
+    double t = PyFloat_Check(timer) ? PyFloat_AS_DOUBLE(timer) : PyFloat_AsDouble(timer);
+    if (t == -1.0 && PyErr_Occurred()) return -1;
+    if (now >= t) return 1;
+    PyObject *inboxes = PyTuple_GET_ITEM(rule, 2);
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(inboxes); i++) {
+        Py_ssize_t n = PyObject_Size(PyTuple_GET_ITEM(inboxes, i));
+        if (n < 0) return -1;
+        if (n > 0) return 1;
+    }
+    PyObject *timed = PyTuple_GET_ITEM(rule, 1);
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(timed); i++) {
+        PyObject *q = PyTuple_GET_ITEM(timed, i);
+        Py_ssize_t n = PyObject_Size(q);
+        if (n < 0) return -1;
+        if (n == 0) continue;
+        PyObject *head = PySequence_GetItem(q, 0);  /* (available_t, ...) */
+        if (!head) return -1;
+        if (!PyTuple_Check(head) || PyTuple_GET_SIZE(head) < 1) {
+            Py_DECREF(head);
+            PyErr_SetString(PyExc_TypeError, "a timed channel's chunk must be a tuple (available_t, ...)");
+            return -1;
+        }
+        double avail = PyFloat_AsDouble(PyTuple_GET_ITEM(head, 0));
+        Py_DECREF(head);
+        if (avail == -1.0 && PyErr_Occurred()) return -1;
+        if (avail <= now) return 1;
+    }
+    return 0;
+}
+
 /* run_events(events, pos, base, hyper, end_tick, resolution) -> (pos, base)
- * events: a list of (tick, steps) over one hyperperiod, steps a tuple of callables(now);
+ * events: a list of (tick, steps) over one hyperperiod, steps a tuple of callables(now) or
+ * woken steps (a tuple: see wake_due, called only when due);
  * runs every event with base + tick <= end_tick, now = (base + tick) * resolution. */
 static PyObject *run_events(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 6) { PyErr_SetString(PyExc_TypeError, "run_events() takes 6 arguments"); return NULL; }
@@ -1373,18 +1416,26 @@ static PyObject *run_events(PyObject *module, PyObject *const *args, Py_ssize_t 
         if (tick == -1 && PyErr_Occurred()) return NULL;
         long long abs_tick = base + tick;
         if (abs_tick > end) break;
-        PyObject *now = PyFloat_FromDouble((double)abs_tick * res);
-        if (!now) return NULL;
+        double now_d = (double)abs_tick * res;
+        PyObject *now = NULL;  /* made when a step runs (a tick of only idle woken steps makes none) */
         PyObject *steps = PyTuple_GET_ITEM(ev, 1);
         for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(steps); i++) {
-            PyObject *r = PyObject_CallOneArg(PyTuple_GET_ITEM(steps, i), now);
+            PyObject *step = PyTuple_GET_ITEM(steps, i);
+            if (PyTuple_Check(step)) {  /* a woken step: only when it has work */
+                int due = wake_due(step, now_d);
+                if (due < 0) { Py_XDECREF(now); return NULL; }
+                if (!due) continue;
+                step = PyTuple_GET_ITEM(step, 0);
+            }
+            if (!now && !(now = PyFloat_FromDouble(now_d))) return NULL;
+            PyObject *r = PyObject_CallOneArg(step, now);
             if (!r) {  /* the task's error propagates; the caller keeps its old position */
                 Py_DECREF(now);
                 return NULL;
             }
             Py_DECREF(r);
         }
-        Py_DECREF(now);
+        Py_XDECREF(now);
         if (++pos == n) { pos = 0; base += hyper; }
     }
     return Py_BuildValue("(nL)", pos, base);
