@@ -100,6 +100,7 @@ class FlightLogTask:
         self.stack, self.rate_hz = stack, rate_hz
         self.rows: list[tuple] = []
         self.crash_t: float | None = None
+        self._data = self._qpos = None  # the MjData whose qpos[0:7] view is kept
 
     def step(self, now: float) -> None:
         st = self.stack
@@ -115,13 +116,16 @@ class FlightLogTask:
             stick_row = (sticks.roll, sticks.pitch, sticks.throttle, sticks.yaw)
         else:
             stick_row = (math.nan,) * 4
-        q = st.sim.physics.data.qpos
-        roll, pitch, _ = euler_from_quat(*q[3:7].tolist())
+        d = st.sim.physics.data
+        if d is not self._data:  # a view into MjData's qpos follows every step (one made per MjData)
+            self._data, self._qpos = d, d.qpos[0:7]
+        _, _, z, qw, qx, qy, qz = self._qpos.tolist()
+        roll, pitch, _ = euler_from_quat(qw, qx, qy, qz)
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
         self.rows.append((now, *truth.position, *est.position, truth.yaw, est.yaw, *sp.position, sp.yaw,
                           *stick_row, int(st.authority_source()), st.sim.battery.voltage, tilt))
         cfg = st.config
-        if self.crash_t is None and (tilt > cfg.crash_tilt_deg or (now > 0.5 and q[2] < cfg.crash_height_m)):
+        if self.crash_t is None and (tilt > cfg.crash_tilt_deg or (now > 0.5 and z < cfg.crash_height_m)):
             self.crash_t = now
 
     def flight_log(self, events: list, mission_done: bool) -> FlightLog:

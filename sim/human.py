@@ -26,7 +26,7 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -38,10 +38,10 @@ from pilot.highlevel.shared import Pose, Setpoint, Sticks
 # --- the interface, and the ideal human -------------------------------------------------
 
 
-@dataclass(frozen=True)
-class HumanView:
+class HumanView(NamedTuple):
     """What the human pilot perceives: t s; pose = the true pose (T265 frame); the mission's
-    setpoint (what the pilot is asked to fly; None before the planner runs); battery V."""
+    setpoint (what the pilot is asked to fly; None before the planner runs); battery V.
+    Immutable (a named tuple: one is made per human step, so it must be cheap to make)."""
 
     t: float
     pose: Pose

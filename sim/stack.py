@@ -214,6 +214,7 @@ class SimStack:
         self.config = cfg = config or StackConfig()
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5717]))
         self._truth_cache: tuple[float, Pose] | None = None
+        self._truth_views: tuple | None = None  # truth_pose's views into MjData (_views_for)
         sim_cfg = cfg.sim
         qpos = None
         if cfg.randomize:
@@ -320,17 +321,27 @@ class SimStack:
         ref = sim.t265.reference if sim.t265 else None
         if ref is None:
             ref = T265Reference()  # no T265 model: its frame as it would be at the origin
-        p = ref.position(d.site_xpos[self._t265_site])
-        qvel = d.qvel
-        v = ref.vector(qvel[0:3])
-        _, _, yaw_w = euler_from_quat(*d.qpos[3:7].tolist())
+        views = self._truth_views
+        if views is None or views[0] is not d or views[1] is not ref:
+            views = self._truth_views = self._views_for(d, ref)
+        _, _, rotation, origin, site_xpos, lin_vel, quat, xmat_z, ang_vel = views
+        # ref.position and ref.vector's operations, on views made once
+        p = rotation @ (site_xpos - origin)
+        v = rotation @ lin_vel
+        _, _, yaw_w = euler_from_quat(*quat.tolist())
         # a free joint's angular velocity is in the body frame: yaw rate = its world z component
-        x6, x7, x8 = d.xmat[self._body][6:9].tolist()
-        w0, w1, w2 = qvel[3:6].tolist()
+        x6, x7, x8 = xmat_z.tolist()
+        w0, w1, w2 = ang_vel.tolist()
         yaw_rate = x6 * w0 + x7 * w1 + x8 * w2
         pose = Pose(tuple(p.tolist()), tuple(v.tolist()), wrap_angle(yaw_w - ref.yaw0), yaw_rate)
         self._truth_cache = (d.time, pose)
         return pose
+
+    def _views_for(self, d, ref: T265Reference) -> tuple:
+        """truth_pose's inputs as views into MjData `d` (they follow every step) and the
+        reference's rotation and origin as arrays (what ref.position makes of them per call)."""
+        return (d, ref, ref.rotation, np.asarray(ref.origin, dtype=np.float64), d.site_xpos[self._t265_site],
+                d.qvel[0:3], d.qpos[3:7], d.xmat[self._body][6:9], d.qvel[3:6])
 
     def default_duration(self) -> float:
         return self.default_duration_for(self.config)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from typing import Literal, NamedTuple, Sequence
 
 from pilot.midlevel.command_link import ALL_MASK, STICK_MASK, Authority, StickCommand
 from pilot.rc.frame import NUM_CHANNELS, RcFrame
@@ -129,9 +129,9 @@ def _mask_indices(mask: int) -> tuple[int, ...]:
     return idx
 
 
-@dataclass(frozen=True)
-class Decision:
-    """The frame to send and why. passthrough: the output equals the input frame exactly."""
+class Decision(NamedTuple):
+    """The frame to send and why. passthrough: the output equals the input frame exactly.
+    Immutable (a named tuple: one is made per receiver frame, so it must be cheap to make)."""
 
     frame: RcFrame
     authority: Authority
