@@ -177,7 +177,9 @@ class SharedState:
 
     def write(self, name: str, value: Any, t: float) -> None:
         """Store value (t: s, scheduler clock)."""
-        value = self._checked(name, value)
+        kind = self.schema.get(name)  # _checked's tests, inline for the common case (one write per task step)
+        if kind is None or not isinstance(value, kind) or isinstance(value, np.ndarray):
+            value = self._checked(name, value)
         seqs = self._seq
         with self.lock.write():
             seq = seqs[name] + 1

@@ -161,7 +161,10 @@ class CascadePid:
             k = c.max_speed_horizontal_m_s / speed
             vsp_x, vsp_z = vsp_x * k, vsp_z * k
         v_max = c.max_speed_vertical_m_s
-        vsp_y = min(v_max, max(-v_max, c.position_kp_vertical * (spy - py) + ffy))
+        # min(hi, max(lo, x)) spelled out below (the same value, ties and NaN included; no calls)
+        vsp_y = c.position_kp_vertical * (spy - py) + ffy
+        vsp_y = vsp_y if vsp_y > -v_max else -v_max
+        vsp_y = vsp_y if vsp_y < v_max else v_max
         # inner loop: velocity -> acceleration (horizontal, m/s^2) and throttle stick
         acc_ff = setpoint.acceleration
         ax = self.vel_x.update(vsp_x, vx, dt) + acc_ff[0]
@@ -177,12 +180,18 @@ class CascadePid:
         a_right = cy * ax - sy * az
         a_back = sy * ax + cy * az
         g = c.gravity_m_s2
-        roll = min(self._max_tilt, max(-self._max_tilt, math.atan2(a_right, g)))
-        pitch = min(self._max_tilt, max(-self._max_tilt, math.atan2(-a_back, g)))  # nose down = forward
+        tilt = self._max_tilt
+        roll = math.atan2(a_right, g)
+        roll = roll if roll > -tilt else -tilt
+        roll = roll if roll < tilt else tilt
+        pitch = math.atan2(-a_back, g)  # nose down = forward
+        pitch = pitch if pitch > -tilt else -tilt
+        pitch = pitch if pitch < tilt else tilt
         # yaw: heading error -> yaw rate (rad/s, + = nose left) -> stick (+ = yaw right)
         rate_max = self._rate_max
         rate = c.yaw_kp * wrap_angle(setpoint.yaw - pose.yaw) + setpoint.yaw_rate
-        rate = min(rate_max, max(-rate_max, rate))
+        rate = rate if rate > -rate_max else -rate_max
+        rate = rate if rate < rate_max else rate_max
         yaw_stick = -rate / self._stick_yaw_rate + self._yaw_fade
         if c.engage_yaw_fade_s > 0:
             self._yaw_fade *= math.exp(-dt / c.engage_yaw_fade_s)

@@ -119,15 +119,21 @@ class Pid:
             pushing_up = error * c.ki > 0
             pushing_down = error * c.ki < 0
             if not ((u_free >= c.output_max and pushing_up) or (u_free <= c.output_min and pushing_down)):
-                self.integral = min(hi_i, max(lo_i, self.integral + c.ki * error * dt))
+                # min(hi, max(lo, x)) spelled out (the same value, ties and NaN included; no calls)
+                i = self.integral + c.ki * error * dt
+                i = i if i > lo_i else lo_i
+                self.integral = i if i < hi_i else hi_i
             u_raw = p_term + self.integral + d_term + feedforward
-            u = min(c.output_max, max(c.output_min, u_raw))
+            u = u_raw if u_raw > c.output_min else c.output_min
+            u = u if u < c.output_max else c.output_max
         else:
             u_raw = p_term + self.integral + d_term + feedforward
-            u = min(c.output_max, max(c.output_min, u_raw))
+            u = u_raw if u_raw > c.output_min else c.output_min
+            u = u if u < c.output_max else c.output_max
             tracking = c.back_calculation_gain * (u - u_raw) if c.anti_windup == "back_calculation" else 0.0
-            self.integral += dt * (c.ki * error + tracking)
-            self.integral = min(hi_i, max(lo_i, self.integral))
+            i = self.integral + dt * (c.ki * error + tracking)
+            i = i if i > lo_i else lo_i
+            self.integral = i if i < hi_i else hi_i
         self.saturated = u != u_raw
         self.last_output = u
         return u
