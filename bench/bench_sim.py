@@ -191,20 +191,24 @@ def turbulence_std_cm(seconds: float) -> list[float]:
     return [float(std[1]), float(std[2]), float(std[0])]  # lateral, altitude, longitudinal
 
 
-def whole_stack(seconds: float | None) -> tuple[float, float]:
+def whole_stack(seconds: float | None) -> tuple[float, float, float]:
     """`cyberpilot sim --mission circle --lockstep`'s flight: SimStack on the circle (the
     receiver, SBUS, the mid-level core, the FC model, the high-level tasks, the command link
     and the flight log), run for `seconds` of sim time (None: the whole mission). Only
-    stack.run() is timed. Returns (x real time, task steps per sim s)."""
+    stack.run() is timed. Returns (x real time, task steps per sim s, the mid-level's steps per
+    sim s: it is woken, not polled, so it runs at a fraction of its 1 kHz poll grid)."""
     from sim.stack import SimStack, StackConfig
 
     stack = SimStack(StackConfig(mission="circle", duration_s=seconds))
     t_end = stack.default_duration() if seconds is None else seconds
+    mid = stack.midlevel_task
+    steps0 = mid.steps  # (arming steps it too)
     t = time.perf_counter()
     stack.run()
     wall = time.perf_counter() - t
     stack.close()
-    return t_end / wall, sum(task.rate_hz for task in stack.tasks)
+    mid_steps = (mid.steps - steps0) / t_end
+    return t_end / wall, sum(task.rate_hz for task in stack.tasks if task is not mid) + mid_steps, mid_steps
 
 
 class _Idle:
@@ -217,10 +221,11 @@ class _Idle:
         pass
 
 
-def dispatch_floor(seconds: float) -> float:
+def dispatch_floor(seconds: float) -> tuple[float, float]:
     """The whole stack's schedule (the same tasks' names, rates and order, the same lockstep
-    runner and its C event loop) with every task's body doing nothing: what one Python call
-    per task step costs. x real time."""
+    runner and its C event loop) with every task's body doing nothing and every task polled
+    (the mid-level too, at its 1 kHz): what one Python call per task step costs. Returns
+    (x real time, task steps per sim s)."""
     from sim.lockstep import CompiledLockstep
     from sim.stack import SimStack, StackConfig
 
@@ -230,7 +235,7 @@ def dispatch_floor(seconds: float) -> float:
     t = time.perf_counter()
     for k in range(1, int(seconds) + 1):  # in 1 s slices, as SimStack.run
         runner.run_until(float(k))
-    return int(seconds) / (time.perf_counter() - t)
+    return int(seconds) / (time.perf_counter() - t), sum(task.rate_hz for task in runner.tasks)
 
 
 def main() -> None:
@@ -275,9 +280,10 @@ def main() -> None:
     # the whole stack and its dispatch floor (ratios against this run's bare mj_step)
     stacks, floors = [], []
     for _ in range(3):
-        stack_rtf, steps_per_s = whole_stack(10.0 if args.quick else None)
+        stack_rtf, steps_per_s, mid_steps_per_s = whole_stack(10.0 if args.quick else None)
         stacks.append(stack_rtf)
-        floors.append(dispatch_floor(30 * k))
+        floor_rtf, floor_steps = dispatch_floor(30 * k)
+        floors.append(floor_rtf)
     stack, floor = statistics.median(stacks), statistics.median(floors)
     rows = [
         Row("bare mj_step, same model", bare, "x real time",
@@ -291,11 +297,12 @@ def main() -> None:
             baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x and >= 0.3x bare mj_step",
             goal_met=stack >= 200 and stack >= 0.3 * bare,
             notes=f"median of 3 {'10 s' if args.quick else 'whole-mission'} flights, {spread(stacks)}; "
-                  f"{steps_per_s:.0f} task steps per sim s, {1e6 / (stack * steps_per_s):.2f} us per step"),
+                  f"{steps_per_s:.0f} task steps per sim s (the mid-level woken {mid_steps_per_s:.0f} times of its "
+                  f"1000 polls), {1e6 / (stack * steps_per_s):.2f} us per step"),
         Row("Python dispatch floor: the whole stack's schedule, every task's body empty", floor, "x real time",
             baseline=stack, baseline_name="the whole stack (measured)",
-            notes=f"the same {steps_per_s:.0f} steps per sim s through the same runner: "
-                  f"{1e6 / (floor * steps_per_s):.3f} us per step; {spread(floors)}"),
+            notes=f"every task polled at its rate ({floor_steps:.0f} steps per sim s) through the same runner: "
+                  f"{1e6 / (floor * floor_steps):.3f} us per step; {spread(floors)}"),
         Row("Hover-v0 env steps/s (50 Hz control, gym.make wrappers), no camera", sps, "steps/s"),
         Row("Hover-v0 env real-time factor, no camera", rtf, "x real time", baseline=bare,
             baseline_name="bare mj_step (measured)", goal=">= 0.6x bare mj_step", goal_met=rtf >= 0.6 * bare,

@@ -139,8 +139,10 @@ class MidLevelTask:
         self._timer = self.wake.timer_s
         self.command = None
         self._status_seq = 0
+        self.steps = 0  # steps run (woken: far fewer than rate_hz per sim s)
 
     def step(self, now: float) -> None:
+        self.steps += 1
         if self._datagrams:  # (drain with nothing waiting does nothing)
             cmd = self.link.drain(now)
             if cmd is not None:

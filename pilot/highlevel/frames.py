@@ -80,7 +80,9 @@ def t265_to_world_yaw(psi: float, yaw0: float = 0.0) -> float:
 def t265_yaw_from_quaternion(q) -> float:
     """Yaw psi (rad) of a T265 orientation quaternion (w, x, y, z) in the T265 frame: the
     heading of the device's forward axis (-z) projected on the horizontal plane."""
-    w, x, y, z = map(float, q)
+    w, x, y, z = q
+    if not (type(w) is float and type(x) is float and type(y) is float and type(z) is float):
+        w, x, y, z = map(float, q)  # (a float stays itself: the common case skips the calls)
     # third column of the rotation matrix = device +z in the T265 frame; forward = -that
     fx = -(2.0 * (x * z + w * y))
     fz = -(1.0 - 2.0 * (x * x + y * y))

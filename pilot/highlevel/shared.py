@@ -188,7 +188,12 @@ class SharedState:
 
     def write_many(self, values: Mapping[str, Any], t: float) -> None:
         """Store several values at once: a reader sees all of them or none."""
-        checked = [(name, self._checked(name, v)) for name, v in values.items()]
+        schema, checked = self.schema, []
+        for name, v in values.items():  # _checked's tests, inline for the common case
+            kind = schema.get(name)
+            if kind is None or not isinstance(v, kind) or isinstance(v, np.ndarray):
+                v = self._checked(name, v)
+            checked.append((name, v))
         seqs, stored = self._seq, self._values
         with self.lock.write():
             for name, value in checked:

@@ -124,13 +124,14 @@ def _fly(reference: bool, timer_late_s: float = 0.0):
     log = stack.run()
     calls = stack.midlevel.stats.frames_in, stack.midlevel_task._status_seq, stack.link.gate.stats
     stack.close()
-    return log, records, calls
+    return log, records, calls, stack.midlevel_task.steps
 
 
 @needs_native
 def test_the_woken_mid_level_flies_the_polled_flight_bit_for_bit():
-    log_w, rec_w, calls_w = _fly(reference=False)
-    log_p, rec_p, calls_p = _fly(reference=True)
+    log_w, rec_w, calls_w, steps_w = _fly(reference=False)
+    log_p, rec_p, calls_p, steps_p = _fly(reference=True)
+    assert steps_p > 6000 and steps_w < steps_p / 3  # polled at 1 kHz for 6 s; woken: frames and commands
     for f in dataclasses.fields(log_w):
         a, b = getattr(log_w, f.name), getattr(log_p, f.name)
         if isinstance(a, np.ndarray):
@@ -154,7 +155,7 @@ def test_the_woken_mid_level_flies_the_polled_flight_bit_for_bit():
 @needs_native
 def test_a_late_timer_changes_the_flight():
     """The comparison above would catch a missed deadline: a timer 2 ms late moves RX_LOST."""
-    log_late, _, _ = _fly(reference=False, timer_late_s=0.002)
-    log_p, _, _ = _fly(reference=True)
+    log_late = _fly(reference=False, timer_late_s=0.002)[0]
+    log_p = _fly(reference=True)[0]
     lost = [[e.t for e in log.events if e.kind == EventKind.RX_LOST] for log in (log_late, log_p)]
     assert lost[0] and lost[0] != lost[1]
