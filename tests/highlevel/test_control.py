@@ -418,6 +418,35 @@ def test_cascade_scalar_form_gives_the_vector_forms_sticks_to_the_bit():
         assert fast.compute(pose, sp, dt) == _vector_compute(ref, pose, sp, dt), k
 
 
+def test_the_cascades_hypot_is_numpys_to_the_bit():
+    """CascadePid's speed limit takes hypot through abs(complex) (C's hypot, as numpy's is):
+    the same floats as np.hypot, on random values of every scale and on the special ones."""
+    from pilot.highlevel.control.cascade import _libm_hypot
+
+    rng = np.random.default_rng(3)
+    for scale in (1e-300, 1e-3, 1.0, 1e3, 1e150):
+        a, b = rng.normal(size=(2, 20000)) * scale
+        ours = np.array([_libm_hypot(x, y) for x, y in zip(a.tolist(), b.tolist())])
+        assert np.array_equal(ours, np.hypot(a, b))
+    special = (0.0, -0.0, math.inf, -math.inf, math.nan, 5e-324, 1.7e308, -1.7e308)
+    with np.errstate(over="ignore"):
+        for x in special:
+            for y in special:
+                assert np.array_equal(_libm_hypot(x, y), float(np.hypot(x, y)), equal_nan=True), (x, y)
+
+
+def test_pid_clamps_are_min_and_max_ties_and_nan_included():
+    """Pid.update's spelled-out clamps give min(hi, max(lo, x))'s value, also at the limits,
+    for signed zeros and for NaN (which max(lo, NaN) turns into lo)."""
+    for lo, hi in ((-0.5, 0.5), (-0.0, 0.5), (-0.5, 0.0)):
+        cfg = PidConfig(kp=1.0, ki=0.0, kd=0.0, output_min=lo, output_max=hi)
+        for x in (0.0, -0.0, 0.5, -0.5, 0.7, -0.7, math.nan, math.inf, -math.inf):
+            u = Pid(cfg).update(x, 0.0, 0.01)
+            u_raw = 1.0 * (x - 0.0) + 0.0 + -0.0 * 0.0 + 0.0  # Pid's sum, integral and derivative 0
+            want = min(hi, max(lo, u_raw))
+            assert math.copysign(1.0, u) == math.copysign(1.0, want) and u == want, (lo, hi, x)
+
+
 def test_pid_config_is_fixed_at_construction():
     pid = Pid(PidConfig(kp=1.0, ki=1.0, integral_min=-0.5, integral_max=0.5))
     with pytest.raises(AttributeError):

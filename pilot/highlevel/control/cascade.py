@@ -91,6 +91,15 @@ class CascadeConfig:
             raise ValueError(f"CascadeConfig.engage_yaw_fade_s must be >= 0 s, got {self.engage_yaw_fade_s!r}")
 
 
+def _libm_hypot(x: float, y: float) -> float:
+    """np.hypot(x, y) as a float, without numpy's call: abs(complex) is C's hypot too (both are
+    libm's, bit for bit: tests/highlevel/test_control.py); numpy's own for an overflow (inf)."""
+    try:
+        return abs(complex(x, y))
+    except OverflowError:  # (complex's abs raises where hypot gives inf)
+        return float(np.hypot(x, y))
+
+
 class CascadePid:
     """The paper's PID pilot, behind the Controller interface (reset / engage / compute)."""
 
@@ -156,7 +165,7 @@ class CascadePid:
         kp_h = c.position_kp_horizontal
         vsp_x = kp_h * (spx - px) + ffx
         vsp_z = kp_h * (spz - pz) + ffz
-        speed = float(np.hypot(vsp_x, vsp_z))  # numpy's hypot, as the vector form used
+        speed = _libm_hypot(vsp_x, vsp_z)  # numpy's hypot, as the vector form used
         if speed > c.max_speed_horizontal_m_s:
             k = c.max_speed_horizontal_m_s / speed
             vsp_x, vsp_z = vsp_x * k, vsp_z * k
