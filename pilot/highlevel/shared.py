@@ -239,15 +239,21 @@ def _vec3(v, what: str) -> Vec3:
     return t  # type: ignore[return-value]
 
 
-def _set_vec3(obj, field: str, what: str) -> None:
-    """Store obj.field as 3 floats, validated (frozen dataclasses' __post_init__). A tuple of
-    3 floats with a finite sum is one already (the hot path: one test, no call)."""
-    v = getattr(obj, field)
+def _checked_vec3(v, what: str) -> Vec3:
+    """v as stored: 3 floats, validated. A tuple of 3 floats with a finite sum is one already
+    (the hot path: one test); a huge finite sum overflows: _vec3 decides then."""
     if type(v) is tuple and len(v) == 3:
         x, y, z = v
         if type(x) is float and type(y) is float and type(z) is float and isfinite(x + y + z):
-            return
-    object.__setattr__(obj, field, _vec3(v, what))  # (a huge finite sum overflows: _vec3 decides)
+            return v
+    return _vec3(v, what)
+
+
+# The records below are frozen dataclasses with their own __init__: the generated one's
+# object.__setattr__ per field (then __post_init__'s checks) cost more than the rest of a
+# pose task's step, so __init__ checks and writes the fields into the instance dict itself.
+# The same values, the same errors in the same order; frozen, fields, eq, repr and replace
+# as before (tests/highlevel/test_shared.py).
 
 
 @dataclass(frozen=True)
@@ -264,11 +270,14 @@ class Pose:
     yaw: float = 0.0
     yaw_rate: float = 0.0
 
-    def __post_init__(self) -> None:
-        _set_vec3(self, "position", "Pose.position")
-        _set_vec3(self, "velocity", "Pose.velocity")
-        if not (isfinite(self.yaw) and isfinite(self.yaw_rate)):
-            raise ValueError(f"Pose yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
+    def __init__(self, position: Vec3, velocity: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0,
+                 yaw_rate: float = 0.0) -> None:
+        d = self.__dict__
+        d["position"] = _checked_vec3(position, "Pose.position")
+        d["velocity"] = _checked_vec3(velocity, "Pose.velocity")
+        d["yaw"], d["yaw_rate"] = yaw, yaw_rate
+        if not (isfinite(yaw) and isfinite(yaw_rate)):
+            raise ValueError(f"Pose yaw {yaw} and yaw_rate {yaw_rate} must be finite")
 
 
 @dataclass(frozen=True)
@@ -286,12 +295,16 @@ class Setpoint:
     # m/s^2: acceleration feed-forward (the trajectory's curvature), T265 frame
     acceleration: Vec3 = (0.0, 0.0, 0.0)
 
-    def __post_init__(self) -> None:
-        _set_vec3(self, "position", "Setpoint.position")
-        _set_vec3(self, "velocity", "Setpoint.velocity")
-        _set_vec3(self, "acceleration", "Setpoint.acceleration")
-        if not (isfinite(self.yaw) and isfinite(self.yaw_rate)):
-            raise ValueError(f"Setpoint yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
+    def __init__(self, position: Vec3, yaw: float = 0.0, velocity: Vec3 = (0.0, 0.0, 0.0), yaw_rate: float = 0.0,
+                 acceleration: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        d = self.__dict__
+        d["position"] = _checked_vec3(position, "Setpoint.position")
+        d["yaw"] = yaw
+        d["velocity"] = _checked_vec3(velocity, "Setpoint.velocity")
+        d["yaw_rate"] = yaw_rate
+        d["acceleration"] = _checked_vec3(acceleration, "Setpoint.acceleration")
+        if not (isfinite(yaw) and isfinite(yaw_rate)):
+            raise ValueError(f"Setpoint yaw {yaw} and yaw_rate {yaw_rate} must be finite")
 
     def ahead(self, dt: float) -> "Setpoint":
         """The trajectory dt s later, by its feed-forward: the planner samples at 20 Hz, the
@@ -339,8 +352,9 @@ class Sticks:
     throttle: float = -1.0
     yaw: float = 0.0
 
-    def __post_init__(self) -> None:
-        r, p, t, y = self.roll, self.pitch, self.throttle, self.yaw
+    def __init__(self, roll: float = 0.0, pitch: float = 0.0, throttle: float = -1.0, yaw: float = 0.0) -> None:
+        d = self.__dict__
+        d["roll"], d["pitch"], d["throttle"], d["yaw"] = r, p, t, y = roll, pitch, throttle, yaw
         # floats already in [-1, 1] (the hot path: NaN fails the test) stay as they are: the
         # check and the clip would not change them
         if (type(r) is float and type(p) is float and type(t) is float and type(y) is float
@@ -352,7 +366,7 @@ class Sticks:
                     raise ValueError(f"Sticks.{name} must be finite, got {v}")
         for name, v in zip(_STICK_NAMES, (r, p, t, y)):
             if type(v) is not float or not -1.0 <= v <= 1.0:
-                object.__setattr__(self, name, min(1.0, max(-1.0, float(v))))
+                d[name] = min(1.0, max(-1.0, float(v)))
 
     @property
     def s_ll(self) -> np.ndarray:

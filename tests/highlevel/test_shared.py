@@ -230,3 +230,27 @@ def test_records_convert_their_vectors_to_float_tuples():
     assert Pose(exact).position is exact  # already 3 floats: kept as it is
     with pytest.raises(ValueError, match="Setpoint.velocity must be 3 finite numbers"):
         Setpoint((0, 0, 0), velocity=(0.0, float("nan"), 0.0))
+
+
+def test_records_with_their_own_init_stay_frozen_dataclasses():
+    """Pose, Setpoint and Sticks write their fields themselves (no generated __init__): still
+    frozen, still dataclasses (fields, replace, eq, hash, pickle), keywords and defaults as
+    declared, and a huge finite vector (its sum overflows) kept as given."""
+    import dataclasses
+    import pickle
+
+    for rec in (Pose((1.0, 2.0, 3.0), yaw_rate=0.5), Setpoint((1.0, 2.0, 3.0), 0.1, acceleration=(0.0, 1.0, 0.0)),
+                Sticks(pitch=0.5)):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            rec.yaw = 0.2  # type: ignore[misc]
+        cls = type(rec)
+        assert rec == cls(**{f.name: getattr(rec, f.name) for f in dataclasses.fields(cls)})
+        assert hash(rec) == hash(pickle.loads(pickle.dumps(rec))) and pickle.loads(pickle.dumps(rec)) == rec
+        assert dataclasses.replace(rec, yaw=0.3).yaw == 0.3
+        assert {f.name: f.default for f in dataclasses.fields(cls) if f.name != "position"} == \
+               {f.name: getattr(cls(**({"position": (0.0, 0.0, 0.0)} if cls is not Sticks else {})), f.name)
+                for f in dataclasses.fields(cls) if f.name != "position"}
+    huge = (1e308, 1e308, 0.0)
+    assert Pose(huge).position is huge and Setpoint((0.0, 0.0, 0.0), velocity=huge).velocity is huge
+    with pytest.raises(ValueError, match="Pose yaw"):
+        Pose((0.0, 0.0, 0.0), yaw=float("nan"))
