@@ -405,6 +405,10 @@ class Inertial:
     baro_altitude: float = math.nan
     t_sample: float = math.nan
 
+    def __init__(self, gyro: Vec3, accel: Vec3, baro_altitude: float = math.nan, t_sample: float = math.nan) -> None:
+        d = self.__dict__  # (one per IMU sample: see Pose)
+        d["gyro"], d["accel"], d["baro_altitude"], d["t_sample"] = gyro, accel, baro_altitude, t_sample
+
 
 @dataclass(frozen=True)
 class GnssFix:

@@ -113,7 +113,12 @@ class LinkMessageError(MidLevelError, ValueError):
     """A datagram that is not a valid link message (the text says what was wrong)."""
 
 
-@dataclass(frozen=True, slots=True)
+# StickCommand and MidLevelStatus are frozen dataclasses with their own __init__, writing the
+# fields into the instance dict: two commands and one or two statuses are made per 10 ms, and
+# the generated frozen __init__'s setattr per field cost more than encoding them.
+
+
+@dataclass(frozen=True)
 class StickCommand:
     """What the high level wants on the wire.
 
@@ -127,8 +132,12 @@ class StickCommand:
     mask: int
     channels_us: tuple[float, ...]
 
+    def __init__(self, session: int, seq: int, t: float, mask: int, channels_us: tuple[float, ...]) -> None:
+        d = self.__dict__
+        d["session"], d["seq"], d["t"], d["mask"], d["channels_us"] = session, seq, t, mask, channels_us
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True)
 class MidLevelStatus:
     session: int
     seq: int
@@ -144,6 +153,15 @@ class MidLevelStatus:
     link_quality_pct: int = LINK_QUALITY_UNKNOWN
     # dBm: the receiver's uplink RSSI (negative); 0 if unknown
     rssi_dbm: int = 0
+
+    def __init__(self, session: int, seq: int, t: float, authority: Authority, flags: StatusFlag,
+                 last_command_seq: int, channels_us: tuple[float, ...], frames_in: int, frames_out: int,
+                 commands_rejected: int, link_quality_pct: int = LINK_QUALITY_UNKNOWN, rssi_dbm: int = 0) -> None:
+        d = self.__dict__
+        d["session"], d["seq"], d["t"], d["authority"], d["flags"] = session, seq, t, authority, flags
+        d["last_command_seq"], d["channels_us"], d["frames_in"] = last_command_seq, channels_us, frames_in
+        d["frames_out"], d["commands_rejected"] = frames_out, commands_rejected
+        d["link_quality_pct"], d["rssi_dbm"] = link_quality_pct, rssi_dbm
 
 
 def _seal(body: bytes) -> bytes:

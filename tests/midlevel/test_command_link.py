@@ -221,3 +221,26 @@ def test_gate_keeps_commands_within_travel_and_clamps_the_rest():
     wide = cmd(seq=2, t=1.0, ch=(2500.0, 500.0) + CH[2:15] + (math.nan,))  # NaN outside the mask
     got = gate.offer(encode_command(wide), 1.0)
     assert got.channels_us == (2012.0, 988.0) + CH[2:15] + (988.0,) and gate.stats.clamped == 1
+
+
+def test_commands_and_statuses_with_their_own_init_stay_frozen_dataclasses():
+    """StickCommand and MidLevelStatus write their fields themselves (no generated __init__):
+    still frozen dataclasses (fields, replace, eq, hash, pickle), keywords and defaults as
+    declared; an Inertial too."""
+    import pickle
+
+    from pilot.highlevel.shared import Inertial
+
+    cmd = StickCommand(session=7, seq=3, t=1.5, mask=STICK_MASK, channels_us=CH)
+    st = MidLevelStatus(9, 3, 2.5, Authority.CYBER, StatusFlag.RX_ALIVE, 77, CH, 10, 9, 1)
+    imu = Inertial((0.0, 0.0, 0.1), (0.0, 0.0, 9.81), 0.5, 1.25)
+    for rec in (cmd, st, imu):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            rec.t = 0.0  # type: ignore[misc]
+        cls = type(rec)
+        assert rec == cls(**{f.name: getattr(rec, f.name) for f in dataclasses.fields(cls)})
+        assert pickle.loads(pickle.dumps(rec)) == rec and hash(pickle.loads(pickle.dumps(rec))) == hash(rec)
+    assert dataclasses.replace(cmd, seq=4).seq == 4 and dataclasses.replace(st, seq=5).seq == 5
+    assert (st.link_quality_pct, st.rssi_dbm) == (LINK_QUALITY_UNKNOWN, 0)
+    bare = Inertial((0.0, 0.0, 0.1), (0.0, 0.0, 9.81))
+    assert math.isnan(bare.baro_altitude) and math.isnan(bare.t_sample)
