@@ -9,7 +9,7 @@ from typing import Iterable, Mapping
 NUM_CHANNELS = 16
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class RcFrame:
     """One RC frame: 16 proportional channels in microseconds plus the SBUS flags.
 
@@ -27,12 +27,19 @@ class RcFrame:
     frame_lost: bool = False
     failsafe: bool = False
 
-    def __post_init__(self) -> None:
-        if len(self.channels_us) != NUM_CHANNELS:
-            raise ValueError(f"RcFrame needs {NUM_CHANNELS} channels, got {len(self.channels_us)}")
+    def __init__(self, channels_us: tuple[float, ...], ch17: bool = False, ch18: bool = False,
+                 frame_lost: bool = False, failsafe: bool = False) -> None:
+        # the generated frozen __init__ and its checks in one, the fields written into the
+        # instance dict: frames are made several times per SBUS period, and the generated one's
+        # setattr per field cost more than the checks (same values, same errors)
+        d = self.__dict__
+        d["channels_us"], d["ch17"], d["ch18"], d["frame_lost"], d["failsafe"] = \
+            channels_us, ch17, ch18, frame_lost, failsafe
+        if len(channels_us) != NUM_CHANNELS:
+            raise ValueError(f"RcFrame needs {NUM_CHANNELS} channels, got {len(channels_us)}")
         # One sum is NaN or infinite exactly when some value is (the values are far from overflow).
-        if not math.isfinite(sum(self.channels_us)):
-            raise ValueError(f"RcFrame channels must be finite, got {self.channels_us}")
+        if not math.isfinite(sum(channels_us)):
+            raise ValueError(f"RcFrame channels must be finite, got {channels_us}")
 
     def channel(self, number: int) -> float:
         """Channel by its 1-based number, as printed on transmitters."""
