@@ -31,6 +31,8 @@ SBUS_RAW_MID = 992
 SBUS_RAW_MAX = 1811
 _SBUS_US_PER_COUNT = 5.0 / 8.0
 _SBUS_US_OFFSET = 880.0
+# the SBUS scale, us = offset + count * per_count (for pilot/rc/native's compiled codec)
+SBUS_US_OFFSET, SBUS_US_PER_COUNT = _SBUS_US_OFFSET, _SBUS_US_PER_COUNT
 
 # CRSF raw scale: raw 172..1811 <-> 988..2012 us
 CRSF_RAW_MIN = 172

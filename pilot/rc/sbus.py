@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pilot.rc import channels
+from pilot.rc import channels, native
 from pilot.rc.frame import NUM_CHANNELS, RcFrame, Received
 from pilot.rc.line_timing import DEFAULT_MARGIN_S, LineTiming
 from pilot.rc.stream_clock import StreamClock
@@ -131,24 +131,46 @@ def encode_frame(frame: RcFrame, footer: int = FOOTER) -> bytes:
     """RcFrame (us) -> 25 SBUS bytes."""
     if footer not in VALID_FOOTERS:
         raise SbusFrameError(f"footer 0x{footer:02X} is not 0x00 or an SBUS2 footer {SBUS2_FOOTERS}")
-    # counts are clipped to 0..2047 by the conversion, so encode_raw's checks cannot fail
-    packed = _pack_channels(channels.sbus_us_to_raw_list(frame.channels_us))
     flags = (
         (FLAG_CH17 if frame.ch17 else 0)
         | (FLAG_CH18 if frame.ch18 else 0)
         | (FLAG_FRAME_LOST if frame.frame_lost else 0)
         | (FLAG_FAILSAFE if frame.failsafe else 0)
     )
+    if _CODEC is not None:  # the same bytes in C (None: values it leaves to the reference below)
+        out = _CODEC.encode_us(frame.channels_us, flags, footer, _US_OFFSET, _US_PER_COUNT)
+        if out is not None:
+            return out
+    return _encode_reference(frame.channels_us, flags, footer)
+
+
+def _encode_reference(channels_us, flags: int, footer: int) -> bytes:
+    """encode_frame's Python reference (the C codec is checked against it)."""
+    # counts are clipped to 0..2047 by the conversion, so encode_raw's checks cannot fail
+    packed = _pack_channels(channels.sbus_us_to_raw_list(channels_us))
     return bytes((HEADER,)) + packed.to_bytes(22, "little") + bytes((flags, footer))
 
 
 def decode_frame(data: bytes) -> RcFrame:
     """25 SBUS bytes -> RcFrame (us). Raises SbusFrameError on an invalid frame."""
-    raw, flags = decode_raw(data)
-    return _frame_from_raw(raw, flags)
+    check_frame(data)
+    return _frame_of(data)
+
+
+def _frame_of(data: bytes) -> RcFrame:
+    """The RcFrame of 25 bytes already known to be a valid frame (the C codec's channels when
+    it is there, the Python reference's otherwise: the same floats)."""
+    if _CODEC is None:
+        return _frame_from_raw(*_unpack(data))
+    flags = data[23]
+    return RcFrame(_CODEC.us_of(data, _US_OF_RAW), bool(flags & FLAG_CH17), bool(flags & FLAG_CH18),
+                   bool(flags & FLAG_FRAME_LOST), bool(flags & FLAG_FAILSAFE))
 
 
 _US_OF_RAW = channels.SBUS_US_OF_RAW
+_US_OFFSET, _US_PER_COUNT = channels.SBUS_US_OFFSET, channels.SBUS_US_PER_COUNT
+# the per-frame encode and decode compiled (pilot/rc/native), or None: the Python reference
+_CODEC = native.load()
 
 
 def _frame_from_raw(raw: list[int], flags: int) -> RcFrame:
@@ -533,8 +555,7 @@ class SbusParser:
 
     def _decode(self, raw: bytes) -> RcFrame:
         if raw != self._last_raw:
-            values, flags = _unpack(raw)  # validated by is_valid_frame
-            self._last_raw, self._last_frame = raw, _frame_from_raw(values, flags)
+            self._last_raw, self._last_frame = raw, _frame_of(raw)  # validated by is_valid_frame
         return self._last_frame
 
     def _take_frame(self) -> Received:
