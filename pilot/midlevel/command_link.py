@@ -185,6 +185,19 @@ def _open(data: bytes, kind: Kind, size: int) -> tuple[int, int, int, memoryview
     return session, seq, t_ns, view[_HEAD.size : size - _CRC.size]
 
 
+def _fields(data: bytes, kind: Kind, size: int, layout: struct.Struct) -> tuple:
+    """Every field of a valid datagram of `kind` (head and body, `layout`): _open's checks in
+    one pass for the common case (one unpack, the crc over the bytes); any failing check goes
+    to _open, which raises saying which (in its order)."""
+    if len(data) == size:
+        v = layout.unpack_from(data)
+        if v[0] == MAGIC and v[1] == VERSION and v[2] == kind \
+                and _CRC.unpack_from(data, size - _CRC.size)[0] == zlib.crc32(data[: size - _CRC.size]):
+            return v
+    _open(data, kind, size)  # raises LinkMessageError
+    return layout.unpack_from(data)  # (not reached: the checks are the same)
+
+
 def encode_command(cmd: StickCommand) -> bytes:
     if len(cmd.channels_us) != NUM_CHANNELS:
         raise LinkMessageError(f"command needs {NUM_CHANNELS} channel values, got {len(cmd.channels_us)}")
@@ -194,8 +207,7 @@ def encode_command(cmd: StickCommand) -> bytes:
 
 def decode_command(data: bytes) -> StickCommand:
     """Parse and validate a command datagram (format only; freshness is the listener's job)."""
-    _open(data, Kind.COMMAND, COMMAND_SIZE)  # size, magic, version, kind and crc, or LinkMessageError
-    v = _COMMAND.unpack_from(data)
+    v = _fields(data, Kind.COMMAND, COMMAND_SIZE, _COMMAND)  # size, magic, version, kind and crc, or LinkMessageError
     mask, values = v[6], v[7:]
     if mask == 0:
         raise LinkMessageError("command provides no channel (mask 0)")
@@ -229,8 +241,7 @@ _AUTHORITY = {int(a): a for a in Authority}  # value -> member, without an enum 
 
 
 def decode_status(data: bytes) -> MidLevelStatus:
-    _open(data, Kind.STATUS, STATUS_SIZE)  # size, magic, version, kind and crc, or LinkMessageError
-    v = _STATUS.unpack_from(data)
+    v = _fields(data, Kind.STATUS, STATUS_SIZE, _STATUS)  # size, magic, version, kind and crc, or LinkMessageError
     authority = _AUTHORITY.get(v[6])
     return MidLevelStatus(
         v[3], v[4], v[5] * 1e-9, authority if authority is not None else Authority(v[6]), status_flags(v[7]), v[8],

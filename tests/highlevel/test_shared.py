@@ -254,3 +254,16 @@ def test_records_with_their_own_init_stay_frozen_dataclasses():
     assert Pose(huge).position is huge and Setpoint((0.0, 0.0, 0.0), velocity=huge).velocity is huge
     with pytest.raises(ValueError, match="Pose yaw"):
         Pose((0.0, 0.0, 0.0), yaw=float("nan"))
+
+
+def test_sticks_to_channels_is_normalized_to_us_per_stick():
+    """to_channels_us's inlined float path gives pilot.rc.channels.normalized_to_us's values."""
+    from pilot.rc.channels import normalized_to_us
+
+    rng = np.random.default_rng(5)
+    for values in [(-1.0, 1.0, -0.0, 0.0)] + [tuple(rng.uniform(-1.0, 1.0, 4).tolist()) for _ in range(500)]:
+        s = Sticks(*values)
+        for cmap in (AETR, TAER):
+            ch = s.to_channels_us(cmap)
+            assert [ch[cmap.roll], ch[cmap.pitch], ch[cmap.throttle], ch[cmap.yaw]] == \
+                   [normalized_to_us(v) for v in values]
