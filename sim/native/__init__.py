@@ -105,7 +105,8 @@ def _build(cc: str) -> Path:
 
 
 def disabled_by_env() -> bool:
-    """CYBERPILOT_NATIVE=0: run every Python reference (core, battery, turbulence, loop)."""
+    """CYBERPILOT_NATIVE=0: run every Python reference (core, battery, turbulence, loop; and pilot/rc/native's
+    SBUS codec, which reads the same switch)."""
     return os.environ.get("CYBERPILOT_NATIVE", "") == "0"
 
 

@@ -98,3 +98,19 @@ def test_switched_off_the_reference_encodes_and_decodes_alone():
     frame = RcFrame((1234.5,) * 16, frame_lost=True)
     assert out[:2] == ["True", "CYBERPILOT_NATIVE=0"]
     assert out[2] == _reference_bytes(frame, 0).hex() and float(out[3]) == sbus.decode_frame(bytes.fromhex(out[2])).channels_us[0]
+
+
+def test_without_a_compiler_the_reference_runs_and_says_why(tmp_path):
+    """An on-board install with no C compiler: the codec is None, the reason is kept, and
+    frames encode and decode through the reference, the same bytes."""
+    code = ("from pilot.rc import sbus, native; from pilot.rc.frame import RcFrame; "
+            "b = sbus.encode_frame(RcFrame((1600.25,) * 16)); "
+            "print(sbus._CODEC is None, b.hex(), sbus.decode_frame(b).channels_us[3]); print(native.unavailable_reason())")
+    env = {**os.environ, "CC": str(tmp_path / "no-such-cc"), "XDG_CACHE_HOME": str(tmp_path),
+           "PYTHONPATH": os.pathsep.join(sys.path)}
+    env.pop("CYBERPILOT_NATIVE", None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    first, reason = out.splitlines()[0].split(), out.splitlines()[1]
+    assert first[0] == "True" and first[1] == _reference_bytes(RcFrame((1600.25,) * 16), 0).hex()
+    assert float(first[2]) == sbus.decode_frame(bytes.fromhex(first[1])).channels_us[3]
+    assert "no-such-cc" in reason
