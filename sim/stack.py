@@ -327,9 +327,10 @@ class SimStack:
         if views is None or views[0] is not d or views[1] is not ref:
             views = self._truth_views = self._views_for(d, ref)
         _, _, rotation, origin, site_xpos, lin_vel, quat, xmat_z, ang_vel = views
-        # ref.position and ref.vector's operations, on views made once
-        p = rotation @ (site_xpos - origin)
-        v = rotation @ lin_vel
+        # ref.position and ref.vector's operations, on views made once; ndarray.dot is the same
+        # matrix-vector product as @ (BLAS's, bit for bit: tests/sim/test_stack.py) at half the call cost
+        p = rotation.dot(site_xpos - origin)
+        v = rotation.dot(lin_vel)
         _, _, yaw_w = euler_from_quat(*quat.tolist())
         # a free joint's angular velocity is in the body frame: yaw rate = its world z component
         x6, x7, x8 = xmat_z.tolist()

@@ -331,12 +331,6 @@ class Setpoint:
 _STICK_NAMES = ("roll", "pitch", "throttle", "yaw")
 
 
-def _us_to_stick(us: float) -> float:
-    """pilot.rc.channels.us_to_normalized for one float (the same value, NaN -> -1 included)."""
-    x = (us - US_MID) / US_HALF_RANGE
-    return x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
-
-
 @dataclass(frozen=True)
 class Sticks:
     """Stick values, normalized: -1 = 988 us, 0 = 1500 us, +1 = 2012 us (pilot.rc.channels).
@@ -400,8 +394,16 @@ class Sticks:
     @classmethod
     def from_channels_us(cls, channels_us, channel_map: ChannelMap = AETR) -> "Sticks":
         """The sticks read from 16 channel values (us)."""
-        return cls(_us_to_stick(float(channels_us[channel_map.roll])), _us_to_stick(float(channels_us[channel_map.pitch])),
-                   _us_to_stick(float(channels_us[channel_map.throttle])), _us_to_stick(float(channels_us[channel_map.yaw])))
+        # pilot.rc.channels.us_to_normalized's value for one float (NaN -> -1 included), per stick,
+        # spelled out (every status and every flight-log row)
+        x = (float(channels_us[channel_map.roll]) - US_MID) / US_HALF_RANGE
+        r = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
+        x = (float(channels_us[channel_map.pitch]) - US_MID) / US_HALF_RANGE
+        p = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
+        x = (float(channels_us[channel_map.throttle]) - US_MID) / US_HALF_RANGE
+        t = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
+        x = (float(channels_us[channel_map.yaw]) - US_MID) / US_HALF_RANGE
+        return cls(r, p, t, x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0))
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from pilot.midlevel.command_link import Authority
 from pilot.midlevel.switch import EventKind
 from pilot.highlevel.planner.missions import CircleMission
 from pilot.midlevel.switch import SwitchConfig
+from pilot.highlevel.shared import Pose
 from sim.stack import SimStack, StackConfig
 
 STICK_CHANNELS = range(4)
@@ -115,3 +116,27 @@ def test_the_simulated_human_flips_the_switch_the_mid_level_is_configured_with()
     assert sorted(ch7) == pytest.approx([1100.0, 1900.0], abs=0.7)  # SBUS counts round by < 0.63 us
     with pytest.raises(ValueError, match="not a free aux channel"):
         SimStack(StackConfig(switch=sw, aux_channels_us={7: 2012.0}))
+
+
+def test_the_truth_pose_is_the_t265_references_to_the_bit():
+    """SimStack.truth_pose (views into MjData, ndarray.dot) gives what T265Reference.position and
+    .vector give (matmul), through a flight and after a reset with a randomized heading."""
+    import math as _math
+
+    from pilot.highlevel.frames import wrap_angle
+    from sim.frames import euler_from_quat
+
+    for cfg in (StackConfig(mission="circle", duration_s=3.0), StackConfig(mission="hover", duration_s=2.0,
+                                                                          randomize=True, seed=4)):
+        stack = SimStack(cfg)
+        d, ref = stack.sim.physics.data, stack.sim.t265.reference
+        for t in (0.3, 1.1, 1.9):
+            stack.run(t)
+            got = stack.truth_pose()
+            _, _, yaw_w = euler_from_quat(*d.qpos[3:7].tolist())
+            x6, x7, x8 = d.xmat[stack._body][6:9].tolist()
+            w0, w1, w2 = d.qvel[3:6].tolist()
+            want = Pose(tuple(ref.position(d.site_xpos[stack._t265_site]).tolist()), tuple(ref.vector(d.qvel[0:3]).tolist()),
+                        wrap_angle(yaw_w - ref.yaw0), x6 * w0 + x7 * w1 + x8 * w2)
+            assert got == want and _math.isfinite(got.yaw)
+        stack.close()
