@@ -49,7 +49,7 @@ from pilot.rc.sbus import FRAME_WIRE_TIME_S
 from sim.flight_log import FlightLog, FlightLogTask
 from sim.frames import T265Reference, euler_from_quat
 from sim.human import ExpertHuman, HumanPilot, HumanView
-from sim.lockstep import CompiledLockstep
+from sim.lockstep import CompiledLockstep, Wake
 from sim.sensor_sources import CameraImageTask, GnssSource, InertialSource, T265Source
 from sim.simulator import SimConfig, Simulator
 
@@ -82,7 +82,8 @@ class StackConfig:
     control_hz: float = 100.0
     communication_hz: float = 100.0
     human_hz: float = 100.0
-    # Hz: how often the mid-level polls the receiver wire (a real one wakes on bytes)
+    # Hz: the mid-level's poll grid: it acts at the first poll instant after bytes or a
+    # command arrive or its timeout is due (the idle polls are skipped: MidLevelTask)
     midlevel_poll_hz: float = 1000.0
     # s: the mid-level's processing time before its output frame starts on the wire
     midlevel_latency_s: float = 100e-6
@@ -118,20 +119,30 @@ class MidLevelTask:
 
     Polls the receiver link; every chunk that has arrived is fed to MidLevel.on_rx_bytes with
     the newest accepted command; output frames go on the FC link `latency_s` later, taking
-    the SBUS wire time to arrive. Replies with a status after each frame, like SerialRelay."""
+    the SBUS wire time to arrive. Replies with a status after each frame, like SerialRelay.
+
+    Woken, not polled, in the C lockstep loop (`wake`, sim.lockstep.Wake): a poll acts only
+    when receiver bytes have arrived, a datagram waits, or the receiver-silence timeout is
+    due (MidLevel.rx_timeout_after_s); the step's first lines are that same test, so the polls
+    skipped are the ones that do nothing. Nothing else here depends on the time of a poll:
+    status replies follow frames, and commands are judged fresh when a frame is decided."""
 
     name = "midlevel"
 
     def __init__(self, core: MidLevel, rx_link, fc_link, link: LoopbackLink, rate_hz: float, latency_s: float):
         self.core, self.rx, self.fc, self.link = core, rx_link, fc_link, link
         self.rate_hz, self.latency_s = rate_hz, latency_s
-        # the two inboxes, looked at on every poll (most polls find both empty)
+        # the two inboxes, looked at on every poll the runner makes
         self._q = rx_link._timed
         self._datagrams = link._to_mid
+        self.wake = Wake(timed=(self._q,), inboxes=(self._datagrams,))
+        self._timer = self.wake.timer_s
         self.command = None
         self._status_seq = 0
+        self.steps = 0  # steps run (woken: far fewer than rate_hz per sim s)
 
     def step(self, now: float) -> None:
+        self.steps += 1
         if self._datagrams:  # (drain with nothing waiting does nothing)
             cmd = self.link.drain(now)
             if cmd is not None:
@@ -142,9 +153,11 @@ class MidLevelTask:
             last = core.last_rx_t
             if last is not None and now - last > core.rx_timeout_s:  # (check_rx_timeout's own test)
                 core.check_rx_timeout(now)
+                self._timer[0] = core.rx_timeout_after_s()
             return
         data = b"".join([d for _, d in self.rx.read_until(now)])
         out = self.core.on_rx_bytes(data, now, self.command)
+        self._timer[0] = self.core.rx_timeout_after_s()
         if out:
             t0 = now + self.latency_s
             self.fc.write_at(out, t0 + FRAME_WIRE_TIME_S * (len(out) / 25.0), t0)
@@ -203,6 +216,7 @@ class SimStack:
         self.config = cfg = config or StackConfig()
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5717]))
         self._truth_cache: tuple[float, Pose] | None = None
+        self._truth_views: tuple | None = None  # truth_pose's views into MjData (_views_for)
         sim_cfg = cfg.sim
         qpos = None
         if cfg.randomize:
@@ -309,17 +323,28 @@ class SimStack:
         ref = sim.t265.reference if sim.t265 else None
         if ref is None:
             ref = T265Reference()  # no T265 model: its frame as it would be at the origin
-        p = ref.position(d.site_xpos[self._t265_site])
-        qvel = d.qvel
-        v = ref.vector(qvel[0:3])
-        _, _, yaw_w = euler_from_quat(*d.qpos[3:7].tolist())
+        views = self._truth_views
+        if views is None or views[0] is not d or views[1] is not ref:
+            views = self._truth_views = self._views_for(d, ref)
+        _, _, rotation, origin, site_xpos, lin_vel, quat, xmat_z, ang_vel = views
+        # ref.position and ref.vector's operations, on views made once; ndarray.dot is the same
+        # matrix-vector product as @ (BLAS's, bit for bit: tests/sim/test_stack.py) at half the call cost
+        p = rotation.dot(site_xpos - origin)
+        v = rotation.dot(lin_vel)
+        _, _, yaw_w = euler_from_quat(*quat.tolist())
         # a free joint's angular velocity is in the body frame: yaw rate = its world z component
-        x6, x7, x8 = d.xmat[self._body][6:9].tolist()
-        w0, w1, w2 = qvel[3:6].tolist()
+        x6, x7, x8 = xmat_z.tolist()
+        w0, w1, w2 = ang_vel.tolist()
         yaw_rate = x6 * w0 + x7 * w1 + x8 * w2
         pose = Pose(tuple(p.tolist()), tuple(v.tolist()), wrap_angle(yaw_w - ref.yaw0), yaw_rate)
         self._truth_cache = (d.time, pose)
         return pose
+
+    def _views_for(self, d, ref: T265Reference) -> tuple:
+        """truth_pose's inputs as views into MjData `d` (they follow every step) and the
+        reference's rotation and origin as arrays (what ref.position makes of them per call)."""
+        return (d, ref, ref.rotation, np.asarray(ref.origin, dtype=np.float64), d.site_xpos[self._t265_site],
+                d.qvel[0:3], d.qpos[3:7], d.xmat[self._body][6:9], d.qvel[3:6])
 
     def default_duration(self) -> float:
         return self.default_duration_for(self.config)

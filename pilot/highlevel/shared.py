@@ -177,7 +177,9 @@ class SharedState:
 
     def write(self, name: str, value: Any, t: float) -> None:
         """Store value (t: s, scheduler clock)."""
-        value = self._checked(name, value)
+        kind = self.schema.get(name)  # _checked's tests, inline for the common case (one write per task step)
+        if kind is None or not isinstance(value, kind) or isinstance(value, np.ndarray):
+            value = self._checked(name, value)
         seqs = self._seq
         with self.lock.write():
             seq = seqs[name] + 1
@@ -186,7 +188,12 @@ class SharedState:
 
     def write_many(self, values: Mapping[str, Any], t: float) -> None:
         """Store several values at once: a reader sees all of them or none."""
-        checked = [(name, self._checked(name, v)) for name, v in values.items()]
+        schema, checked = self.schema, []
+        for name, v in values.items():  # _checked's tests, inline for the common case
+            kind = schema.get(name)
+            if kind is None or not isinstance(v, kind) or isinstance(v, np.ndarray):
+                v = self._checked(name, v)
+            checked.append((name, v))
         seqs, stored = self._seq, self._values
         with self.lock.write():
             for name, value in checked:
@@ -232,15 +239,21 @@ def _vec3(v, what: str) -> Vec3:
     return t  # type: ignore[return-value]
 
 
-def _set_vec3(obj, field: str, what: str) -> None:
-    """Store obj.field as 3 floats, validated (frozen dataclasses' __post_init__). A tuple of
-    3 floats with a finite sum is one already (the hot path: one test, no call)."""
-    v = getattr(obj, field)
+def _checked_vec3(v, what: str) -> Vec3:
+    """v as stored: 3 floats, validated. A tuple of 3 floats with a finite sum is one already
+    (the hot path: one test); a huge finite sum overflows: _vec3 decides then."""
     if type(v) is tuple and len(v) == 3:
         x, y, z = v
         if type(x) is float and type(y) is float and type(z) is float and isfinite(x + y + z):
-            return
-    object.__setattr__(obj, field, _vec3(v, what))  # (a huge finite sum overflows: _vec3 decides)
+            return v
+    return _vec3(v, what)
+
+
+# The records below are frozen dataclasses with their own __init__: the generated one's
+# object.__setattr__ per field (then __post_init__'s checks) cost more than the rest of a
+# pose task's step, so __init__ checks and writes the fields into the instance dict itself.
+# The same values, the same errors in the same order; frozen, fields, eq, repr and replace
+# as before (tests/highlevel/test_shared.py).
 
 
 @dataclass(frozen=True)
@@ -257,11 +270,14 @@ class Pose:
     yaw: float = 0.0
     yaw_rate: float = 0.0
 
-    def __post_init__(self) -> None:
-        _set_vec3(self, "position", "Pose.position")
-        _set_vec3(self, "velocity", "Pose.velocity")
-        if not (isfinite(self.yaw) and isfinite(self.yaw_rate)):
-            raise ValueError(f"Pose yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
+    def __init__(self, position: Vec3, velocity: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0,
+                 yaw_rate: float = 0.0) -> None:
+        d = self.__dict__
+        d["position"] = _checked_vec3(position, "Pose.position")
+        d["velocity"] = _checked_vec3(velocity, "Pose.velocity")
+        d["yaw"], d["yaw_rate"] = yaw, yaw_rate
+        if not (isfinite(yaw) and isfinite(yaw_rate)):
+            raise ValueError(f"Pose yaw {yaw} and yaw_rate {yaw_rate} must be finite")
 
 
 @dataclass(frozen=True)
@@ -279,12 +295,16 @@ class Setpoint:
     # m/s^2: acceleration feed-forward (the trajectory's curvature), T265 frame
     acceleration: Vec3 = (0.0, 0.0, 0.0)
 
-    def __post_init__(self) -> None:
-        _set_vec3(self, "position", "Setpoint.position")
-        _set_vec3(self, "velocity", "Setpoint.velocity")
-        _set_vec3(self, "acceleration", "Setpoint.acceleration")
-        if not (isfinite(self.yaw) and isfinite(self.yaw_rate)):
-            raise ValueError(f"Setpoint yaw {self.yaw} and yaw_rate {self.yaw_rate} must be finite")
+    def __init__(self, position: Vec3, yaw: float = 0.0, velocity: Vec3 = (0.0, 0.0, 0.0), yaw_rate: float = 0.0,
+                 acceleration: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        d = self.__dict__
+        d["position"] = _checked_vec3(position, "Setpoint.position")
+        d["yaw"] = yaw
+        d["velocity"] = _checked_vec3(velocity, "Setpoint.velocity")
+        d["yaw_rate"] = yaw_rate
+        d["acceleration"] = _checked_vec3(acceleration, "Setpoint.acceleration")
+        if not (isfinite(yaw) and isfinite(yaw_rate)):
+            raise ValueError(f"Setpoint yaw {yaw} and yaw_rate {yaw_rate} must be finite")
 
     def ahead(self, dt: float) -> "Setpoint":
         """The trajectory dt s later, by its feed-forward: the planner samples at 20 Hz, the
@@ -311,12 +331,6 @@ class Setpoint:
 _STICK_NAMES = ("roll", "pitch", "throttle", "yaw")
 
 
-def _us_to_stick(us: float) -> float:
-    """pilot.rc.channels.us_to_normalized for one float (the same value, NaN -> -1 included)."""
-    x = (us - US_MID) / US_HALF_RANGE
-    return x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
-
-
 @dataclass(frozen=True)
 class Sticks:
     """Stick values, normalized: -1 = 988 us, 0 = 1500 us, +1 = 2012 us (pilot.rc.channels).
@@ -332,8 +346,9 @@ class Sticks:
     throttle: float = -1.0
     yaw: float = 0.0
 
-    def __post_init__(self) -> None:
-        r, p, t, y = self.roll, self.pitch, self.throttle, self.yaw
+    def __init__(self, roll: float = 0.0, pitch: float = 0.0, throttle: float = -1.0, yaw: float = 0.0) -> None:
+        d = self.__dict__
+        d["roll"], d["pitch"], d["throttle"], d["yaw"] = r, p, t, y = roll, pitch, throttle, yaw
         # floats already in [-1, 1] (the hot path: NaN fails the test) stay as they are: the
         # check and the clip would not change them
         if (type(r) is float and type(p) is float and type(t) is float and type(y) is float
@@ -345,7 +360,7 @@ class Sticks:
                     raise ValueError(f"Sticks.{name} must be finite, got {v}")
         for name, v in zip(_STICK_NAMES, (r, p, t, y)):
             if type(v) is not float or not -1.0 <= v <= 1.0:
-                object.__setattr__(self, name, min(1.0, max(-1.0, float(v))))
+                d[name] = min(1.0, max(-1.0, float(v)))
 
     @property
     def s_ll(self) -> np.ndarray:
@@ -358,6 +373,18 @@ class Sticks:
         ch = [1500.0] * NUM_CHANNELS if base_us is None else [float(v) for v in base_us]
         if len(ch) != NUM_CHANNELS:
             raise ValueError(f"base_us needs {NUM_CHANNELS} values, got {len(ch)}")
+        r, p, t, y = self.roll, self.pitch, self.throttle, self.yaw
+        if type(r) is float and type(p) is float and type(t) is float and type(y) is float:
+            # normalized_to_us's float path, inlined (every command: 100 Hz)
+            v = r if r > -1.0 else -1.0
+            ch[channel_map.roll] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
+            v = p if p > -1.0 else -1.0
+            ch[channel_map.pitch] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
+            v = t if t > -1.0 else -1.0
+            ch[channel_map.throttle] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
+            v = y if y > -1.0 else -1.0
+            ch[channel_map.yaw] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
+            return tuple(ch)
         ch[channel_map.roll] = normalized_to_us(self.roll)
         ch[channel_map.pitch] = normalized_to_us(self.pitch)
         ch[channel_map.throttle] = normalized_to_us(self.throttle)
@@ -367,8 +394,16 @@ class Sticks:
     @classmethod
     def from_channels_us(cls, channels_us, channel_map: ChannelMap = AETR) -> "Sticks":
         """The sticks read from 16 channel values (us)."""
-        return cls(_us_to_stick(float(channels_us[channel_map.roll])), _us_to_stick(float(channels_us[channel_map.pitch])),
-                   _us_to_stick(float(channels_us[channel_map.throttle])), _us_to_stick(float(channels_us[channel_map.yaw])))
+        # pilot.rc.channels.us_to_normalized's value for one float (NaN -> -1 included), per stick,
+        # spelled out (every status and every flight-log row)
+        x = (float(channels_us[channel_map.roll]) - US_MID) / US_HALF_RANGE
+        r = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
+        x = (float(channels_us[channel_map.pitch]) - US_MID) / US_HALF_RANGE
+        p = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
+        x = (float(channels_us[channel_map.throttle]) - US_MID) / US_HALF_RANGE
+        t = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
+        x = (float(channels_us[channel_map.yaw]) - US_MID) / US_HALF_RANGE
+        return cls(r, p, t, x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0))
 
 
 @dataclass(frozen=True)
@@ -383,6 +418,10 @@ class Inertial:
     accel: Vec3
     baro_altitude: float = math.nan
     t_sample: float = math.nan
+
+    def __init__(self, gyro: Vec3, accel: Vec3, baro_altitude: float = math.nan, t_sample: float = math.nan) -> None:
+        d = self.__dict__  # (one per IMU sample: see Pose)
+        d["gyro"], d["accel"], d["baro_altitude"], d["t_sample"] = gyro, accel, baro_altitude, t_sample
 
 
 @dataclass(frozen=True)

@@ -113,7 +113,12 @@ class LinkMessageError(MidLevelError, ValueError):
     """A datagram that is not a valid link message (the text says what was wrong)."""
 
 
-@dataclass(frozen=True, slots=True)
+# StickCommand and MidLevelStatus are frozen dataclasses with their own __init__, writing the
+# fields into the instance dict: two commands and one or two statuses are made per 10 ms, and
+# the generated frozen __init__'s setattr per field cost more than encoding them.
+
+
+@dataclass(frozen=True)
 class StickCommand:
     """What the high level wants on the wire.
 
@@ -127,8 +132,12 @@ class StickCommand:
     mask: int
     channels_us: tuple[float, ...]
 
+    def __init__(self, session: int, seq: int, t: float, mask: int, channels_us: tuple[float, ...]) -> None:
+        d = self.__dict__
+        d["session"], d["seq"], d["t"], d["mask"], d["channels_us"] = session, seq, t, mask, channels_us
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True)
 class MidLevelStatus:
     session: int
     seq: int
@@ -144,6 +153,15 @@ class MidLevelStatus:
     link_quality_pct: int = LINK_QUALITY_UNKNOWN
     # dBm: the receiver's uplink RSSI (negative); 0 if unknown
     rssi_dbm: int = 0
+
+    def __init__(self, session: int, seq: int, t: float, authority: Authority, flags: StatusFlag,
+                 last_command_seq: int, channels_us: tuple[float, ...], frames_in: int, frames_out: int,
+                 commands_rejected: int, link_quality_pct: int = LINK_QUALITY_UNKNOWN, rssi_dbm: int = 0) -> None:
+        d = self.__dict__
+        d["session"], d["seq"], d["t"], d["authority"], d["flags"] = session, seq, t, authority, flags
+        d["last_command_seq"], d["channels_us"], d["frames_in"] = last_command_seq, channels_us, frames_in
+        d["frames_out"], d["commands_rejected"] = frames_out, commands_rejected
+        d["link_quality_pct"], d["rssi_dbm"] = link_quality_pct, rssi_dbm
 
 
 def _seal(body: bytes) -> bytes:
@@ -167,6 +185,19 @@ def _open(data: bytes, kind: Kind, size: int) -> tuple[int, int, int, memoryview
     return session, seq, t_ns, view[_HEAD.size : size - _CRC.size]
 
 
+def _fields(data: bytes, kind: Kind, size: int, layout: struct.Struct) -> tuple:
+    """Every field of a valid datagram of `kind` (head and body, `layout`): _open's checks in
+    one pass for the common case (one unpack, the crc over the bytes); any failing check goes
+    to _open, which raises saying which (in its order)."""
+    if len(data) == size:
+        v = layout.unpack_from(data)
+        if v[0] == MAGIC and v[1] == VERSION and v[2] == kind \
+                and _CRC.unpack_from(data, size - _CRC.size)[0] == zlib.crc32(data[: size - _CRC.size]):
+            return v
+    _open(data, kind, size)  # raises LinkMessageError
+    return layout.unpack_from(data)  # (not reached: the checks are the same)
+
+
 def encode_command(cmd: StickCommand) -> bytes:
     if len(cmd.channels_us) != NUM_CHANNELS:
         raise LinkMessageError(f"command needs {NUM_CHANNELS} channel values, got {len(cmd.channels_us)}")
@@ -176,8 +207,7 @@ def encode_command(cmd: StickCommand) -> bytes:
 
 def decode_command(data: bytes) -> StickCommand:
     """Parse and validate a command datagram (format only; freshness is the listener's job)."""
-    _open(data, Kind.COMMAND, COMMAND_SIZE)  # size, magic, version, kind and crc, or LinkMessageError
-    v = _COMMAND.unpack_from(data)
+    v = _fields(data, Kind.COMMAND, COMMAND_SIZE, _COMMAND)  # size, magic, version, kind and crc, or LinkMessageError
     mask, values = v[6], v[7:]
     if mask == 0:
         raise LinkMessageError("command provides no channel (mask 0)")
@@ -211,8 +241,7 @@ _AUTHORITY = {int(a): a for a in Authority}  # value -> member, without an enum 
 
 
 def decode_status(data: bytes) -> MidLevelStatus:
-    _open(data, Kind.STATUS, STATUS_SIZE)  # size, magic, version, kind and crc, or LinkMessageError
-    v = _STATUS.unpack_from(data)
+    v = _fields(data, Kind.STATUS, STATUS_SIZE, _STATUS)  # size, magic, version, kind and crc, or LinkMessageError
     authority = _AUTHORITY.get(v[6])
     return MidLevelStatus(
         v[3], v[4], v[5] * 1e-9, authority if authority is not None else Authority(v[6]), status_flags(v[7]), v[8],
