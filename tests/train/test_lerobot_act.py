@@ -216,11 +216,11 @@ def test_visual_task_eval_flies_a_lerobot_row(act_run, tmp_path, capsys):
 
 
 def test_act_chunk_exports_to_onnx_with_parity_and_the_contract_says_why_it_cannot_fly_it(act_run, tmp_path, capsys):
-    """`python -m train.lerobot_policy export`: onnxruntime matches lerobot's torch path on
+    """`python -m train.cli_lerobot export`: onnxruntime matches lerobot's torch path on
     dataset rows; our loader refuses the graph for its type and for its chunk output."""
     import onnxruntime as ort
 
-    from train.lerobot_policy import main
+    from train.cli_lerobot import main
 
     out, _ = act_run
     onnx_path = tmp_path / "x" / "act_chunk.onnx"
@@ -240,7 +240,7 @@ def test_act_chunk_exports_to_onnx_with_parity_and_the_contract_says_why_it_cann
 
 
 def test_time_flies_held_out_episodes_and_reports_per_tick_wall_time(act_run, capsys):
-    from train.lerobot_policy import main
+    from train.cli_lerobot import main
 
     out, _ = act_run
     assert main(["time", str(out), "--episodes", "1", "--seed", "2", "--json"]) == 0
