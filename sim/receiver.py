@@ -22,7 +22,7 @@ from typing import Callable, Literal, Protocol
 
 import numpy as np
 
-from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap, normalized_to_us
+from pilot.rc.channels import AETR, ChannelMap, put_sticks_us
 from pilot.rc.frame import NUM_CHANNELS, RcFrame
 from pilot.rc.sbus import FRAME_WIRE_TIME_S, encode_frame
 
@@ -56,23 +56,7 @@ class StickSource:
         self._frame: RcFrame | None = None
 
     def set_sticks(self, roll: float, pitch: float, throttle: float, yaw: float) -> None:
-        m = self.channel_map
-        ch = self._ch
-        if type(roll) is float and type(pitch) is float and type(throttle) is float and type(yaw) is float:
-            # normalized_to_us's float path, inlined (it runs every control step)
-            v = roll if roll > -1.0 else -1.0
-            ch[m.roll] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
-            v = pitch if pitch > -1.0 else -1.0
-            ch[m.pitch] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
-            v = throttle if throttle > -1.0 else -1.0
-            ch[m.throttle] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
-            v = yaw if yaw > -1.0 else -1.0
-            ch[m.yaw] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
-        else:
-            ch[m.roll] = normalized_to_us(roll)
-            ch[m.pitch] = normalized_to_us(pitch)
-            ch[m.throttle] = normalized_to_us(throttle)
-            ch[m.yaw] = normalized_to_us(yaw)
+        put_sticks_us(self._ch, self.channel_map, roll, pitch, throttle, yaw)
         self._frame = None
 
     def set_arm(self, armed: bool) -> None:

@@ -25,7 +25,7 @@ from typing import Any, Callable, ContextManager, Generic, Mapping, NamedTuple, 
 
 import numpy as np
 
-from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap, normalized_to_us
+from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap, put_sticks_us
 from pilot.rc.frame import NUM_CHANNELS
 
 T = TypeVar("T")
@@ -373,22 +373,7 @@ class Sticks:
         ch = [1500.0] * NUM_CHANNELS if base_us is None else [float(v) for v in base_us]
         if len(ch) != NUM_CHANNELS:
             raise ValueError(f"base_us needs {NUM_CHANNELS} values, got {len(ch)}")
-        r, p, t, y = self.roll, self.pitch, self.throttle, self.yaw
-        if type(r) is float and type(p) is float and type(t) is float and type(y) is float:
-            # normalized_to_us's float path, inlined (every command: 100 Hz)
-            v = r if r > -1.0 else -1.0
-            ch[channel_map.roll] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
-            v = p if p > -1.0 else -1.0
-            ch[channel_map.pitch] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
-            v = t if t > -1.0 else -1.0
-            ch[channel_map.throttle] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
-            v = y if y > -1.0 else -1.0
-            ch[channel_map.yaw] = US_MID + (v if v < 1.0 else 1.0) * US_HALF_RANGE
-            return tuple(ch)
-        ch[channel_map.roll] = normalized_to_us(self.roll)
-        ch[channel_map.pitch] = normalized_to_us(self.pitch)
-        ch[channel_map.throttle] = normalized_to_us(self.throttle)
-        ch[channel_map.yaw] = normalized_to_us(self.yaw)
+        put_sticks_us(ch, channel_map, self.roll, self.pitch, self.throttle, self.yaw)
         return tuple(ch)
 
     @classmethod

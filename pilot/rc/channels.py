@@ -113,6 +113,15 @@ def normalized_to_us(value):
     return US_MID + v * US_HALF_RANGE
 
 
+def put_sticks_us(channels_us: list, channel_map, roll, pitch, throttle, yaw) -> None:
+    """Write four normalized sticks ([-1, 1]) as microseconds (normalized_to_us) into their
+    channels of channels_us (a list of 16 values, us) by channel_map (a ChannelMap)."""
+    channels_us[channel_map.roll] = normalized_to_us(roll)
+    channels_us[channel_map.pitch] = normalized_to_us(pitch)
+    channels_us[channel_map.throttle] = normalized_to_us(throttle)
+    channels_us[channel_map.yaw] = normalized_to_us(yaw)
+
+
 # --- channel maps -----------------------------------------------------------------------
 
 STICKS = ("roll", "pitch", "throttle", "yaw")  # the paper's first four channels, by meaning
