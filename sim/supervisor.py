@@ -10,7 +10,15 @@ channel 8.
 The rule (SupervisorConfig; every quantity from what a pilot sees: the true pose and the
 mission's setpoint, sim.human.HumanView):
 
-- channel 8 goes high at `engage_at_s` (the first hand-over, kind "engage");
+- the first hand-over (channel 8 high, kind "engage") comes at `engage_at_s` or later, once
+  the drone is steady (the hand-back rule below: error and tilt under the hand-back bounds
+  for `handback_hold_s`), and at `engage_by_s` at the latest. Why: the takeovers of the first
+  rounds clustered 0-10 s after a hand-over at a fixed 2 s, where the policy inherited the
+  human's post-arm sag (0.5-0.6 m below the setpoint at 0.8 s, climbing back at 1 m/s at
+  1.2 s) and, with the mission planned from the first pose, a circle already under way: a
+  drone it was never handed in training or evaluation; a pilot hands over a settled drone. With `MissionAtHandover` the mission also starts
+  at that hand-over, in hover, as it starts at the engage in every evaluation
+  (train.evaluate);
 - while the cyber pilot flies, the supervisor *notices* the first tick at which
     |pose - setpoint| (3-D)           > takeover_error_m,   or
     tilt (from the pose's velocity)   > takeover_tilt_deg,  or
@@ -37,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pilot.checks import require_non_negative, require_positive
-from pilot.highlevel.shared import Sticks
+from pilot.highlevel.shared import Setpoint, Sticks
 from sim.human import HumanPilot, HumanView
 
 G = 9.81  # m/s^2
@@ -47,10 +55,18 @@ ENGAGE, TAKEOVER, HANDBACK = "engage", "takeover", "handback"
 
 @dataclass(frozen=True)
 class SupervisorConfig:
-    # s: the first hand-over to the cyber pilot (channel 8 high)
+    # s: the first hand-over to the cyber pilot (channel 8 high): not before engage_at_s, then
+    # once steady (the hand-back rule), at engage_by_s at the latest (None: at engage_at_s,
+    # steady or not)
     engage_at_s: float = 2.0
-    # m: 3-D |true position - setpoint| above which the supervisor takes over
-    takeover_error_m: float = 0.2
+    engage_by_s: float | None = 5.0
+    # m: 3-D |true position - setpoint| above which the supervisor takes over. The bounds are
+    # set for the pilot the supervisor is: under "paper" the synthetic human's own error is
+    # 20 cm at the median and 36 cm at the 90th percentile (a supervised circle), so a 20 cm
+    # takeover fired on human-level flying and a 10 cm / 1 s hand-back almost never came (one
+    # flight: taken over at 5.3 s, flown by the human to the end, 33 s). 25 cm is before the
+    # suite's 30 cm success bound; 15 cm for 0.5 s is what that pilot holds (first at 2.8 s).
+    takeover_error_m: float = 0.25
     # deg: tilt above which it takes over
     takeover_tilt_deg: float = 35.0
     # m, T265 frame: geofence box (min corner, max corner); None = no fence
@@ -60,11 +76,11 @@ class SupervisorConfig:
     geofence_margin_m: float = 0.3
     # s: between noticing and switching channel 8 low (a person's reaction time)
     reaction_s: float = 0.25
-    # m and deg: recovered = error and tilt below these ...
-    handback_error_m: float = 0.1
+    # m and deg: recovered (and, before the first hand-over, steady) = error and tilt below these ...
+    handback_error_m: float = 0.15
     handback_tilt_deg: float = 15.0
     # s: ... for this long, and at least min_human_s after the takeover
-    handback_hold_s: float = 1.0
+    handback_hold_s: float = 0.5
     min_human_s: float = 1.0
     # s: time constant of the low-pass on the velocity's derivative (the tilt estimate)
     tilt_filter_s: float = 0.1
@@ -72,6 +88,9 @@ class SupervisorConfig:
     def __post_init__(self) -> None:
         require_non_negative(self, "engage_at_s", "reaction_s", "handback_hold_s", "min_human_s", "tilt_filter_s",
                              "geofence_margin_m")
+        if self.engage_by_s is not None and not self.engage_by_s >= self.engage_at_s:
+            raise ValueError(f"SupervisorConfig.engage_by_s ({self.engage_by_s} s) must be >= engage_at_s "
+                             f"({self.engage_at_s} s) or None")
         require_positive(self, "takeover_error_m", "takeover_tilt_deg", "handback_error_m", "handback_tilt_deg")
         if self.handback_error_m >= self.takeover_error_m:
             raise ValueError(f"SupervisorConfig.handback_error_m ({self.handback_error_m} m) must be below "
@@ -158,8 +177,18 @@ class Supervisor:
                 self.stats.human_s += dt
         self._last_t = now
         if not self.events:
-            if now >= c.engage_at_s:
-                self._switch(now, True, ENGAGE, "first hand-over to the cyber pilot", now)
+            if now >= c.engage_at_s - 1e-9:
+                steady = self._steady(now)
+                if c.engage_by_s is None:
+                    self._switch(now, True, ENGAGE, "first hand-over to the cyber pilot", now)
+                elif steady:
+                    self._switch(now, True, ENGAGE, f"first hand-over, steady: error < "
+                                 f"{100 * c.handback_error_m:.0f} cm for {c.handback_hold_s:g} s", self._recovered_since)
+                elif now >= c.engage_by_s - 1e-9:
+                    self._switch(now, True, ENGAGE, f"first hand-over at the latest ({c.engage_by_s:g} s), "
+                                 f"error {100 * self.error_m:.0f} cm", now)
+            elif c.engage_by_s is not None:
+                self._steady(now)  # the steady stretch may begin before engage_at_s
             return self.high
         if self.high:
             if self._pending is None:
@@ -171,17 +200,27 @@ class Supervisor:
                 self._pending = None
                 self._switch(now, False, TAKEOVER, why, noticed)
         else:
-            ok = self.error_m < c.handback_error_m and self.tilt_deg < c.handback_tilt_deg
-            if not ok:
-                self._recovered_since = None
-            elif self._recovered_since is None:
-                self._recovered_since = now
+            steady = self._steady(now)
             took = self.events[-1].t
-            if (self._recovered_since is not None and now - self._recovered_since >= c.handback_hold_s - 1e-9
-                    and now - took >= c.min_human_s - 1e-9):
+            if steady and now - took >= c.min_human_s - 1e-9:
                 self._switch(now, True, HANDBACK, f"recovered: error < {100 * c.handback_error_m:.0f} cm for "
                              f"{c.handback_hold_s:g} s", self._recovered_since)
         return self.high
+
+    def _steady(self, now: float) -> bool:
+        """The hand-back rule: error and tilt under the hand-back bounds for handback_hold_s
+        (call after _observe, once per tick)."""
+        c = self.config
+        if not (self.error_m < c.handback_error_m and self.tilt_deg < c.handback_tilt_deg):
+            self._recovered_since = None
+        elif self._recovered_since is None:
+            self._recovered_since = now
+        return self._recovered_since is not None and now - self._recovered_since >= c.handback_hold_s - 1e-9
+
+    @property
+    def engaged_at(self) -> float | None:
+        """s, sim clock: the first hand-over (None: not yet)."""
+        return self.events[0].t if self.events else None
 
     def takeover_reason(self, view: HumanView) -> str:
         """Why the supervisor would take over now ("" = it would not): the rule's conditions
@@ -226,3 +265,37 @@ class Supervisor:
         return {"takeovers": s.takeovers, "handbacks": s.handbacks, "human_s": s.human_s, "cyber_s": s.cyber_s,
                 "intervention_rate": s.human_s / (s.human_s + s.cyber_s) if s.human_s + s.cyber_s > 0 else 0.0,
                 "events": [e.as_dict() for e in self.events]}
+
+
+@dataclass(frozen=True)
+class MissionAtHandover:
+    """A planner mission (pilot.highlevel.planner) that starts at the supervisor's first
+    hand-over: until then the setpoint holds the start (the human recovers the post-arm sag in
+    hover), from then the mission runs from that hold, and it goes on through takeovers and
+    hand-backs (the planner runs from the first pose: StackConfig.plan_from_start), so an
+    intervention's labels are the human's on the mission's own path. The evaluation's missions
+    start the same way: in hover, at the engage (train.evaluate)."""
+
+    mission: object
+    supervisor: Supervisor
+
+    def build(self, start):
+        return _AtHandover(self.mission, self.supervisor, start)
+
+
+class _AtHandover:
+    def __init__(self, mission, supervisor: Supervisor, start: Setpoint):
+        self.mission, self.supervisor = mission, supervisor
+        self.hold = Setpoint(start.position, start.yaw)
+        self.inner = None
+        self.t0 = 0.0
+
+    def sample(self, t: float, pose):
+        if self.inner is None:
+            if self.supervisor.engaged_at is None:
+                return self.hold
+            self.inner, self.t0 = self.mission.build(self.hold), t
+        return self.inner.sample(t - self.t0, pose)
+
+    def done(self, t: float, pose) -> bool:
+        return self.inner is not None and self.inner.done(t - self.t0, pose)

@@ -1,11 +1,14 @@
 """`cyberpilot improve`: rounds of (fly the policy with the supervisor -> convert -> aggregate ->
 retrain with weighted interventions -> pick by flying -> evaluate), train.improve.
 
-    cyberpilot improve --dataset runs/demo/dataset --policy runs/demo/policy --rounds 3 --out runs/improve
+    cyberpilot improve --dataset runs/suite-clone/dataset --policy runs/suite-clone/policy --rounds 3 --out runs/improve
+    cyberpilot improve --dataset D --policy P --suite-missions circle hover_gusts --out runs/two   # two missions
     cyberpilot improve --labels expert --rounds 3 --out runs/dagger          # DART base recorded, PID labels
     cyberpilot improve --dataset D --policy P --recordings r1/*.mcap --out runs/real   # a round from real flights
 
-Prints the per-round table (Markdown, or the report with --json); the run folder holds
+Every round is evaluated on the mission suite (train.suite.fly_suite; all six missions or
+--suite-missions), the same seeds each round; the supervised flights take the missions in turn.
+Prints the per-round table per mission (Markdown, or the report with --json); the run folder holds
 report.json, report.md, rounds.png and each round's recordings, datasets and checkpoints.
 Exit status 0 done, 1 the loop failed (the message says why), 2 an option that does not apply.
 """
@@ -20,7 +23,7 @@ import sys
 def configure_improve(p: argparse.ArgumentParser) -> None:
     """The `improve` parser (train/commands.py declares the command)."""
     from sim.supervisor import SupervisorConfig
-    from train.improve import LABELS, ImproveConfig
+    from train.improve import LABELS, REFERENCE_ROWS, ImproveConfig
 
     d, s = ImproveConfig(), SupervisorConfig()
     p.add_argument("--out", required=True, help="run folder (must be new or empty, or give --overwrite)")
@@ -32,10 +35,15 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
                    help="human: HG-DAgger on the supervisor's interventions; expert: DAgger, the sim's PID labels")
     p.add_argument("--rounds", type=int, default=d.rounds)
     p.add_argument("--flights", type=int, default=d.flights, help="supervised flights per round")
-    p.add_argument("--mission", default=d.mission)
+    p.add_argument("--suite-missions", nargs="+", default=None, metavar="MISSION",
+                   help="suite missions to fly and evaluate (sim.suite; default: all six); flight k flies the k-th "
+                        "in turn")
     p.add_argument("--seed", type=int, default=d.seed, help="round r's flight k flies seed + 1000 r + k")
     p.add_argument("--skill", type=float, default=d.skill, help="the supervisor's flying skill (0..1)")
-    p.add_argument("--engage-at", type=float, default=s.engage_at_s, help="s: the first hand-over to the policy")
+    p.add_argument("--engage-at", type=float, default=s.engage_at_s,
+                   help="s: the earliest first hand-over to the policy (then once steady; the mission starts there)")
+    p.add_argument("--engage-by", type=float, default=s.engage_by_s,
+                   help="s: the first hand-over at the latest, steady or not (negative: at --engage-at, unconditional)")
     p.add_argument("--takeover-error", type=float, default=s.takeover_error_m,
                    help="m: the supervisor takes over above this 3-D error")
     p.add_argument("--handback-error", type=float, default=s.handback_error_m,
@@ -49,9 +57,13 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep-every", type=int, default=d.train.keep_every,
                    help="keep every k-th epoch as a checkpoint candidate")
     p.add_argument("--select-episodes", type=int, default=d.select.episodes,
-                   help="held-out flights per candidate checkpoint (0: pick the lowest validation loss)")
-    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
+                   help="held-out flights per suite mission and candidate checkpoint (0: pick the lowest "
+                        "validation loss)")
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="evaluation seeds per suite mission")
     p.add_argument("--eval-seed", type=int, default=d.eval_seed)
+    p.add_argument("--references", nargs="*", choices=REFERENCE_ROWS, default=list(d.references), metavar="ROW",
+                   help="rows flown beside round 0's policy on the same seeds, the goals' yardsticks "
+                        f"({', '.join(REFERENCE_ROWS)}; none: give the flag alone)")
     p.add_argument("--profile", choices=("paper", "clean"), default=d.profile, help="the sim's realism profile")
     p.add_argument("--duration", type=float, default=None, help="s of sim time per flight (default: the mission's)")
     p.add_argument("--dart-demos", type=int, default=None,
@@ -93,14 +105,17 @@ def _cmd_improve(args) -> int:
     try:
         if args.select_episodes < 0:
             raise ValueError(f"--select-episodes must be >= 0, got {args.select_episodes}")
-        sup = SupervisorConfig(engage_at_s=args.engage_at, takeover_error_m=args.takeover_error,
+        sup = SupervisorConfig(engage_at_s=args.engage_at, engage_by_s=args.engage_by if args.engage_by >= 0 else None,
+                               takeover_error_m=args.takeover_error,
                                handback_error_m=args.handback_error, reaction_s=args.reaction)
         tc = TrainConfig(keep_every=args.keep_every, **({"epochs": args.epochs} if args.epochs is not None else {}))
         sel = SelectConfig(episodes=args.select_episodes) if args.select_episodes > 0 else None
-        cfg = ImproveConfig(rounds=args.rounds, flights=args.flights, mission=args.mission, seed=args.seed,
+        cfg = ImproveConfig(rounds=args.rounds, flights=args.flights, missions=tuple(args.suite_missions or ()),
+                            seed=args.seed,
                             skill=args.skill, supervisor=sup, labels=args.labels,
                             intervention_weight=args.intervention_weight, human_weight=args.human_weight, train=tc,
                             select=sel, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
+                            references=tuple(args.references),
                             profile=args.profile, duration_s=args.duration, workers=args.workers,
                             **({"dart_demos": args.dart_demos} if args.dart_demos is not None else {}))
     except ValueError as e:

@@ -1,21 +1,26 @@
 """`cyberpilot improve`: learn from the pilot's takeovers (HG-DAgger, Kelly et al. 2019), or
 from a privileged expert's labels on the states the policy visits (DAgger, Ross et al. 2011).
 
-    report = improve(ImproveConfig(rounds=3), base="datasets/circle", policy="runs/mlp", out="runs/improve")
+    report = improve(ImproveConfig(rounds=3), out="runs/improve", policy="runs/suite-clone/policy",
+                     base="runs/suite-clone/dataset")
 
 Round r = 1..N:
 1. fly: the current policy (ONNX, under its guard: deploy.cyber_pilot with
    shadow_when_not_flying, so its would-be sticks are recorded while the human flies too)
-   flies `flights` missions with the synthetic supervisor on channel 8 (sim.supervisor: takes
-   over by its rule after a reaction delay, hands back once recovered), each an MCAP file in
-   round_r/recordings/; or, from real flights, the MCAP files given for the round;
+   flies `flights` missions, the suite's (cfg.missions) in turn, with the synthetic supervisor
+   on channel 8 (sim.supervisor: hands over once the drone is steady, the mission starting at
+   that hand-over in hover as in the evaluation; takes over by its rule after a reaction delay,
+   hands back once recovered), each an MCAP file in round_r/recordings/; or, from real
+   flights, the MCAP files given for the round;
 2. convert: train.convert with the intervention features -> round_r/dataset;
 3. aggregate: the base demonstrations (given the intervention columns once, data/base) and
    every round's dataset so far, merged by lerobot's own tools (train.aggregate) -> round_r/aggregate;
 4. retrain from scratch on the aggregate with per-frame weights (the rule below), keeping
-   every `keep_every`-th epoch, and pick the checkpoint by flying (train.select) -> round_r/policy;
-5. evaluate the pick (evaluate_policy: the circle through train.evaluate, paired seeds) and
-   export it as the next round's ONNX.
+   every `keep_every`-th epoch, and pick the checkpoint by flying the suite's missions on
+   held-out seeds (train.select) -> round_r/policy;
+5. evaluate the pick on the mission suite (evaluate_policy: train.suite.fly_suite, every
+   mission of cfg.missions, the same seeds every round; round 0 also flies the PID expert and
+   the demonstrator on them, the goals' yardsticks) and export it as the next round's ONNX.
 
 Weights (labels="human", HG-DAgger): a frame the cyber pilot flew weighs 0 (its action is
 the policy's own, no label); a frame of an intervention (complementary_info.is_intervention)
@@ -26,18 +31,21 @@ true pose (complementary_info.expert_action, train.relabel) and weighs 1 where i
 0 elsewhere; the base is DART demonstrations of the same expert (sim.human.NoisyExpert,
 recorded here when no base is given).
 
-Per round (report.json, report.md, rounds.png): the policy's success and RMSE after the
-round's retraining; the intervention rate (share of the supervised time the human flew,
-after the first hand-over) and the human's minutes of flying in that round's flights.
-Round 0 is the starting policy.
+Per round and suite mission, and overall (report.json, report.md, rounds.png): the policy's
+success, crash rate, fallbacks, RMSE and max error after the round's retraining; the
+intervention rate (share of the supervised time the human flew, after the first hand-over)
+and the human's minutes of flying in that round's flights. Round 0 is the starting policy.
+report.md ends with the issue's goals checked on the last round (goals()).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import shutil
 import sys
+import time
 from dataclasses import asdict, dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -51,6 +59,7 @@ from train.select import SelectConfig
 from train.trainer import TrainConfig
 
 LABELS = ("human", "expert")
+REFERENCE_ROWS = ("pid_expert", "demonstrator")
 
 
 class ImproveError(TrainError, ValueError):
@@ -60,9 +69,10 @@ class ImproveError(TrainError, ValueError):
 @dataclass(frozen=True)
 class ImproveConfig:
     rounds: int = 3
-    # supervised flights per round
+    # supervised flights per round; flight k flies missions[k mod len(missions)]
     flights: int = 6
-    mission: str = "circle"
+    # suite missions (sim.suite.SUITE names) flown and evaluated (empty: all six)
+    missions: tuple[str, ...] = ()
     # flight k of round r flies seed + 1000 * r + k (the evaluation flies eval_seed.., selection its own)
     seed: int = 20_000
     # the supervisor's flying skill (sim.human.SyntheticHuman)
@@ -74,14 +84,16 @@ class ImproveConfig:
     intervention_weight: int = 3
     human_weight: int = 1
     train: TrainConfig = field(default_factory=lambda: TrainConfig(keep_every=10))
-    # checkpoint choice by flying (None: the lowest validation loss)
+    # checkpoint choice by flying the suite's missions (None: the lowest validation loss)
     select: SelectConfig | None = field(default_factory=SelectConfig)
-    # evaluation of each round's policy: episodes from eval_seed (paired with the demo's validation)
+    # evaluation of each round's policy on the suite: episodes per mission from eval_seed
     eval_episodes: int = 20
     eval_seed: int = 10_000
+    # rows flown beside round 0's policy on the same seeds: the goals' yardsticks (GOAL_RMSE)
+    references: tuple[str, ...] = ("pid_expert", "demonstrator")
     # the sim's realism profile of the flights and the evaluation (sim.realism)
-    profile: str = "clean"
-    # s of sim time per flight (None: the mission's length)
+    profile: str = "paper"
+    # s of sim time per flight and evaluation episode (None: each suite mission's own)
     duration_s: float | None = None
     # DART demonstrations recorded when labels="expert" and no base dataset is given
     dart_demos: int = 10
@@ -89,6 +101,15 @@ class ImproveConfig:
     workers: int | None = 1
 
     def __post_init__(self) -> None:
+        from sim.suite import suite_missions
+
+        object.__setattr__(self, "missions", tuple(self.missions))
+        object.__setattr__(self, "references", tuple(self.references))
+        suite_missions(self.missions)  # names checked here, not after the first round
+        bad = [r for r in self.references if r not in REFERENCE_ROWS]
+        if bad:
+            raise ValueError(f"ImproveConfig.references: no row {', '.join(map(repr, bad))}; the rows are "
+                             f"{', '.join(REFERENCE_ROWS)}")
         for name in ("rounds", "flights", "eval_episodes", "dart_demos"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
@@ -102,6 +123,20 @@ class ImproveConfig:
         if not 0.0 <= self.skill <= 1.0:
             raise ValueError(f"ImproveConfig.skill must be in [0, 1], got {self.skill!r}")
 
+    def mission_names(self) -> tuple[str, ...]:
+        """The suite missions flown and evaluated, in the suite's order."""
+        from sim.suite import suite_missions
+
+        return tuple(m.name for m in suite_missions(self.missions))
+
+    def suite(self, episodes: int, seed: int):
+        """The train.suite.SuiteConfig the rounds' evaluations (and the selection) fly."""
+        from train.suite import SuiteConfig
+
+        return SuiteConfig(missions=self.mission_names(), episodes=episodes, seed=seed, profile=self.profile,
+                           duration_s=self.duration_s, plot_episodes=0,
+                           workers=self.workers)
+
 
 def _say(msg: str) -> None:
     print(f"improve: {msg}", file=sys.stderr, flush=True)
@@ -110,22 +145,55 @@ def _say(msg: str) -> None:
 # --- flying -----------------------------------------------------------------------------------
 
 
+def mission_setup(mission: str, cfg: ImproveConfig) -> tuple[str, object, float | None]:
+    """(planner mission name, sim.simulator.SimConfig, s of sim time or None) of `mission`: a
+    suite mission (sim.suite: its planner mission, gusts and sim time) or any planner mission
+    (still air, the stack's default length), under cfg.profile; cfg.duration_s overrides."""
+    from sim.realism import apply_profile
+    from sim.simulator import SimConfig
+    from sim.suite import SUITE_BY_NAME
+
+    sm = SUITE_BY_NAME.get(mission)
+    sim = apply_profile(SimConfig(), cfg.profile)
+    if sm is None:
+        return mission, sim, cfg.duration_s
+    return sm.mission, (sim if sm.gusts is None else sm.gusts.apply(sim)), cfg.duration_s or sm.duration_s
+
+
+def supervised_stack_config(mission: str, seed: int, cfg: ImproveConfig, sup, aux: dict):
+    """The sim.stack.StackConfig of one supervised flight (mission_setup's mission), started at
+    the supervisor's first hand-over (sim.supervisor.MissionAtHandover), the planner running
+    from the first pose; the flight is as long as the mission's evaluation plus the longest
+    wait for that hand-over (SupervisorConfig.engage_by_s)."""
+    from pilot.highlevel.planner.mission_config import mission_by_name
+    from sim.stack import SimStack, StackConfig
+    from sim.supervisor import MissionAtHandover
+
+    planner, sim, duration = mission_setup(mission, cfg)
+    sc = sup.config
+    if duration is None:
+        duration = SimStack.default_duration_for(StackConfig(mission=planner, engage_at_s=sc.engage_at_s))
+    if cfg.duration_s is None and sc.engage_by_s is not None:
+        duration += sc.engage_by_s - sc.engage_at_s  # the mission starts up to that much later
+    return StackConfig(mission=MissionAtHandover(mission_by_name(planner), sup), seed=seed, randomize=True,
+                       engage_at_s=sc.engage_at_s, plan_from_start=True, duration_s=duration, sim=sim,
+                       aux_channels_us=aux)
+
+
 def fly_supervised(out: str | Path, model: str | Path, mission: str, seed: int, cfg: ImproveConfig,
                    expert_labels: bool = False, metadata: dict | None = None) -> dict:
-    """One mission flown by the ONNX policy at `model` (None: the PID expert in its seat, a
-    perfect policy) under its guard, the synthetic supervisor
-    on channel 8, recorded to `out` (MCAP: the RC frames, the shared variables, the policy's
-    would-be sticks on /policy/shadow, the guard's events, the supervisor's on
-    /intervention/events and, with expert_labels, the PID expert's on /expert/sticks).
-    Returns the flight's summary (the supervisor's figures, crash, sim s)."""
+    """One mission (a suite mission or a planner mission: supervised_stack_config) flown by
+    the ONNX policy at `model` (None: the PID expert in its seat, a perfect policy) under its
+    guard, the synthetic supervisor on channel 8, recorded to `out` (MCAP: the RC frames, the
+    shared variables, the policy's would-be sticks on /policy/shadow, the guard's events, the
+    supervisor's on /intervention/events and, with expert_labels, the PID expert's on
+    /expert/sticks). Returns the flight's summary (the supervisor's figures, crash, sim s)."""
     from deploy.cyber_pilot import CyberPilotConfig, build_cyber_pilot
     from deploy.watchdog import InferenceTiming
     from pilot.highlevel.control import CascadePid
     from pilot.highlevel.shared import high_level_state
     from pilot.recorder import Recorder
-    from sim.human import SyntheticHuman
-    from sim.realism import apply_profile
-    from sim.simulator import SimConfig
+    from sim.human import SyntheticHuman, human_model_for
     from sim.stack import SimStack, StackConfig
     from sim.supervisor import Supervisor
     from train.relabel import ExpertLabelTask
@@ -134,19 +202,22 @@ def fly_supervised(out: str | Path, model: str | Path, mission: str, seed: int, 
     cp_cfg = CyberPilotConfig(inference=InferenceTiming(clock="modelled"), shadow_when_not_flying=True)
     base = StackConfig()
     aux = {cp_cfg.aux_channel: base.switch.switch_us(True)} if cp_cfg.aux_channel else {}  # the policy selected
-    scfg = StackConfig(mission=mission, seed=seed, randomize=True, engage_at_s=sup_cfg.engage_at_s,
-                       plan_from_start=True, duration_s=cfg.duration_s, sim=apply_profile(SimConfig(), cfg.profile),
-                       aux_channels_us=aux)  # fmt: skip
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # the pilot practised on cfg.profile's drone, as the demonstrations' (sim.human.human_model_for)
+    sup = Supervisor(SyntheticHuman(cfg.skill, human_model_for(cfg.profile)), sup_cfg)
+    scfg = supervised_stack_config(mission, seed, cfg, sup, aux)
     fcc = scfg.sim.flight_controller
     meta = {"source": "sim", "mission": mission, "seed": seed, "pilot": "Supervisor(SyntheticHuman)", "skill": cfg.skill,
             "controller": "pid" if model is None else "policy", "policy": str(model), "channel_map": fcc.channel_map.name,
             "arm_channel": fcc.arm_channel + 1, "engage_channel": scfg.switch.engage_channel, "camera": None,
             "task": f"fly the {mission} mission", "profile": cfg.profile, "supervisor": asdict(sup_cfg),
-            "expert_labels": expert_labels, **(metadata or {})}  # fmt: skip
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+            "mission_starts": "at the first hand-over", "expert_labels": expert_labels,
+            **(metadata or {})}  # fmt: skip
     with Recorder(out, meta, clock="sim") as rec:
         state = high_level_state()
+        sup.on_event = lambda e: rec.write("/intervention/events", e.t, {"kind": e.kind, "reason": e.reason,
+                                                                          "noticed_t": e.noticed_t})
 
         def on_event(e):
             rec.write("/guard/events", e.t, {"from": e.from_, "to": e.to, "reason": e.reason})
@@ -159,8 +230,6 @@ def fly_supervised(out: str | Path, model: str | Path, mission: str, seed: int, 
                                on_shadow=on_shadow)
         if cp.error:
             raise ImproveError(f"the policy {model} does not load: {cp.error}")
-        sup = Supervisor(SyntheticHuman(cfg.skill), sup_cfg, on_event=lambda e: rec.write(
-            "/intervention/events", e.t, {"kind": e.kind, "reason": e.reason, "noticed_t": e.noticed_t}))
         stack = SimStack(scfg, controller=cp.controller, human=sup, state=state)
         stack.hook = rec.relay_hook  # after arming (t < 0): the flight starts at t = 0
         try:
@@ -172,22 +241,22 @@ def fly_supervised(out: str | Path, model: str | Path, mission: str, seed: int, 
             log = stack.run()
         finally:
             stack.close()
-    return {"file": str(out), "seed": seed, "sim_s": float(log.t[-1]) if len(log.t) else 0.0,
+    return {"file": str(out), "mission": mission, "seed": seed, "sim_s": float(log.t[-1]) if len(log.t) else 0.0,
             "crashed": bool(log.crashed), "guard_events": len(cp.events), **sup.summary()}
 
 
 def record_dart(out: str | Path, mission: str, seed: int, cfg: ImproveConfig) -> dict:
-    """One DART demonstration (sim.human.NoisyExpert flies, channel 8 low) recorded with the
+    """One DART demonstration of `mission` (mission_setup; sim.human.NoisyExpert flies, channel 8
+    low) recorded with the
     expert's clean labels on /expert/sticks (train.relabel.ExpertLabelTask)."""
     from pilot.recorder import Recorder
     from sim.human import NoisyExpert
-    from sim.realism import apply_profile
-    from sim.simulator import SimConfig
     from sim.stack import SimStack, StackConfig
     from train.relabel import ExpertLabelTask
 
-    scfg = StackConfig(mission=mission, seed=seed, randomize=True, engage_at_s=None, plan_from_start=True,
-                       duration_s=cfg.duration_s, sim=apply_profile(SimConfig(), cfg.profile))
+    planner, sim, duration = mission_setup(mission, cfg)
+    scfg = StackConfig(mission=planner, seed=seed, randomize=True, engage_at_s=None, plan_from_start=True,
+                       duration_s=duration, sim=sim)
     fcc = scfg.sim.flight_controller
     meta = {"source": "sim", "mission": mission, "seed": seed, "pilot": "NoisyExpert", "controller": "pid",
             "channel_map": fcc.channel_map.name, "arm_channel": fcc.arm_channel + 1,
@@ -208,12 +277,20 @@ def record_dart(out: str | Path, mission: str, seed: int, cfg: ImproveConfig) ->
             "crashed": bool(log.crashed)}
 
 
+def _flight_mission(cfg: ImproveConfig, k: int) -> str:
+    """Flight (or DART demonstration) k's suite mission: the missions in turn."""
+    names = cfg.mission_names()
+    return names[k % len(names)]
+
+
 def _fly_one(model: str, folder: Path, cfg: ImproveConfig, r: int, k: int) -> dict:
-    seed = cfg.seed + 1000 * r + k
-    s = fly_supervised(folder / f"{cfg.mission}_{k:03d}.mcap", model, cfg.mission, seed, cfg,
+    seed, mission = cfg.seed + 1000 * r + k, _flight_mission(cfg, k)
+    s = fly_supervised(folder / f"{k:03d}_{mission}.mcap", model, mission, seed, cfg,
                        expert_labels=cfg.labels == "expert", metadata={"round": r})
-    _say(f"  round {r} flight {k + 1}/{cfg.flights} seed {seed}: {s['takeovers']} takeover(s), human "
-         f"{s['human_s']:.1f} s of {s['human_s'] + s['cyber_s']:.1f} s{' CRASHED' if s['crashed'] else ''}")
+    engaged = s["events"][0]["t"] if s["events"] else math.nan
+    _say(f"  round {r} flight {k + 1}/{cfg.flights} {mission} seed {seed}: handed over at {engaged:.1f} s, "
+         f"{s['takeovers']} takeover(s), human {s['human_s']:.1f} s of {s['human_s'] + s['cyber_s']:.1f} s"
+         f"{' CRASHED' if s['crashed'] else ''}")
     return s
 
 
@@ -262,24 +339,32 @@ def training_data(root: Path, cfg: ImproveConfig):
 # --- evaluation -----------------------------------------------------------------------------
 
 
-def evaluate_policy(model: str | Path, cfg: ImproveConfig) -> dict:
-    """A round's policy (ONNX, its contract's trim, as it flies on the drone) on the mission from
-    cfg.eval_episodes randomized starts (train.evaluate: the whole stack, seeds eval_seed..,
-    paired with the demo's validation). The one place to swap in the mission suite
-    (train.suite) once it is on main."""
-    from train.evaluate import (
-        EvalConfig,
-        fly_controller,
-        make_policy_factory,
-        summarize,
-    )
+EVAL_KEYS = ("episodes", "success_rate", "crash_rate", "fallback_events", "rmse_3d_cm", "max_error_3d_cm")
 
-    ecfg = EvalConfig(mission=cfg.mission, episodes=cfg.eval_episodes, seed=cfg.eval_seed, profile=cfg.profile,
-                      duration_s=cfg.duration_s, with_pid=False, with_demonstrator=False, plot_episodes=0)
-    factory, _ = make_policy_factory(model, trim=True)
-    row = summarize(fly_controller(factory, ecfg, None, "policy", workers=cfg.workers))
-    return {"mission": cfg.mission, "success_rate": row["success_rate"], "rmse_3d_cm": row["rmse_3d_cm"],
-            "max_error_3d_cm": row["max_error_3d_cm"], "crash_rate": row["crash_rate"], "episodes": row["episodes"]}
+
+def _eval_row(row: dict) -> dict:
+    return {k: row[k] for k in EVAL_KEYS}
+
+
+def evaluate_policy(model: str | Path, cfg: ImproveConfig, references: tuple[str, ...] = ()) -> dict:
+    """A round's policy (ONNX with its contract's trim, under its guard with the PID as
+    fallback: as it flies on the drone) on the mission suite (train.suite.fly_suite): every
+    mission of cfg.missions from cfg.eval_episodes randomized starts, seeds eval_seed.., the
+    same seeds every round. references: rows of REFERENCE_ROWS (the PID expert, the
+    demonstrator) flown on the same seeds too (the goals' yardsticks; round 0). Returns {"missions": {name: figures}, "overall":
+    figures over every episode, "references": {row: {name: figures}}} (figures: EVAL_KEYS)."""
+    from train.evaluate import make_policy_factory, summarize
+    from train.suite import DEMONSTRATOR, PID_EXPERT, fly_suite
+
+    factory, _ = make_policy_factory(model, trim=True, guarded=True)
+    what = {"pid_expert": PID_EXPERT, "demonstrator": DEMONSTRATOR}
+    rows = {"policy": factory, **{r: what[r] for r in references}}
+    rep = fly_suite(rows, cfg.suite(cfg.eval_episodes, cfg.eval_seed))
+    summ = rep.summary()
+    out = {"missions": {m: _eval_row(summ[m]["policy"]) for m in summ},
+           "overall": _eval_row(summarize([e for by_row in rep.episodes.values() for e in by_row["policy"]]))}
+    out["references"] = {row: {m: _eval_row(summ[m][row]) for m in summ} for row in references}
+    return out
 
 
 # --- the loop -------------------------------------------------------------------------------------
@@ -295,7 +380,7 @@ def _train_round(data, weights, folder: Path, cfg: ImproveConfig) -> tuple[Path,
     if cfg.select is None:
         return res.checkpoint, {**info, "picked": str(res.checkpoint), "picked_name": "best",
                                 "why": "lowest validation loss"}
-    sel = select_checkpoint(folder, replace(cfg.select, mission=cfg.mission, profile=cfg.profile,
+    sel = select_checkpoint(folder, replace(cfg.select, missions=cfg.mission_names(), profile=cfg.profile,
                                             duration_s=cfg.duration_s, workers=cfg.workers))
     return Path(sel["picked"]), {**info, "picked": sel["picked"], "picked_name": sel["picked_name"], "why": sel["why"]}
 
@@ -355,14 +440,26 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
     else:
         info0 = {"picked": str(policy), "picked_name": "given", "why": "given"}
     model = _as_onnx(Path(policy), out / "round_0" / "policy.onnx", export_onnx)
-    ev = evaluate_policy(model, cfg)
+    _say(f"round 0: evaluating {model} on the suite ({', '.join(cfg.mission_names())}), with "
+         f"{', '.join(cfg.references) or 'no reference row'} on the same seeds")
+    ev = evaluate_policy(model, cfg, references=cfg.references)
+    report["references"] = ev.pop("references")
     report["rounds"].append({"round": 0, "policy": str(model), "train": info0, "eval": ev, "flights": [],
-                             "intervention_rate": math.nan, "human_minutes": 0.0, "human_minutes_total": 0.0})
-    _say(f"round 0: success {ev['success_rate']:.2f}, RMSE {ev['rmse_3d_cm']:.2f} cm")
+                             "intervention_rate": math.nan, "human_minutes": 0.0, "human_minutes_total": 0.0,
+                             "per_mission": {}})
+    _say(f"round 0: success {ev['overall']['success_rate']:.2f}, RMSE {ev['overall']['rmse_3d_cm']:.2f} cm")
+    _write(out, report)
     rounds_data = [data_dir / "base"]
     human_total = 0.0
     for r in range(1, cfg.rounds + 1):
         rd = out / f"round_{r}"
+        clock = [time.monotonic()]
+        stage_s: dict = {}
+
+        def lap(name: str) -> None:  # wall s of each stage (load-dependent; the main job's budget)
+            clock.append(time.monotonic())
+            stage_s[name] = clock[-1] - clock[-2]
+
         given = recordings[r - 1] if recordings and r - 1 < len(recordings) and recordings[r - 1] else None
         if given is None:
             _say(f"round {r}: flying {cfg.flights} supervised flights with {model}")
@@ -371,34 +468,39 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
             files = [Path(f["file"]) for f in flights]
         else:
             flights, files = [], [Path(p) for p in given]
+        lap("fly")
         conv = _convert(files, rd / "dataset", robot_type=robot_type)
         rounds_data.append(rd / "dataset")
         aggregate(rounds_data, rd / "aggregate")
         d, w = training_data(rd / "aggregate", cfg)
+        lap("convert_aggregate")
         rate, minutes = _intervention_figures(rd / "dataset", flights)
         human_frames_min = _human_minutes_of(rd / "dataset")  # interventions and the stretch before the hand-over
         human_total += minutes
         ckpt, info = _train_round(d, w, rd / "policy", cfg)
         model = export_onnx(ckpt, rd / "policy.onnx")
+        lap("train_select_export")
         ev = evaluate_policy(model, cfg)
+        lap("evaluate")
         report["rounds"].append({"round": r, "policy": str(model), "flown_by": report["rounds"][-1]["policy"],
                                  "convert": conv, "train": info, "eval": ev, "flights": flights,
                                  "intervention_rate": rate, "human_minutes": minutes,
                                  "human_minutes_total": human_total,
                                  "added_human_fraction": human_total / base_minutes if base_minutes > 0 else math.nan,
                                  "human_frames_minutes": human_frames_min,
-                                 "aggregate_frames": len(d), "weighted_frames": int(np.sum(w > 0))})
+                                 "aggregate_frames": len(d), "weighted_frames": int(np.sum(w > 0)),
+                                 "per_mission": per_mission_flights(flights), "stage_s": stage_s})
         _say(f"round {r}: intervention rate {rate:.3f}, human {minutes:.2f} min; retrained: success "
-             f"{ev['success_rate']:.2f}, RMSE {ev['rmse_3d_cm']:.2f} cm")
+             f"{ev['overall']['success_rate']:.2f}, RMSE {ev['overall']['rmse_3d_cm']:.2f} cm")
         _write(out, report)
     _write(out, report)
     return report
 
 
 def _dart_one(folder: Path, cfg: ImproveConfig, k: int) -> dict:
-    seed = cfg.seed + k
-    s = record_dart(folder / f"{cfg.mission}_{k:03d}.mcap", cfg.mission, seed, cfg)
-    _say(f"  DART demonstration {k + 1}/{cfg.dart_demos} seed {seed}{' CRASHED' if s['crashed'] else ''}")
+    seed, mission = cfg.seed + k, _flight_mission(cfg, k)
+    s = record_dart(folder / f"{k:03d}_{mission}.mcap", mission, seed, cfg)
+    _say(f"  DART demonstration {k + 1}/{cfg.dart_demos} {mission} seed {seed}{' CRASHED' if s['crashed'] else ''}")
     return s
 
 
@@ -408,6 +510,24 @@ def _as_onnx(policy: Path, out: Path, export_onnx) -> Path:
         shutil.copyfile(policy, out)
         return out
     return export_onnx(policy, out)
+
+
+def per_mission_flights(flights: list[dict]) -> dict:
+    """{mission: intervention rate, the human's minutes after the first hand-over, takeovers,
+    flights, crashes} of a round's sim-flown supervised flights."""
+    out: dict = {}
+    for f in flights:
+        o = out.setdefault(f["mission"], {"flights": 0, "takeovers": 0, "crashes": 0, "human_s": 0.0, "cyber_s": 0.0})
+        o["flights"] += 1
+        o["takeovers"] += f["takeovers"]
+        o["crashes"] += int(f["crashed"])
+        o["human_s"] += f["human_s"]
+        o["cyber_s"] += f["cyber_s"]
+    for o in out.values():
+        total = o["human_s"] + o["cyber_s"]
+        o["intervention_rate"] = o["human_s"] / total if total > 0 else 0.0
+        o["human_minutes"] = o["human_s"] / 60.0
+    return out
 
 
 def _intervention_figures(root: Path, flights: list[dict]) -> tuple[float, float]:
@@ -444,6 +564,32 @@ def _f(v, nd: int = 2) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
 
 
+# the issue's goals after the rounds: success on every mission, and RMSE against a reference row
+GOAL_SUCCESS = 0.95
+GOAL_RMSE = {"human": ("demonstrator", 0.8), "expert": ("pid_expert", 1.2)}
+
+
+def goals(report: dict) -> dict:
+    """{mission: {success, rmse_3d_cm, reference row, its RMSE, the ratio, met}} of the last
+    round's policy against the issue's goals (GOAL_SUCCESS; GOAL_RMSE by labels), plus
+    "intervention_rate_falling": each round's rate below the one before."""
+    c, last = report["config"], report["rounds"][-1]
+    ref_row, factor = GOAL_RMSE[c["labels"]]
+    refs = report.get("references", {}).get(ref_row, {})
+    out: dict = {"rule": f"success >= {GOAL_SUCCESS:g} and RMSE <= {factor:g} x the {ref_row}'s, every mission",
+                 "missions": {}}
+    for m, e in last["eval"]["missions"].items():
+        ref = refs.get(m, {}).get("rmse_3d_cm", math.nan)
+        ratio = e["rmse_3d_cm"] / ref if ref and math.isfinite(ref) and math.isfinite(e["rmse_3d_cm"]) else math.nan
+        out["missions"][m] = {"success_rate": e["success_rate"], "rmse_3d_cm": e["rmse_3d_cm"], "reference": ref_row,
+                              "reference_rmse_3d_cm": ref, "rmse_ratio": ratio,
+                              "met": bool(e["success_rate"] >= GOAL_SUCCESS and ratio <= factor)}
+    rates = [r["intervention_rate"] for r in report["rounds"][1:]]
+    out["intervention_rates"] = rates
+    out["intervention_rate_falling"] = bool(len(rates) >= 2 and all(b < a for a, b in itertools.pairwise(rates)))
+    return out
+
+
 def markdown(report: dict) -> str:
     c = report["config"]
     if c["labels"] == "human":
@@ -453,26 +599,56 @@ def markdown(report: dict) -> str:
     else:
         base = (f"Base: `{report['base'] or 'DART demonstrations'}`; every frame labelled by the PID expert on the "
                 "true pose (DAgger).")
-    title = (f"# Intervention rounds ({c['labels']} labels): {c['mission']}, {c['flights']} supervised flights per "
-             f"round, evaluation on {c['eval_episodes']} seeds from {c['eval_seed']}")
-    head = ("| round | success | RMSE 3-D cm | max 3-D cm | intervention rate | human min (interventions) | "
-            "added human min (total) | added / base | human frames added min | checkpoint picked |")
-    lines = [title, "", base, "", head, "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    missions = list(report["rounds"][0]["eval"]["missions"])
+    title = (f"# Intervention rounds ({c['labels']} labels) on the suite: {c['flights']} supervised flights per "
+             f"round over {', '.join(missions)}; evaluation {c['eval_episodes']} seeds per mission from "
+             f"{c['eval_seed']}, profile {c['profile']}")
+    head = ("| round | mission | success | crash | fallbacks | RMSE 3-D cm | max 3-D cm | intervention rate | "
+            "human min (after hand-over) | added human min (total) | added / base | checkpoint picked |")
+    lines = [title, "", base, "", head, "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in report["rounds"]:
-        e, t = r["eval"], r["train"]
-        lines.append(f"| {r['round']} | {_f(e['success_rate'])} | {_f(e['rmse_3d_cm'])} | {_f(e['max_error_3d_cm'])} | "
+        e, t, pm = r["eval"], r["train"], r.get("per_mission", {})
+        for m in missions:
+            x, f = e["missions"][m], pm.get(m, {})
+            lines.append(f"| {r['round']} | {m} | {_f(x['success_rate'])} | {_f(x['crash_rate'])} | "
+                         f"{x['fallback_events']} | {_f(x['rmse_3d_cm'])} | {_f(x['max_error_3d_cm'])} | "
+                         f"{_f(f.get('intervention_rate'), 3)} | {_f(f.get('human_minutes'))} | | | |")
+        o = e["overall"]
+        lines.append(f"| {r['round']} | **overall** | {_f(o['success_rate'])} | {_f(o['crash_rate'])} | "
+                     f"{o['fallback_events']} | {_f(o['rmse_3d_cm'])} | {_f(o['max_error_3d_cm'])} | "
                      f"{_f(r['intervention_rate'], 3)} | {_f(r['human_minutes'])} | {_f(r['human_minutes_total'])} | "
-                     f"{_f(r.get('added_human_fraction'), 3)} | {_f(r.get('human_frames_minutes'))} | "
-                     f"{t.get('picked_name', t.get('why', '-'))} |")
+                     f"{_f(r.get('added_human_fraction'), 3)} | {t.get('picked_name', t.get('why', '-'))} |")
+    refs = report.get("references", {})
+    if refs:
+        lines += ["", "References on the same seeds (round 0's evaluation):", "",
+                  "| mission | " + " | ".join(f"{r} success | {r} RMSE 3-D cm | {r} max 3-D cm" for r in refs) + " |",
+                  "|---|" + "---:|---:|---:|" * len(refs)]
+        for m in missions:
+            lines.append(f"| {m} | " + " | ".join(f"{_f(x[m]['success_rate'])} | {_f(x[m]['rmse_3d_cm'])} | "
+                                                  f"{_f(x[m]['max_error_3d_cm'])}" for x in refs.values()) + " |")
+        g = goals(report)
+        lines += ["", f"Goals after round {report['rounds'][-1]['round']} ({g['rule']}):", "",
+                  "| mission | success | RMSE 3-D cm | reference RMSE cm | ratio | met |", "|---|---:|---:|---:|---:|---|"]
+        for m, x in g["missions"].items():
+            lines.append(f"| {m} | {_f(x['success_rate'])} | {_f(x['rmse_3d_cm'])} | "
+                         f"{_f(x['reference_rmse_3d_cm'])} | {_f(x['rmse_ratio'])} | {'yes' if x['met'] else 'no'} |")
+        lines += ["", "Intervention rate by round: " + ", ".join(_f(v, 3) for v in g["intervention_rates"]) +
+                  f" ({'falling' if g['intervention_rate_falling'] else 'not falling'})."]
     note = ("The intervention rate of round r is that of the flights of round r - 1's policy (the share of the "
             "supervised time after the first hand-over in which the human flew); success and RMSE are of the policy "
-            "retrained after round r's flights. Human frames added: every frame the human flew in the round's "
-            "flights (the interventions and the stretch before the first hand-over).")
+            "retrained after round r's flights, on the same suite seeds every round. Each flight's mission starts "
+            "at its first hand-over, in hover (sim.supervisor). Human minutes: flown after the first hand-over.")
     lines += ["", note, ""]
+    timed = [r for r in report["rounds"] if r.get("stage_s")]
+    if timed:
+        lines += ["Wall s per round's stage (on this machine, under its load): " + "; ".join(
+            f"round {r['round']}: " + ", ".join(f"{k} {v:.0f}" for k, v in r["stage_s"].items()) for r in timed), ""]
     return "\n".join(lines)
 
 
 def plot_rounds(report: dict, path: Path) -> Path:
+    """Per round: success and RMSE per mission (and overall), the intervention rate per mission
+    (and overall), the human's added minutes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -480,15 +656,22 @@ def plot_rounds(report: dict, path: Path) -> Path:
 
     rs = report["rounds"]
     x = [r["round"] for r in rs]
-    fig, ax = plt.subplots(1, 4, figsize=(15, 3.5))
-    series = [("success", [r["eval"]["success_rate"] for r in rs], "fraction"),
-              ("RMSE 3-D", [r["eval"]["rmse_3d_cm"] for r in rs], "cm"),
-              ("intervention rate", [r["intervention_rate"] for r in rs], "fraction"),
-              ("human flying (added)", [r["human_minutes_total"] for r in rs], "min")]
-    for a, (name, ys, unit) in zip(ax, series):
-        a.plot(x, [math.nan if y is None else y for y in ys], "o-")
+    missions = list(rs[0]["eval"]["missions"])
+    nan = lambda v: math.nan if v is None else v
+    fig, ax = plt.subplots(1, 4, figsize=(17, 4))
+    for m in missions:
+        ax[0].plot(x, [r["eval"]["missions"][m]["success_rate"] for r in rs], "o-", label=m)
+        ax[1].plot(x, [r["eval"]["missions"][m]["rmse_3d_cm"] for r in rs], "o-", label=m)
+        ax[2].plot(x, [nan(r.get("per_mission", {}).get(m, {}).get("intervention_rate")) for r in rs], "o-", label=m)
+    ax[0].plot(x, [r["eval"]["overall"]["success_rate"] for r in rs], "ks--", label="overall")
+    ax[1].plot(x, [r["eval"]["overall"]["rmse_3d_cm"] for r in rs], "ks--", label="overall")
+    ax[2].plot(x, [nan(r["intervention_rate"]) for r in rs], "ks--", label="overall")
+    ax[3].plot(x, [r["human_minutes_total"] for r in rs], "ko-")
+    for a, (name, unit) in zip(ax, [("success", "fraction"), ("RMSE 3-D", "cm"), ("intervention rate", "fraction"),
+                                    ("human flying (added)", "min")]):
         a.set(title=name, xlabel="round", ylabel=unit)
         a.set_xticks(x)
+    ax[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

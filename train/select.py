@@ -1,12 +1,13 @@
 """Checkpoints chosen by flying: a training run's candidate checkpoints (the best validation
-loss, the last epoch, every kept epoch: train.trainer's `keep_every`) each fly the mission on
-held-out seeds (not the evaluation's), and the pick is the one that flies best.
+loss, the last epoch, every kept epoch: train.trainer's `keep_every`) each fly the mission
+suite's missions (train.suite.fly_suite: all candidates, missions and seeds in one map) on
+held-out seeds (not the evaluation's), and the pick is the one that flies best over them.
 
     choice = select_checkpoint("runs/mlp", SelectConfig(episodes=6))
     choice["picked"]        # the folder; runs/mlp/selection.json and selection.md say why
 
-Rule, in order: the highest closed-loop success rate; then the lowest 3-D RMSE (cm) over the
-episodes that had one; then the lowest validation loss. The validation loss alone is not
+Rule, in order: the highest closed-loop success rate (over every mission and seed); then the
+lowest 3-D RMSE (cm) over the episodes that had one; then the lowest validation loss. The validation loss alone is not
 the rule because a policy's loss on held-out demonstrations says little about the compounding
 error of flying it (the issue's point); it only breaks ties.
 """
@@ -25,18 +26,24 @@ SELECTION_FILE = "selection.json"
 
 @dataclass(frozen=True)
 class SelectConfig:
-    # the mission flown and its episodes per candidate (seeds seed .. seed + episodes - 1)
-    mission: str = "circle"
-    episodes: int = 4
-    # held out: the evaluation's seeds start at 0 (train.evaluate.EvalConfig), demonstrations at 1000
+    # the suite missions flown (sim.suite.SUITE names; empty: all) and the episodes per mission
+    # and candidate (seeds seed .. seed + episodes - 1)
+    missions: tuple[str, ...] = ()
+    episodes: int = 2
+    # held out: the evaluation's seeds start at 0 (train.evaluate.EvalConfig) or 10000
+    # (train.improve), demonstrations at 0 and 1000, supervised flights at 20000
     seed: int = 50_000
     # the sim's realism profile (sim.realism)
-    profile: str = "clean"
-    # s of sim time per episode (None: the mission's length)
+    profile: str = "paper"
+    # s of sim time per episode (None: each mission's own, sim.suite)
     duration_s: float | None = None
     workers: int | None = 1
 
     def __post_init__(self) -> None:
+        from sim.suite import suite_missions
+
+        object.__setattr__(self, "missions", tuple(self.missions))
+        suite_missions(self.missions)
         if not (isinstance(self.episodes, int) and self.episodes >= 1):
             raise ValueError(f"SelectConfig.episodes must be an integer >= 1, got {self.episodes!r}")
 
@@ -91,29 +98,36 @@ def pick(scored: list[dict]) -> tuple[dict, str]:
 
 
 def select_checkpoint(run: str | Path, cfg: SelectConfig | None = None, progress=None) -> dict:
-    """Fly every candidate of a run on cfg's held-out seeds, pick by the rule, write
-    run/selection.json and selection.md. Returns the selection dict."""
-    from train.evaluate import EvalConfig, PolicyFactory, fly_controller, summarize
+    """Fly every candidate of a run on cfg's suite missions and held-out seeds (under its guard,
+    as train.improve evaluates), pick by the rule, write run/selection.json and selection.md.
+    Returns the selection dict. progress: train.suite.fly_suite's."""
+    from train.evaluate import PolicyFactory, summarize
+    from train.suite import SuiteConfig, fly_suite
 
     cfg = cfg or SelectConfig()
     run = Path(run)
     found = candidates(run)
     if not found:
         raise FileNotFoundError(f"{run}: no checkpoints (config.json + model.safetensors) to select from")
-    ecfg = EvalConfig(mission=cfg.mission, episodes=cfg.episodes, seed=cfg.seed, profile=cfg.profile,
-                      duration_s=cfg.duration_s, with_pid=False, with_demonstrator=False, plot_episodes=0)
+    names = [_name(f, run) for f in found]
+    rows = {n: PolicyFactory(str(f), "checkpoint", trim=True, guarded=True) for n, f in zip(names, found)}
+    rep = fly_suite(rows, SuiteConfig(missions=cfg.missions, episodes=cfg.episodes, seed=cfg.seed,
+                                      profile=cfg.profile, duration_s=cfg.duration_s, plot_episodes=0,
+                                      workers=cfg.workers), progress)
     scored = []
-    for folder in found:
+    for name, folder in zip(names, found):
         meta = read_checkpoint_config(folder)
-        row = summarize(fly_controller(PolicyFactory(str(folder), "checkpoint", trim=True), ecfg, progress,
-                                       label=folder.name, workers=cfg.workers))
+        row = summarize([e for by_row in rep.episodes.values() for e in by_row[name]])
+        per_mission = {m: by_row[name] for m, by_row in rep.episodes.items()}
         log = meta.get("epochs_log") or []
         epoch = int(meta.get("epoch", -1))
         val = next((r["val_loss"] for r in log if r["epoch"] == epoch), meta.get("best_val_loss"))
-        scored.append({"name": _name(folder, run), "path": str(folder),
+        scored.append({"name": name, "path": str(folder),
                        "epoch": epoch, "val_loss": val, "success_rate": row["success_rate"],
                        "rmse_3d_cm": row["rmse_3d_cm"], "max_error_3d_cm": row["max_error_3d_cm"],
-                       "crash_rate": row["crash_rate"]})
+                       "crash_rate": row["crash_rate"],
+                       "success_by_mission": {m: sum(e.success for e in eps) / len(eps)
+                                              for m, eps in per_mission.items()}})  # fmt: skip
     best, why = pick(scored)
     sel = {"config": asdict(cfg), "rule": "highest success, then lowest RMSE 3-D, then lowest validation loss "
                                           "(train.select)", "candidates": scored, "picked": best["path"],
@@ -125,7 +139,8 @@ def select_checkpoint(run: str | Path, cfg: SelectConfig | None = None, progress
 
 def markdown(sel: dict) -> str:
     c = sel["config"]
-    lines = [f"# Checkpoint selection by flying: {c['mission']}, {c['episodes']} held-out seeds from {c['seed']}", "",
+    missions = ", ".join(c["missions"]) or "every suite mission"
+    lines = [f"# Checkpoint selection by flying: {missions}, {c['episodes']} held-out seeds each from {c['seed']}", "",
              "| candidate | epoch | val loss | success | RMSE 3-D cm | max 3-D cm |", "|---|---:|---:|---:|---:|---:|"]
     for k in sel["candidates"]:
         mark = " **picked**" if k["path"] == sel["picked"] else ""

@@ -1,6 +1,7 @@
-"""The synthetic supervisor's rule (sim.supervisor), on scripted views at 100 Hz: when it takes
-over (the condition, then its reaction time), when it hands back (recovered for the hold time),
-and that a flight on the setpoint draws no takeover. The same rule through the whole stack:
+"""The synthetic supervisor's rule (sim.supervisor), on scripted views at 100 Hz: when it first
+hands over (once steady, at the latest by engage_by_s), when it takes over (the condition, then
+its reaction time), when it hands back (recovered for the hold time), and that a flight on the
+setpoint draws no takeover; the mission that starts at the first hand-over. The same rule through the whole stack:
 tests/train/test_interventions.py."""
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import pytest
 
 from pilot.highlevel.shared import Pose, Setpoint, Sticks
 from sim.human import HumanView
-from sim.supervisor import ENGAGE, HANDBACK, TAKEOVER, Supervisor, SupervisorConfig
+from pilot.highlevel.planner.missions import CircleMission
+from sim.supervisor import ENGAGE, HANDBACK, TAKEOVER, MissionAtHandover, Supervisor, SupervisorConfig
 
 DT = 0.01
 
@@ -75,7 +77,7 @@ def test_takeover_comes_one_reaction_time_after_the_error_and_hands_back_once_re
 def test_a_short_excursion_inside_the_reaction_time_is_still_taken_over():
     """A person who noticed acts: the decision is not revisited inside the reaction time."""
     sup = Supervisor(StillHuman(), SupervisorConfig(engage_at_s=1.0, reaction_s=0.3))
-    run(sup, lambda t: 0.25 if 3.0 <= t < 3.1 else 0.0, 6.0)
+    run(sup, lambda t: 0.3 if 3.0 <= t < 3.1 else 0.0, 6.0)
     assert [e.kind for e in sup.events][:2] == [ENGAGE, TAKEOVER] and sup.events[1].t == pytest.approx(3.3)
 
 
@@ -104,8 +106,64 @@ def test_tilt_and_geofence_take_over():
     assert take.noticed_t == pytest.approx(3.5 + DT, abs=DT)  # x = 0.7 m: 0.3 m from the wall at 1 m
 
 
+def test_the_first_hand_over_waits_for_a_steady_drone():
+    """A settling drone (15 cm off, above the 10 cm hand-back bound, until 3 s) is handed over
+    once it has held under the bound for the hold time, not at engage_at_s."""
+    cfg = SupervisorConfig(engage_at_s=2.0, engage_by_s=6.0, handback_error_m=0.1, handback_hold_s=1.0)
+    sup = Supervisor(StillHuman(), cfg)
+    ch8 = dict(run(sup, lambda t: 0.15 if t < 3.0 else 0.05, 8.0))
+    assert [e.kind for e in sup.events] == [ENGAGE]
+    e = sup.events[0]
+    assert e.t == pytest.approx(4.0) and e.noticed_t == pytest.approx(3.0) and "steady" in e.reason
+    assert not ch8[3.99] and ch8[4.0] and sup.engaged_at == pytest.approx(4.0)
+    # human and cyber time count from engage_at_s on (the human flying to settle is human time)
+    s = sup.summary()
+    assert s["cyber_s"] == pytest.approx(4.0, abs=0.011) and s["human_s"] == 0.0
+    # steady before engage_at_s: at engage_at_s
+    sup = Supervisor(StillHuman(), cfg)
+    run(sup, lambda t: 0.15 if t < 0.5 else 0.05, 4.0)
+    assert sup.events[0].t == pytest.approx(2.0)
+
+
+def test_the_first_hand_over_comes_by_engage_by_s_at_the_latest():
+    cfg = SupervisorConfig(engage_at_s=2.0, engage_by_s=5.0, takeover_error_m=0.3, handback_error_m=0.1)
+    sup = Supervisor(StillHuman(), cfg)
+    run(sup, lambda t: 0.15, 6.0)  # never steady, never bad enough to take over
+    assert [e.kind for e in sup.events] == [ENGAGE] and sup.events[0].t == pytest.approx(5.0)
+    assert "at the latest" in sup.events[0].reason
+    sup = Supervisor(StillHuman(), SupervisorConfig(engage_at_s=2.0, engage_by_s=None, takeover_error_m=0.3,
+                                                    handback_error_m=0.1))
+    run(sup, lambda t: 0.15, 6.0)  # None: at engage_at_s, steady or not
+    assert sup.events[0].t == pytest.approx(2.0)
+
+
+def test_the_mission_starts_at_the_first_hand_over_and_runs_through_takeovers():
+    cfg = SupervisorConfig(engage_at_s=1.0, engage_by_s=3.0, reaction_s=0.1, min_human_s=0.5)
+    sup = Supervisor(StillHuman(), cfg)
+    sup.reset(np.random.default_rng(0))
+    start = Setpoint((0.3, 1.1, -0.2), 0.4)
+    seg = MissionAtHandover(CircleMission(speed_m_s=0.5), sup).build(start)
+    ref = CircleMission(speed_m_s=0.5).build(Setpoint(start.position, start.yaw))
+    pose = Pose(start.position)
+    got = []
+    for k in range(600):
+        t = k * DT
+        err = 0.5 if 3.0 <= t < 3.2 else 0.0  # a takeover at 3.1 s
+        sup.engage_high(t, HumanView(t, Pose((err, 0.0, 0.0)), Setpoint((0.0, 0.0, 0.0)), 16.0))
+        got.append((t, seg.sample(t, pose)))
+    t_e = sup.events[0].t
+    assert t_e == pytest.approx(1.0) and TAKEOVER in [e.kind for e in sup.events]
+    for t, sp in got:
+        if t < t_e - 1e-9:
+            assert sp.position == start.position and sp.velocity == (0.0, 0.0, 0.0)  # hover at the start
+        else:
+            assert sp.position == pytest.approx(ref.sample(t - t_e, pose).position)  # the mission, never restarted
+    assert not seg.done(5.99, pose)
+
+
 @pytest.mark.parametrize("kw, words", [
     ({"handback_error_m": 0.3, "takeover_error_m": 0.2}, "must be below takeover_error_m"),
+    ({"engage_at_s": 3.0, "engage_by_s": 2.0}, "engage_by_s"),
     ({"reaction_s": -0.1}, "reaction_s"),
     ({"geofence_min": (0, 0, 0)}, "give both geofence_min and geofence_max"),
     ({"geofence_min": (0, 0, 0), "geofence_max": (1, -1, 1)}, "with min < max"),

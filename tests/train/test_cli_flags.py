@@ -219,10 +219,11 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     syn.constant_model([0.3, 0.0, CascadeConfig().hover_throttle, 0.0], roll)
     out = tmp_path / "run"
     rc, _ = _improve("--out", str(out), "--dataset", str(dataset_dir), "--policy", str(roll),
-                     "--rounds", "1", "--flights", "1", "--mission", "hover", "--duration", "4", "--seed", "5",
-                     "--engage-at", "1.5", "--takeover-error", "0.15", "--handback-error", "0.12", "--reaction", "0.2",
-                     "--intervention-weight", "4", "--human-weight", "2", "--epochs", "2", "--keep-every", "1",
-                     "--select-episodes", "1", "--eval-episodes", "1", "--eval-seed", "3", "--profile", "clean",
+                     "--rounds", "1", "--flights", "1", "--suite-missions", "hover_gusts", "--duration", "4",
+                     "--seed", "5", "--engage-at", "1.0", "--engage-by", "1.5", "--takeover-error", "0.15",
+                     "--handback-error", "0.12", "--reaction", "0.2", "--intervention-weight", "4",
+                     "--human-weight", "2", "--epochs", "2", "--keep-every", "1", "--select-episodes", "1",
+                     "--eval-episodes", "1", "--eval-seed", "3", "--references", "pid_expert", "--profile", "clean",
                      "--skill", "0.9", "--json")
     o = capsys.readouterr()
     assert rc == 0, o.err
@@ -230,14 +231,22 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert json.loads((out / "report.json").read_text())["rounds"][1]["round"] == 1
     assert (out / "report.md").is_file() and (out / "rounds.png").stat().st_size > 1000
     r0, r1 = report["rounds"]
-    assert r0["eval"]["episodes"] == 1 and r0["eval"]["mission"] == "hover"  # --eval-episodes, --mission
+    # --suite-missions, --eval-episodes: every round on the suite's mission, one seed each
+    assert list(r0["eval"]["missions"]) == list(r1["eval"]["missions"]) == ["hover_gusts"]
+    assert r0["eval"]["missions"]["hover_gusts"]["episodes"] == r0["eval"]["overall"]["episodes"] == 1
+    assert set(report["references"]) == {"pid_expert"}  # --references: round 0's yardsticks, same seeds
+    assert report["references"]["pid_expert"]["hover_gusts"]["success_rate"] == 1.0
     f = r1["flights"][0]
-    assert f["seed"] == 5 + 1000 and f["sim_s"] == pytest.approx(4.0)  # --seed, --duration
-    assert f["events"][0]["t"] == pytest.approx(1.5)  # --engage-at
+    assert f["seed"] == 5 + 1000 and f["sim_s"] == pytest.approx(4.0) and f["mission"] == "hover_gusts"  # --seed, --duration
+    assert 1.0 - 1e-9 <= f["events"][0]["t"] <= 1.5 + 1e-9  # --engage-at, --engage-by
     take = next(e for e in f["events"] if e["kind"] == "takeover")
     assert take["t"] - take["noticed_t"] == pytest.approx(0.2) and "> 15 cm" in take["reason"]  # --reaction, --takeover-error
+    assert r1["per_mission"]["hover_gusts"]["flights"] == 1 and r1["per_mission"]["hover_gusts"]["takeovers"] >= 1
+    md = (out / "report.md").read_text()
+    assert "| 1 | hover_gusts |" in md and "| 1 | **overall** |" in md and "Goals after round 1" in md
     rec = read_recording(f["file"])
     assert rec.config["skill"] == 0.9 and rec.config["supervisor"]["handback_error_m"] == 0.12  # --skill, --handback-error
+    assert rec.config["supervisor"]["engage_by_s"] == 1.5 and rec.config["mission"] == "hover_gusts"
     assert rec.config["profile"] == "clean"
     assert r1["intervention_rate"] > 0.3 and r1["human_minutes"] > 0  # the roll policy is taken over
     from train.aggregate import read_columns
@@ -252,10 +261,11 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert meta["train_config"]["epochs"] == 2 and meta["train_config"]["keep_every"] == 1  # --epochs, --keep-every
     sel = json.loads((out / "round_1" / "policy" / "selection.json").read_text())
     assert sel["config"]["episodes"] == 1 and sel["picked"] == r1["train"]["picked"]  # --select-episodes
+    assert sel["config"]["missions"] == ["hover_gusts"] and sel["config"]["profile"] == "clean"
     cands = sel["candidates"]  # one per epoch: best, last and the kept epochs, duplicates dropped
     assert "best" in {k["name"] for k in cands} and len({k["epoch"] for k in cands}) == len(cands) == 2
     assert sel["why"].startswith("highest success")
-    assert (out / "round_1" / "policy.onnx").is_file() and r1["eval"]["episodes"] == 1
+    assert (out / "round_1" / "policy.onnx").is_file() and r1["eval"]["overall"]["episodes"] == 1
     ev = json.loads((out / "report.json").read_text())["config"]
     assert ev["eval_seed"] == 3 and ev["labels"] == "human"  # --eval-seed
 
@@ -268,6 +278,11 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
 def test_improve_refuses_options_that_do_not_apply(argv, words, dataset_dir, tmp_path, capsys):
     rc, _ = _improve("--out", str(tmp_path / "x"), "--dataset", str(dataset_dir), *argv)
     assert rc == 2 and words in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_improve_refuses_a_mission_outside_the_suite(dataset_dir, tmp_path, capsys):
+    rc, _ = _improve("--out", str(tmp_path / "x"), "--dataset", str(dataset_dir), "--suite-missions", "hover")
+    assert rc == 1 and "no suite mission 'hover'" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
 def test_improve_without_a_base_for_human_labels_is_refused(tmp_path, capsys):

@@ -31,7 +31,8 @@ from train.improve import ImproveConfig, fly_supervised, frame_weights
 ALL_COLUMNS = ["control_source", "takeover", "action", "episode_index", "frame_index", "index", "timestamp",
                *intervention_features()]
 # a quick hand-back, so that the 10 s flight holds a takeover and a hand-back
-HOVER = ImproveConfig(duration_s=10.0, supervisor=SupervisorConfig(handback_error_m=0.12, handback_hold_s=0.5))
+HOVER = ImproveConfig(duration_s=10.0, profile="clean",
+                      supervisor=SupervisorConfig(handback_error_m=0.12, handback_hold_s=0.5))
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +45,9 @@ def supervised(tmp_path_factory):
     syn.constant_model(np.nan, d / "nan.onnx")
     out = {"dir": d}
     out["roll"] = fly_supervised(d / "roll.mcap", d / "roll.onnx", "hover", 7, HOVER, expert_labels=True)
-    out["nan"] = fly_supervised(d / "nan.mcap", d / "nan.onnx", "hover", 8, ImproveConfig(duration_s=5.0))
-    out["pid"] = fly_supervised(d / "pid.mcap", None, "hover", 9, ImproveConfig(duration_s=6.0))
+    out["nan"] = fly_supervised(d / "nan.mcap", d / "nan.onnx", "hover", 8, ImproveConfig(duration_s=7.0))
+    out["pid"] = fly_supervised(d / "pid.mcap", None, "hover", 9, ImproveConfig(duration_s=8.0))
+    out["circle"] = fly_supervised(d / "circle.mcap", None, "circle_1", 10, ImproveConfig(duration_s=6.0))
     return out
 
 
@@ -56,8 +58,23 @@ def _fc_channels(path) -> np.ndarray:
 
 def test_a_perfect_policy_draws_no_interventions(supervised):
     s = supervised["pid"]
-    assert s["takeovers"] == 0 and s["human_s"] == 0.0 and s["cyber_s"] > 3.5 and not s["crashed"]
+    assert s["takeovers"] == 0 and s["human_s"] == 0.0 and s["cyber_s"] > 2.5 and not s["crashed"]
     assert [e["kind"] for e in s["events"]] == ["engage"]
+
+
+def test_the_mission_starts_at_the_first_hand_over_in_hover(supervised):
+    """Before the hand-over the setpoint holds the start (the human settles the post-arm sag);
+    the mission (here the 1 m/s circle) starts at the hand-over, as in the evaluation."""
+    s = supervised["circle"]
+    engaged = s["events"][0]["t"]
+    cfg = SupervisorConfig()
+    assert s["events"][0]["kind"] == "engage" and cfg.engage_at_s - 1e-9 <= engaged <= cfg.engage_by_s + 1e-9
+    sp = [(t / 1e9, m) for t, m in read_recording(supervised["dir"] / "circle.mcap").topic("/setpoint")]
+    before = [m for t, m in sp if t < engaged - 0.05]
+    after = [m for t, m in sp if t > engaged + 0.5]
+    assert before and all(m["position"] == before[0]["position"] for m in before)
+    assert all(math.hypot(*(m["velocity"][k] for k in ("x", "y", "z"))) == 0.0 for m in before)
+    assert after and max(math.hypot(*(m["velocity"][k] for k in ("x", "y", "z"))) for m in after) > 0.2
 
 
 def test_a_broken_policy_is_taken_over_within_the_reaction_time(supervised):
@@ -75,7 +92,9 @@ def test_a_broken_policy_is_taken_over_within_the_reaction_time(supervised):
         q = sp[int(np.searchsorted(ts, t, side="right")) - 1][1]
         return math.dist((p["x"], p["y"], p["z"]), (q["x"], q["y"], q["z"]))
 
-    first = next(t for t, p in truth if t > 2.0 and err(t, p) > cfg.takeover_error_m)
+    engaged = s["events"][0]["t"]
+    assert cfg.engage_at_s - 1e-9 <= engaged <= cfg.engage_by_s + 1e-9
+    first = next(t for t, p in truth if t > engaged and err(t, p) > cfg.takeover_error_m)
     assert take["noticed_t"] == pytest.approx(first, abs=0.011)
     # the mid-level gave the human the sticks within the reaction time, its debounce and a frame
     switch = [t / 1e9 for t, m in rec.topic("/switch/events") if m["kind"] == "takeover"]
