@@ -11,8 +11,8 @@ The rule (SupervisorConfig; every quantity from what a pilot sees: the true pose
 mission's setpoint, sim.human.HumanView):
 
 - the first hand-over (channel 8 high, kind "engage") comes at `engage_at_s` or later, once
-  the drone is steady (the hand-back rule below: error and tilt under the hand-back bounds
-  for `handback_hold_s`), and at `engage_by_s` at the latest. Why: the takeovers of the first
+  the drone is steady (the hand-back rule below: error, speed and tilt under the hand-back
+  bounds for `handback_hold_s`), and at `engage_by_s` at the latest. Why: the takeovers of the first
   rounds clustered 0-10 s after a hand-over at a fixed 2 s, where the policy inherited the
   human's post-arm sag (0.5-0.6 m below the setpoint at 0.8 s, climbing back at 1 m/s at
   1.2 s) and, with the mission planned from the first pose, a circle already under way: a
@@ -27,7 +27,8 @@ mission's setpoint, sim.human.HumanView):
   not revisited inside it). The mid-level then gives the human the sticks on its next frame
   (after its own ch8 debounce). Event "takeover", reason = the condition noticed;
 - while the human flies, it hands back (channel 8 high, event "handback") once the error has
-  stayed below `handback_error_m` and the tilt below `handback_tilt_deg` for
+  stayed below `handback_error_m`, the speed relative to the setpoint's below
+  `handback_speed_m_s` and the tilt below `handback_tilt_deg` for
   `handback_hold_s`, and at least `min_human_s` after the takeover.
 
 The sticks are always the wrapped human's (it flies whenever the mid-level gives it the
@@ -59,7 +60,7 @@ class SupervisorConfig:
     # once steady (the hand-back rule), at engage_by_s at the latest (None: at engage_at_s,
     # steady or not)
     engage_at_s: float = 2.0
-    engage_by_s: float | None = 5.0
+    engage_by_s: float | None = 6.0
     # m: 3-D |true position - setpoint| above which the supervisor takes over. The bounds are
     # set for the pilot the supervisor is: under "paper" the synthetic human's own error is
     # 20 cm at the median and 36 cm at the 90th percentile (a supervised circle), so a 20 cm
@@ -79,6 +80,11 @@ class SupervisorConfig:
     # m and deg: recovered (and, before the first hand-over, steady) = error and tilt below these ...
     handback_error_m: float = 0.15
     handback_tilt_deg: float = 15.0
+    # m/s: ... and |velocity - the setpoint's velocity| below this: the first rounds handed back
+    # while the drone crossed the setpoint in its vertical oscillation at 0.5-0.8 m/s, and the
+    # policy overshot to a takeover ~1 s later (median 0.95 s; 15 of 19 takeovers within 2 s of
+    # a hand-over)
+    handback_speed_m_s: float = 0.3
     # s: ... for this long, and at least min_human_s after the takeover
     handback_hold_s: float = 0.5
     min_human_s: float = 1.0
@@ -91,7 +97,8 @@ class SupervisorConfig:
         if self.engage_by_s is not None and not self.engage_by_s >= self.engage_at_s:
             raise ValueError(f"SupervisorConfig.engage_by_s ({self.engage_by_s} s) must be >= engage_at_s "
                              f"({self.engage_at_s} s) or None")
-        require_positive(self, "takeover_error_m", "takeover_tilt_deg", "handback_error_m", "handback_tilt_deg")
+        require_positive(self, "takeover_error_m", "takeover_tilt_deg", "handback_error_m", "handback_tilt_deg",
+                         "handback_speed_m_s")
         if self.handback_error_m >= self.takeover_error_m:
             raise ValueError(f"SupervisorConfig.handback_error_m ({self.handback_error_m} m) must be below "
                              f"takeover_error_m ({self.takeover_error_m} m), or it would hand back a failing flight")
@@ -153,6 +160,7 @@ class Supervisor:
         self._acc = np.zeros(3)
         self.tilt_deg = 0.0
         self.error_m = math.nan
+        self.speed_error_m_s = math.nan
 
     # -- HumanPilot --
 
@@ -183,7 +191,8 @@ class Supervisor:
                     self._switch(now, True, ENGAGE, "first hand-over to the cyber pilot", now)
                 elif steady:
                     self._switch(now, True, ENGAGE, f"first hand-over, steady: error < "
-                                 f"{100 * c.handback_error_m:.0f} cm for {c.handback_hold_s:g} s", self._recovered_since)
+                                 f"{100 * c.handback_error_m:.0f} cm and speed < {c.handback_speed_m_s:g} m/s for "
+                                 f"{c.handback_hold_s:g} s", self._recovered_since)
                 elif now >= c.engage_by_s - 1e-9:
                     self._switch(now, True, ENGAGE, f"first hand-over at the latest ({c.engage_by_s:g} s), "
                                  f"error {100 * self.error_m:.0f} cm", now)
@@ -203,15 +212,16 @@ class Supervisor:
             steady = self._steady(now)
             took = self.events[-1].t
             if steady and now - took >= c.min_human_s - 1e-9:
-                self._switch(now, True, HANDBACK, f"recovered: error < {100 * c.handback_error_m:.0f} cm for "
-                             f"{c.handback_hold_s:g} s", self._recovered_since)
+                self._switch(now, True, HANDBACK, f"recovered: error < {100 * c.handback_error_m:.0f} cm and speed "
+                             f"< {c.handback_speed_m_s:g} m/s for {c.handback_hold_s:g} s", self._recovered_since)
         return self.high
 
     def _steady(self, now: float) -> bool:
-        """The hand-back rule: error and tilt under the hand-back bounds for handback_hold_s
+        """The hand-back rule: error, speed error and tilt under the hand-back bounds for handback_hold_s
         (call after _observe, once per tick)."""
         c = self.config
-        if not (self.error_m < c.handback_error_m and self.tilt_deg < c.handback_tilt_deg):
+        if not (self.error_m < c.handback_error_m and self.speed_error_m_s < c.handback_speed_m_s
+                and self.tilt_deg < c.handback_tilt_deg):
             self._recovered_since = None
         elif self._recovered_since is None:
             self._recovered_since = now
@@ -241,6 +251,7 @@ class Supervisor:
         p = view.pose
         sp = view.setpoint
         self.error_m = math.dist(p.position, sp.position) if sp is not None else 0.0
+        self.speed_error_m_s = math.dist(p.velocity, sp.velocity) if sp is not None else math.hypot(*p.velocity)
         v = np.asarray(p.velocity, float)
         if self._v is not None and dt > 0:
             a = dt / (self.config.tilt_filter_s + dt)

@@ -48,6 +48,8 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
                    help="m: the supervisor takes over above this 3-D error")
     p.add_argument("--handback-error", type=float, default=s.handback_error_m,
                    help="m: ... and hands back once below this for the hold time")
+    p.add_argument("--handback-speed", type=float, default=s.handback_speed_m_s,
+                   help="m/s: ... and the speed relative to the setpoint's below this (also the first hand-over's)")
     p.add_argument("--reaction", type=float, default=s.reaction_s, help="s: the supervisor's reaction time")
     p.add_argument("--intervention-weight", type=int, default=d.intervention_weight,
                    help="times an intervention frame counts in training (--labels human)")
@@ -70,6 +72,9 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
                    help="--labels expert without --dataset: DART demonstrations to record (default 10)")
     p.add_argument("--recordings", nargs="+", action="append", default=None, metavar="MCAP",
                    help="real supervised flights for a round instead of the sim (repeat: round 1, round 2, ...)")
+    p.add_argument("--reuse-round0", default=None, metavar="RUN",
+                   help="take round 0's evaluation from the earlier run folder RUN (the same starting ONNX, suite, "
+                        "seeds and references) instead of flying it again")
     p.add_argument("--workers", type=int, default=1, help="processes flying side by side")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -107,7 +112,8 @@ def _cmd_improve(args) -> int:
             raise ValueError(f"--select-episodes must be >= 0, got {args.select_episodes}")
         sup = SupervisorConfig(engage_at_s=args.engage_at, engage_by_s=args.engage_by if args.engage_by >= 0 else None,
                                takeover_error_m=args.takeover_error,
-                               handback_error_m=args.handback_error, reaction_s=args.reaction)
+                               handback_error_m=args.handback_error, handback_speed_m_s=args.handback_speed,
+                               reaction_s=args.reaction)
         tc = TrainConfig(keep_every=args.keep_every, **({"epochs": args.epochs} if args.epochs is not None else {}))
         sel = SelectConfig(episodes=args.select_episodes) if args.select_episodes > 0 else None
         cfg = ImproveConfig(rounds=args.rounds, flights=args.flights, missions=tuple(args.suite_missions or ()),
@@ -123,7 +129,7 @@ def _cmd_improve(args) -> int:
         return 1
     try:
         report = improve(cfg, args.out, policy=args.policy, base=args.dataset, recordings=args.recordings,
-                         overwrite=args.overwrite)
+                         overwrite=args.overwrite, round0_from=args.reuse_round0)
     except (ImproveError, FileNotFoundError) as e:
         say(f"error: {e}")
         return 1

@@ -396,11 +396,15 @@ def _human_minutes_of(root: Path) -> float:
 
 
 def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = None, base: str | Path | None = None,
-            recordings: list[list[str]] | None = None, overwrite: bool = False) -> dict:
+            recordings: list[list[str]] | None = None, overwrite: bool = False,
+            round0_from: str | Path | None = None) -> dict:
     """Run the loop (module doc) into the folder `out`. policy: the starting checkpoint folder
     or .onnx (None: trained here on the base); base: the demonstration dataset (None with
     labels="expert": DART demonstrations are recorded); recordings: per round, MCAP files of
-    real supervised flights to use instead of flying the sim (a round without: flown)."""
+    real supervised flights to use instead of flying the sim (a round without: flown);
+    round0_from: an earlier run folder whose round-0 evaluation (and reference rows) to take
+    instead of flying it again, when its starting ONNX is this one byte for byte and it was
+    evaluated the same way (reused_round0)."""
     from sim.parallel import process_map
     from train.aggregate import aggregate, open_dataset, with_intervention_features
     from train.export import export_onnx
@@ -440,9 +444,14 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
     else:
         info0 = {"picked": str(policy), "picked_name": "given", "why": "given"}
     model = _as_onnx(Path(policy), out / "round_0" / "policy.onnx", export_onnx)
-    _say(f"round 0: evaluating {model} on the suite ({', '.join(cfg.mission_names())}), with "
-         f"{', '.join(cfg.references) or 'no reference row'} on the same seeds")
-    ev = evaluate_policy(model, cfg, references=cfg.references)
+    if round0_from is not None:
+        ev = reused_round0(Path(round0_from), model, cfg)
+        report["round0_from"] = str(round0_from)
+        _say(f"round 0: the evaluation of {round0_from} (the same policy, seeds and suite)")
+    else:
+        _say(f"round 0: evaluating {model} on the suite ({', '.join(cfg.mission_names())}), with "
+             f"{', '.join(cfg.references) or 'no reference row'} on the same seeds")
+        ev = evaluate_policy(model, cfg, references=cfg.references)
     report["references"] = ev.pop("references")
     report["rounds"].append({"round": 0, "policy": str(model), "train": info0, "eval": ev, "flights": [],
                              "intervention_rate": math.nan, "human_minutes": 0.0, "human_minutes_total": 0.0,
@@ -495,6 +504,30 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         _write(out, report)
     _write(out, report)
     return report
+
+
+def reused_round0(run: Path, model: Path, cfg: ImproveConfig) -> dict:
+    """The round-0 evaluation (with its "references") of the earlier run folder `run`: the
+    flights are deterministic, so it is what flying it again would give, when the starting
+    ONNX is the same file byte for byte and the evaluation the same (missions, episodes,
+    seeds, profile, sim time, reference rows). Anything else is an ImproveError naming it."""
+    try:
+        old = json.loads((run / "report.json").read_text())
+        old_model = run / "round_0" / "policy.onnx"
+        same_model = old_model.read_bytes() == Path(model).read_bytes()
+    except (OSError, ValueError) as e:
+        raise ImproveError(f"{run}: no earlier improve run to take round 0 from ({e})") from e
+    c, r0 = old["config"], old["rounds"][0]
+    want = {"missions": list(cfg.mission_names()), "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
+            "profile": cfg.profile, "duration_s": cfg.duration_s, "references": sorted(cfg.references)}
+    had = {"missions": list(r0["eval"]["missions"]), "eval_episodes": c["eval_episodes"], "eval_seed": c["eval_seed"],
+           "profile": c["profile"], "duration_s": c["duration_s"], "references": sorted(old.get("references", {}))}
+    differ = [f"{k} {had[k]!r} (wanted {want[k]!r})" for k in want if had[k] != want[k]]
+    if not same_model:
+        differ.insert(0, f"its starting policy {old_model} is another model")
+    if differ:
+        raise ImproveError(f"{run}: round 0 cannot be reused: " + "; ".join(differ))
+    return {**r0["eval"], "references": old.get("references", {})}
 
 
 def _dart_one(folder: Path, cfg: ImproveConfig, k: int) -> dict:

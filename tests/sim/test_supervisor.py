@@ -125,6 +125,19 @@ def test_the_first_hand_over_waits_for_a_steady_drone():
     assert sup.events[0].t == pytest.approx(2.0)
 
 
+def test_it_hands_back_only_a_drone_that_holds_still():
+    """Crossing the setpoint at 0.6 m/s is no recovery: the hand-back waits until the speed
+    relative to the setpoint is below handback_speed_m_s too, for the hold time."""
+    cfg = SupervisorConfig(engage_at_s=1.0, reaction_s=0.1, handback_error_m=0.15, handback_speed_m_s=0.3,
+                           handback_hold_s=0.5, min_human_s=0.5)
+    sup = Supervisor(StillHuman(), cfg)
+    run(sup, lambda t: 0.4 if 3.0 <= t < 3.5 else 0.0, 10.0, velocity_at=lambda t: (0.0, 0.6 if 3.5 <= t < 7.0 else 0.0, 0.0))
+    kinds = [e.kind for e in sup.events]
+    assert kinds == [ENGAGE, TAKEOVER, HANDBACK]
+    assert sup.events[2].t == pytest.approx(7.5) and sup.events[2].noticed_t == pytest.approx(7.0)
+    assert "speed < 0.3 m/s" in sup.events[2].reason
+
+
 def test_the_first_hand_over_comes_by_engage_by_s_at_the_latest():
     cfg = SupervisorConfig(engage_at_s=2.0, engage_by_s=5.0, takeover_error_m=0.3, handback_error_m=0.1)
     sup = Supervisor(StillHuman(), cfg)
@@ -164,6 +177,7 @@ def test_the_mission_starts_at_the_first_hand_over_and_runs_through_takeovers():
 @pytest.mark.parametrize("kw, words", [
     ({"handback_error_m": 0.3, "takeover_error_m": 0.2}, "must be below takeover_error_m"),
     ({"engage_at_s": 3.0, "engage_by_s": 2.0}, "engage_by_s"),
+    ({"handback_speed_m_s": 0.0}, "handback_speed_m_s"),
     ({"reaction_s": -0.1}, "reaction_s"),
     ({"geofence_min": (0, 0, 0)}, "give both geofence_min and geofence_max"),
     ({"geofence_min": (0, 0, 0), "geofence_max": (1, -1, 1)}, "with min < max"),

@@ -213,6 +213,8 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     from pilot.recorder import read_recording
     from train import synthetic_models as syn
     from train.features import INTERVENTION
+    from dataclasses import replace
+
     from train.improve import ImproveConfig, frame_weights
 
     roll = tmp_path / "roll.onnx"
@@ -221,7 +223,7 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     rc, _ = _improve("--out", str(out), "--dataset", str(dataset_dir), "--policy", str(roll),
                      "--rounds", "1", "--flights", "1", "--suite-missions", "hover_gusts", "--duration", "4",
                      "--seed", "5", "--engage-at", "1.0", "--engage-by", "1.5", "--takeover-error", "0.15",
-                     "--handback-error", "0.12", "--reaction", "0.2", "--intervention-weight", "4",
+                     "--handback-error", "0.12", "--handback-speed", "0.4", "--reaction", "0.2", "--intervention-weight", "4",
                      "--human-weight", "2", "--epochs", "2", "--keep-every", "1", "--select-episodes", "1",
                      "--eval-episodes", "1", "--eval-seed", "3", "--references", "pid_expert", "--profile", "clean",
                      "--skill", "0.9", "--json")
@@ -247,6 +249,7 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     rec = read_recording(f["file"])
     assert rec.config["skill"] == 0.9 and rec.config["supervisor"]["handback_error_m"] == 0.12  # --skill, --handback-error
     assert rec.config["supervisor"]["engage_by_s"] == 1.5 and rec.config["mission"] == "hover_gusts"
+    assert rec.config["supervisor"]["handback_speed_m_s"] == 0.4  # --handback-speed
     assert rec.config["profile"] == "clean"
     assert r1["intervention_rate"] > 0.3 and r1["human_minutes"] > 0  # the roll policy is taken over
     from train.aggregate import read_columns
@@ -268,6 +271,19 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert (out / "round_1" / "policy.onnx").is_file() and r1["eval"]["overall"]["episodes"] == 1
     ev = json.loads((out / "report.json").read_text())["config"]
     assert ev["eval_seed"] == 3 and ev["labels"] == "human"  # --eval-seed
+    # --reuse-round0: round 0 is taken only from a run that evaluated the same model the same way
+    from train.improve import ImproveError, reused_round0
+
+    cfg = ImproveConfig(missions=("hover_gusts",), eval_episodes=1, eval_seed=3, profile="clean", duration_s=4.0,
+                        references=("pid_expert",))
+    again = reused_round0(out, out / "round_0" / "policy.onnx", cfg)
+    assert again["missions"] == r0["eval"]["missions"] and again["references"] == report["references"]
+    with pytest.raises(ImproveError, match="eval_seed 3 .wanted 4."):
+        reused_round0(out, out / "round_0" / "policy.onnx", replace(cfg, eval_seed=4))
+    rc, _ = _improve("--out", str(tmp_path / "run2"), "--dataset", str(dataset_dir), "--policy", str(roll),
+                     "--suite-missions", "hover_gusts", "--duration", "4", "--eval-episodes", "1", "--eval-seed", "3",
+                     "--references", "pid_expert", "--profile", "paper", "--reuse-round0", str(out))
+    assert rc == 1 and "round 0 cannot be reused: profile 'clean' (wanted 'paper')" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, words", [
