@@ -98,10 +98,12 @@ def pick(scored: list[dict]) -> tuple[dict, str]:
 
 
 def select_checkpoint(run: str | Path, cfg: SelectConfig | None = None, progress=None) -> dict:
-    """Fly every candidate of a run on cfg's suite missions and held-out seeds (under its guard,
-    as train.improve evaluates), pick by the rule, write run/selection.json and selection.md.
+    """Fly every candidate of a run on cfg's suite missions and held-out seeds (exported to
+    run/selection/<candidate>.onnx, with the contract's trim and under its guard, as
+    train.improve evaluates), pick by the rule, write run/selection.json and selection.md.
     Returns the selection dict. progress: train.suite.fly_suite's."""
-    from train.evaluate import PolicyFactory, summarize
+    from train.evaluate import make_policy_factory, summarize
+    from train.export import export_onnx
     from train.suite import SuiteConfig, fly_suite
 
     cfg = cfg or SelectConfig()
@@ -110,7 +112,11 @@ def select_checkpoint(run: str | Path, cfg: SelectConfig | None = None, progress
     if not found:
         raise FileNotFoundError(f"{run}: no checkpoints (config.json + model.safetensors) to select from")
     names = [_name(f, run) for f in found]
-    rows = {n: PolicyFactory(str(f), "checkpoint", trim=True, guarded=True) for n, f in zip(names, found)}
+    # each candidate flies as its exported ONNX with the contract's trim, under its guard: what
+    # the evaluation flies and the drone would (and onnxruntime is ~3x cheaper per flight here
+    # than the torch controller)
+    rows = {n: make_policy_factory(export_onnx(f, run / "selection" / f"{n.replace('/', '_')}.onnx"), trim=True,
+                                   guarded=True)[0] for n, f in zip(names, found)}
     rep = fly_suite(rows, SuiteConfig(missions=cfg.missions, episodes=cfg.episodes, seed=cfg.seed,
                                       profile=cfg.profile, duration_s=cfg.duration_s, plot_episodes=0,
                                       workers=cfg.workers), progress)
@@ -122,7 +128,7 @@ def select_checkpoint(run: str | Path, cfg: SelectConfig | None = None, progress
         log = meta.get("epochs_log") or []
         epoch = int(meta.get("epoch", -1))
         val = next((r["val_loss"] for r in log if r["epoch"] == epoch), meta.get("best_val_loss"))
-        scored.append({"name": name, "path": str(folder),
+        scored.append({"name": name, "path": str(folder), "onnx": rows[name].path,
                        "epoch": epoch, "val_loss": val, "success_rate": row["success_rate"],
                        "rmse_3d_cm": row["rmse_3d_cm"], "max_error_3d_cm": row["max_error_3d_cm"],
                        "crash_rate": row["crash_rate"],

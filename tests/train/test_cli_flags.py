@@ -267,6 +267,7 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert sel["config"]["missions"] == ["hover_gusts"] and sel["config"]["profile"] == "clean"
     cands = sel["candidates"]  # one per epoch: best, last and the kept epochs, duplicates dropped
     assert "best" in {k["name"] for k in cands} and len({k["epoch"] for k in cands}) == len(cands) == 2
+    assert all(k["onnx"].endswith(".onnx") and (out / "round_1" / "policy" / "selection").is_dir() for k in cands)
     assert sel["why"].startswith("highest success")
     assert (out / "round_1" / "policy.onnx").is_file() and r1["eval"]["overall"]["episodes"] == 1
     ev = json.loads((out / "report.json").read_text())["config"]
