@@ -27,8 +27,9 @@ the policy's own, no label); a frame of an intervention (complementary_info.is_i
 weighs `intervention_weight`; every other frame the human flew (the demonstrations, the
 stretch before the first hand-over) weighs `human_weight`.
 Labels="expert" (DAgger): the action of every frame becomes the sim's PID expert's on the
-true pose (complementary_info.expert_action, train.relabel) and weighs 1 where it is known,
-0 elsewhere; the base is DART demonstrations of the same expert (sim.human.NoisyExpert,
+true pose (complementary_info.expert_action, train.relabel) and weighs 1 where it is known
+and the frame is a state the policy visited (or a demonstration's), 0 elsewhere: the human's
+frames of a supervised flight (its interventions, the hover before the hand-over) weigh 0; the base is DART demonstrations of the same expert (sim.human.NoisyExpert,
 recorded here when no base is given).
 
 Per round and suite mission, and overall (report.json, report.md, rounds.png): the policy's
@@ -311,11 +312,19 @@ def _convert(recordings: list[Path], root: Path, **robot_type) -> dict:
 
 def frame_weights(cols: dict, cfg: ImproveConfig) -> np.ndarray:
     """The module doc's rule, per frame: cols holds control_source, is_intervention and
-    expert_action_known (train.features names)."""
+    expert_action_known (train.features names), and for labels="expert" episode_index."""
     from train.features import CONTROL_SOURCES, EXPERT_ACTION_KNOWN, INTERVENTION
 
     if cfg.labels == "expert":
-        return (cols[EXPERT_ACTION_KNOWN].reshape(-1) > 0.5).astype(np.float64)
+        known = cols[EXPERT_ACTION_KNOWN].reshape(-1) > 0.5
+        # a supervised flight's human frames are no DAgger labels: the expert's integrators are
+        # re-seeded from what flew (train.relabel), so there a label is mostly the human's own
+        # sticks (round 1 of a DAgger run with them: the label fit from the state fell from
+        # R^2 0.90 to 0.66 and the 0.5-1 m/s missions went from 0.67-1.00 to 0.00 success)
+        src, ep = cols["control_source"].reshape(-1), cols["episode_index"].reshape(-1)
+        human = src == CONTROL_SOURCES.index("human")
+        flown_by_policy = np.isin(ep, np.unique(ep[~human]))  # episodes with a cyber frame
+        return (known & ~(human & flown_by_policy)).astype(np.float64)
     human = cols["control_source"].reshape(-1) == CONTROL_SOURCES.index("human")
     inter = cols[INTERVENTION].reshape(-1) > 0.5
     return np.where(human & inter, cfg.intervention_weight, np.where(human, cfg.human_weight, 0)).astype(np.float64)
@@ -329,7 +338,7 @@ def training_data(root: Path, cfg: ImproveConfig):
     from train.relabel import relabel
 
     data = load_dataset(root)
-    cols = read_columns(root, ["control_source", INTERVENTION, EXPERT_ACTION, EXPERT_ACTION_KNOWN])
+    cols = read_columns(root, ["control_source", "episode_index", INTERVENTION, EXPERT_ACTION, EXPERT_ACTION_KNOWN])
     w = frame_weights(cols, cfg)
     if cfg.labels == "expert":
         data, _ = relabel(data, cols[EXPERT_ACTION], cols[EXPERT_ACTION_KNOWN])

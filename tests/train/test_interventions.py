@@ -206,11 +206,15 @@ def test_aggregation_keeps_episodes_indices_and_stats(converted, dataset_dir, tm
 
 
 def test_the_weight_rule():
-    cols = {"control_source": np.array([0, 0, 2, 2, 0, 0, 1]), INTERVENTION: np.array([0, 0, 0, 0, 1, 1, 0.0]),
-            EXPERT_ACTION_KNOWN: np.array([1, 0, 1, 1, 1, 1, 0.0])}
+    # episode 0: a demonstration (the human throughout); episode 1: a supervised flight (the
+    # human before the hand-over, the policy, an intervention, the PID)
+    cols = {"control_source": np.array([0, 0, 0, 2, 2, 0, 0, 1]), "episode_index": np.array([0, 0, 1, 1, 1, 1, 1, 1]),
+            INTERVENTION: np.array([0, 0, 0, 0, 0, 1, 1, 0.0]), EXPERT_ACTION_KNOWN: np.array([1, 0, 1, 1, 1, 1, 1, 0.0])}
     w = frame_weights(cols, ImproveConfig(intervention_weight=3, human_weight=1))
-    assert w.tolist() == [1, 1, 0, 0, 3, 3, 0]  # the policy's and the PID's own frames are no labels
-    assert frame_weights(cols, ImproveConfig(labels="expert")).tolist() == [1, 0, 1, 1, 1, 1, 0]
+    assert w.tolist() == [1, 1, 1, 0, 0, 3, 3, 0]  # the policy's and the PID's own frames are no labels
+    # DAgger: the expert's label where known, on a demonstration's frames and on the states the
+    # policy visited; a supervised flight's human frames (its labels re-seeded from the human) are none
+    assert frame_weights(cols, ImproveConfig(labels="expert")).tolist() == [1, 0, 0, 1, 1, 0, 0, 0]
 
 
 def test_relabel_takes_the_experts_action_where_known(data):
