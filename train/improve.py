@@ -319,8 +319,8 @@ def frame_weights(cols: dict, cfg: ImproveConfig) -> np.ndarray:
         known = cols[EXPERT_ACTION_KNOWN].reshape(-1) > 0.5
         # a supervised flight's human frames are no DAgger labels: the expert's integrators are
         # re-seeded from what flew (train.relabel), so there a label is mostly the human's own
-        # sticks (round 1 of a DAgger run with them: the label fit from the state fell from
-        # R^2 0.90 to 0.66 and the 0.5-1 m/s missions went from 0.67-1.00 to 0.00 success)
+        # sticks (retrained on round 1 of a DAgger run with them, circle_1 and figure_eight_0.5
+        # flew 0.00 success; on the same aggregate without them 0.33-0.67 and 1.00)
         src, ep = cols["control_source"].reshape(-1), cols["episode_index"].reshape(-1)
         human = src == CONTROL_SOURCES.index("human")
         flown_by_policy = np.isin(ep, np.unique(ep[~human]))  # episodes with a cyber frame
