@@ -15,10 +15,14 @@ Feature vectors (one frame; the same names are the LeRobot dataset's feature nam
 - ``action`` = ACTION_NAMES: the four sticks, normalized to [-1, 1] with the flight
   controller's signs (pilot.highlevel.shared.Sticks).
 
-ONNX signature (float32; B = batch, H = contract.history):
+ONNX signature (float32; B = batch, H = contract.history, K = contract.command_history):
     inputs  "state" [B, H, 8], "setpoint" [B, H, 8], and for image policies "image"
             [B, 3, height, width] (RGB, 0..1: ImageSpec; a graph may leave an input unread,
-            as the cnn policy leaves "setpoint");
+            as the cnn policy leaves "setpoint"); with K > 0 also "past_action" [B, K, 4]:
+            the policy's own earlier outputs (ACTION_NAMES order, clamped to [-1, 1]) at
+            now - K P .. now - P, P = command_period_s (deploy.history.pick_past_commands),
+            oldest first; at engage every slot holds the human's sticks (integral action
+            against battery sag without the setpoint: the hover throttle is in them);
     output  "action" [B, 4] (normalized sticks).
 Frame H-1 is the newest; frames are 1 / rate_hz apart.
 
@@ -149,6 +153,10 @@ class PolicyContract:
     # throttle_limit stick, setpoint_ki 1/s (x, z), setpoint_limit_m m, seed_from_human), or
     # None: the bare policy flies
     trim: Mapping[str, Any] | None = None
+    # the policy's own past commands it is fed ("past_action" [B, K, 4]; 0: no such input,
+    # as in every contract before it) and s between them
+    command_history: int = 0
+    command_period_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.policy_type not in POLICY_TYPES:
@@ -157,6 +165,11 @@ class PolicyContract:
             raise ContractError(f"contract rate_hz must be a positive number (Hz), got {self.rate_hz!r}")
         if not (isinstance(self.history, int) and self.history >= 1):
             raise ContractError(f"contract history must be an integer >= 1 (frames), got {self.history!r}")
+        if not (isinstance(self.command_history, int) and self.command_history >= 0):
+            raise ContractError(f"contract command_history must be an integer >= 0 (commands), got {self.command_history!r}")
+        if not (isinstance(self.command_period_s, (int, float)) and math.isfinite(self.command_period_s)
+                and self.command_period_s > 0):
+            raise ContractError(f"contract command_period_s must be a positive number (s), got {self.command_period_s!r}")
         if self.version != CONTRACT_VERSION:
             raise ContractError(f"contract version {self.version!r} is not supported (this build reads {CONTRACT_VERSION})")
         if self.trim is not None and not isinstance(self.trim, Mapping):
@@ -166,6 +179,8 @@ class PolicyContract:
 
     def to_json(self) -> str:
         d = asdict(self)
+        if not self.command_history:  # as contracts were before the field: older builds read it
+            del d["command_history"], d["command_period_s"]
         return json.dumps(d, sort_keys=True)
 
     @classmethod

@@ -12,6 +12,11 @@ frame may be one taken after it, which no dataset frame at that instant could co
 
 Used by the training windows (train.data.window_indices, on the frame grid), evaluation
 (train.torch_controller), export parity and the on-board runtime (deploy.runtime).
+
+A policy's own past commands (contract.command_history K slots, command_period_s P apart) are
+picked by the same rule one period back: the slots' targets are now - K P .. now - P, so the
+newest slot is the command of at least P ago, never the one being computed
+(`pick_past_commands`; training pairs them with the label's time, the runtime with its tick).
 """
 
 from __future__ import annotations
@@ -42,3 +47,10 @@ def pick_history(times: np.ndarray, now, history: int, period_s: float) -> np.nd
         raise ValueError(f"times must be a non-empty 1-D array of frame times, got shape {t.shape}")
     idx = np.searchsorted(t, history_targets(now, history, period_s) + TOLERANCE_S, side="right") - 1
     return np.maximum(idx, 0)
+
+
+def pick_past_commands(times: np.ndarray, now, count: int, period_s: float) -> np.ndarray:
+    """Indices into `times` (the times of the commands given, s, ascending) of the policy's
+    own past commands it sees at `now`: `count` slots, oldest first, at now - count P .. now - P
+    (P = period_s), each the newest command at or before its target (pick_history's rule)."""
+    return pick_history(times, np.asarray(now, dtype=np.float64) - period_s, count, period_s)

@@ -15,7 +15,12 @@ as training and evaluation pick them), the FPV image
 camera frame, whatever writes it: the sim's camera task, pilot.highlevel.vision's capture
 sources through the vision thread), resized to the contract's size if it differs
 (ImageSpec.resize: INTER_AREA, as train.convert resized the training frames) and scaled to
-0..1 CHW in place, once per new frame. An image that cannot be trusted is an `ImageInputError`
+0..1 CHW in place, once per new frame. A contract with command_history K > 0 also gets
+"past_action": the policy's own earlier outputs (clamped to [-1, 1]) kept in a ring with
+their tick times and picked by deploy.history.pick_past_commands (K slots, now - K P ..
+now - P), as training paired the dataset's earlier actions with each label; engage() seeds
+the ring with the human's sticks (the hover throttle the human was holding), and a tick
+without that seed is a PolicyInputError. An image that cannot be trusted is an `ImageInputError`
 (the guard's breach: the PID flies): none yet, older than max_image_age_s behind the newest
 pose (stale: the camera stopped), or new frames with unchanged pixels for longer than
 max_frozen_s (frozen: a driver re-sending its last buffer). onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
@@ -35,8 +40,8 @@ import numpy as np
 
 from deploy.contract import (ACTION_NAMES, CONTRACT_KEY, SETPOINT_NAMES, STATE_NAMES, ContractError,
                              PolicyContract, action_is_finite, action_to_sticks, setpoint_vector,
-                             state_vector)  # fmt: skip
-from deploy.history import pick_history
+                             state_vector, sticks_to_action)  # fmt: skip
+from deploy.history import pick_history, pick_past_commands
 from pilot.highlevel.shared import Pose, Setpoint, SharedState, Sticks
 from deploy.errors import DeployError
 
@@ -152,6 +157,8 @@ def load_session(path: str | os.PathLike, channel_map: str = "AETR", intra_op_th
                "setpoint": [None, contract.history, len(SETPOINT_NAMES)]}  # fmt: skip
     if contract.image is not None:
         want_in["image"] = [None, 3, contract.image.height, contract.image.width]
+    if contract.command_history:
+        want_in["past_action"] = [None, contract.command_history, len(ACTION_NAMES)]
     if set(inputs) != set(want_in):
         raise PolicyLoadError(f"policy model {str(p)!r} has inputs {sorted(inputs)}, its {contract.policy_type!r} "
                               f"contract needs {sorted(want_in)}")
@@ -199,6 +206,34 @@ class _History:
         out[:] = self.frames[order[pick_history(times, times[-1], self.h, self.period)]]
 
 
+class _Commands:
+    """The policy's own outputs (clamped sticks, ACTION_NAMES order) with their tick times (s of
+    policy clock), and the pick of `count` of them by deploy.history.pick_past_commands. The
+    ring holds enough for ticks up to max_tick_hz (one command older than the oldest slot)."""
+
+    def __init__(self, count: int, period_s: float, max_tick_hz: float = 1000.0):
+        self.count, self.period = count, period_s
+        self.cap = int(math.ceil(count * period_s * max_tick_hz)) + 2
+        self.actions = np.zeros((self.cap, len(ACTION_NAMES)), np.float32)
+        self.times = np.zeros(self.cap)
+        self.n = 0
+        self.head = -1
+
+    def clear(self) -> None:
+        self.n, self.head = 0, -1
+
+    def push(self, t: float, action) -> None:
+        self.head = (self.head + 1) % self.cap
+        self.n = min(self.n + 1, self.cap)
+        self.times[self.head] = t
+        np.clip(action, -1.0, 1.0, out=self.actions[self.head])
+
+    def pick(self, now: float, out: np.ndarray) -> None:
+        """out[j] = the command for slot j (oldest first) at tick time now (s)."""
+        order = (self.head - self.n + 1 + np.arange(self.n)) % self.cap
+        out[:] = self.actions[order[pick_past_commands(self.times[order], now, self.count, self.period)]]
+
+
 class OnnxPolicy:
     """A trained policy (ONNX + contract) behind the Controller interface.
 
@@ -219,6 +254,13 @@ class OnnxPolicy:
         if c.image is not None:
             self._image_in = np.zeros((1, 3, c.image.height, c.image.width), np.float32)
             self._feeds["image"] = self._image_in
+        self._past_in = None
+        self._commands = None
+        if c.command_history:
+            self._past_in = np.zeros((1, c.command_history, len(ACTION_NAMES)), np.float32)
+            self._feeds["past_action"] = self._past_in
+            self._commands = _Commands(c.command_history, c.command_period_s)
+        self._ticked = False  # a tick since reset (the clock runs from the first one)
         self._outputs = ["action"]
         n_s = len(STATE_NAMES)
         self._hist = _History(h, c.rate_hz, n_s + len(SETPOINT_NAMES)) if h > 1 else None
@@ -246,12 +288,19 @@ class OnnxPolicy:
     def reset(self, pose: Pose | None = None) -> None:
         """Forget the history (the next tick starts a new one)."""
         self._clock = 0.0
+        self._ticked = False
         if self._hist is not None:
             self._hist.clear()
+        if self._commands is not None:
+            self._commands.clear()
         self._unchanged_since = None
 
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
+        """A new engagement: the history is forgotten, and the past commands (command_history)
+        start as the human's sticks (the throttle that was holding the drone up)."""
         self.reset(pose)
+        if self._commands is not None:
+            self._commands.push(self._clock, sticks_to_action(human_sticks))
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
         a = self.infer(pose, setpoint, dt)
@@ -263,13 +312,14 @@ class OnnxPolicy:
 
     def prepare(self, pose: Pose, setpoint: Setpoint, dt: float) -> None:
         """Fill the input buffers for this tick (dt: s since the last tick)."""
+        if self._ticked:
+            self._clock += dt
+        self._ticked = True
         hist = self._hist
         if hist is None:
             state_vector(pose, self._state_in[0, 0])
             setpoint_vector(setpoint, self._setpoint_in[0, 0])
         else:
-            if hist.n:
-                self._clock += dt
             slot = hist.push(self._clock)
             n_s = len(STATE_NAMES)
             state_vector(pose, slot[:n_s])
@@ -279,6 +329,10 @@ class OnnxPolicy:
             self._setpoint_in[0] = self._frame[:, n_s:]
         if self._image_in is not None:
             self._prepare_image()
+        if self._commands is not None:
+            if not self._commands.n:
+                raise PolicyInputError("policy fed its own past commands has none: engage(human_sticks) seeds them")
+            self._commands.pick(self._clock, self._past_in[0])
 
     def _prepare_image(self) -> None:
         spec = self.contract.image
@@ -330,7 +384,10 @@ class OnnxPolicy:
             if options.terminate:  # a terminated run's flag must not stop the next one
                 self._run_options = _run_options()
         self.last_infer_s = time.perf_counter() - t0
-        return out[0]
+        a = out[0]
+        if self._commands is not None and action_is_finite(a):  # the next ticks' past commands
+            self._commands.push(self._clock, a)
+        return a
 
     def terminate(self) -> None:
         """Stop the run in flight (from another thread): onnxruntime checks the flag between

@@ -30,6 +30,10 @@ def configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads per process")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this much wall time")
+    p.add_argument("--command-history", type=int, default=None,
+                   help="--policy cnn: its own past commands as an input, this many (default 0: none)")
+    p.add_argument("--command-period", type=float, default=None,
+                   help="--policy cnn: s between those past commands (default 0.5)")
     p.add_argument("--resume", default=None, help="checkpoint folder to resume from (OUT/last)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
@@ -98,9 +102,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"cyberpilot train: --history is for --policy history (an {args.policy} policy sees one frame)",
               file=sys.stderr)
         return 2
+    if (args.command_history is not None or args.command_period is not None) and args.policy != "cnn":
+        print(f"cyberpilot train: --command-history/--command-period are for --policy cnn (an {args.policy} "
+              "policy gets no past commands)", file=sys.stderr)
+        return 2
     kw = {"policy": args.policy, "seed": args.seed}
+    if args.command_period is not None:
+        kw["command_period_s"] = args.command_period
     for name in ("epochs", "batch_size", "lr", "history", "loss", "patience", "val_fraction", "threads",
-                 "max_minutes"):  # fmt: skip
+                 "max_minutes", "command_history"):  # fmt: skip
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)
     try:

@@ -47,6 +47,18 @@ class _ImageGraph(torch.nn.Module):
         return self.policy(state, setpoint, image)
 
 
+class _ImageCommandGraph(torch.nn.Module):
+    """Image policies fed their own past commands: (state, setpoint, image, past_action) -> action."""
+
+    def __init__(self, policy):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor,
+                past_action: torch.Tensor) -> torch.Tensor:
+        return self.policy(state, setpoint, image, past_action)
+
+
 def _declare_unread_inputs(model, names: list[str], shapes: dict) -> None:
     """The exporter drops graph inputs the network never reads (the cnn policy's setpoint);
     the contract's signature keeps them: declare them again, in the contract's order."""
@@ -72,7 +84,9 @@ def contract_from_meta(meta: dict) -> PolicyContract:
     return PolicyContract(policy_type=c["policy_type"], rate_hz=float(c["rate_hz"]), history=int(c["history"]),
                           state_names=tuple(c["state_names"]), setpoint_names=tuple(c["setpoint_names"]),
                           action_names=tuple(c["action_names"]), channel_map=c["channel_map"], image=image,
-                          source_dataset=str(c.get("source_dataset", "")), stats=stats)  # fmt: skip
+                          source_dataset=str(c.get("source_dataset", "")), stats=stats,
+                          command_history=int(c.get("command_history", 0)),
+                          command_period_s=float(c.get("command_period_s", 0.5)))  # fmt: skip
 
 
 def export_onnx(checkpoint: str | Path, out_path: str | Path, opset: int = OPSET,
@@ -106,6 +120,13 @@ def write_onnx(policy: torch.nn.Module, contract: PolicyContract, out_path: str 
         example = (*example, torch.zeros(2, 3, im.height, im.width))
         names, graph = [*names, "image"], _ImageGraph(policy)
         shapes["image"] = ["batch", 3, im.height, im.width]
+    if contract.command_history:
+        if contract.image is None:
+            raise ContractError("a contract with command_history needs an image policy (only the cnn reads past commands)")
+        k = contract.command_history
+        example = (*example, torch.zeros(2, k, len(contract.action_names)))
+        names, graph = [*names, "past_action"], _ImageCommandGraph(policy)
+        shapes["past_action"] = ["batch", k, len(contract.action_names)]
     tmp = out.with_name(out.name + ".tmp")
     with torch.no_grad(), warnings.catch_warnings():
         # the TorchScript exporter (dynamo=False) is deprecated but exports this graph as is;
@@ -150,15 +171,20 @@ def onnx_session(model_path: str | Path, threads: int = 1):
 
 
 def compare_with_torch(checkpoint: str | Path, model_path: str | Path, state: np.ndarray,
-                       setpoint: np.ndarray, image: np.ndarray | None = None) -> float:
+                       setpoint: np.ndarray, image: np.ndarray | None = None,
+                       past_action: np.ndarray | None = None) -> float:
     """Largest |torch - onnxruntime| over a batch of windows (state, setpoint [B, H, 8]; image
-    [B, 3, h, w] RGB 0..1 for image policies)."""
+    [B, 3, h, w] RGB 0..1 for image policies; past_action [B, K, 4] for those fed their own
+    past commands)."""
     policy, _ = load_checkpoint(checkpoint)
     args = [torch.from_numpy(state), torch.from_numpy(setpoint)]
     feeds = {"state": state, "setpoint": setpoint}
     if image is not None:
         args.append(torch.from_numpy(image))
         feeds["image"] = image
+    if past_action is not None:
+        args.append(torch.from_numpy(past_action))
+        feeds["past_action"] = past_action
     with torch.no_grad():
         ref = policy(*args).numpy()
     got = onnx_session(model_path).run(["action"], feeds)[0]

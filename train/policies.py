@@ -35,6 +35,12 @@ Policies (`POLICIES`):
              sees (train.visual_task). Inside the model: the pixels' per-channel
              standardization (dataset stats) and, in training mode only, augmentation
              (ImageAugment: shifts and crops, brightness and contrast, noise).
+             With command_history K > 0 it also gets its own past commands
+             (action = policy(state, setpoint, image, past_action), past_action [B, K, 4]:
+             deploy.contract) and reads their throttle, standardized like the action: the
+             hover throttle the battery's charge asks for is in it, which no image shows
+             (integral action without the setpoint). Roll, pitch and yaw are not read: they
+             carry no such bias, and copying them would only echo the last command.
 """
 
 from __future__ import annotations
@@ -217,8 +223,15 @@ class CnnPolicy(PilotPolicy):
 
     def __init__(self, history: int = 1, hidden: tuple[int, ...] = (128,),
                  image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE, channels: tuple[int, ...] = (16, 32, 32, 32),
-                 embedding: int = 128, augment: bool = True):
+                 embedding: int = 128, augment: bool = True, command_history: int = 0,
+                 command_period_s: float = 0.5):
         super().__init__(history, hidden)
+        if not (isinstance(command_history, int) and command_history >= 0):
+            raise ValueError(f"cnn command_history must be an integer >= 0 (past commands), got {command_history!r}")
+        if not command_period_s > 0:
+            raise ValueError(f"cnn command_period_s must be > 0 s, got {command_period_s!r}")
+        self.command_history = command_history
+        self.command_period_s = float(command_period_s)
         h, w = (int(v) for v in image_size)
         if h < 16 or w < 16:
             raise ValueError(f"cnn image_size must be at least 16 x 16 pixels, got {image_size!r}")
@@ -242,11 +255,12 @@ class CnnPolicy(PilotPolicy):
             n_flat = self.encoder(torch.zeros(1, 3, h, w)).shape[1]
         self.project = nn.Sequential(nn.Linear(n_flat, self.embedding), nn.SiLU())
         self.register_buffer("inertial_index", torch.tensor(CNN_INERTIAL, dtype=torch.long), persistent=False)
-        self.head = _mlp(self.embedding + len(CNN_INERTIAL) * history, self.hidden, N_ACTIONS)
+        self.head = _mlp(self.embedding + len(CNN_INERTIAL) * history + command_history, self.hidden, N_ACTIONS)
 
     def config(self) -> dict:
         return {**super().config(), "image_size": list(self.image_size), "channels": list(self.channels),
-                "embedding": self.embedding, "augment": self.augment_enabled}
+                "embedding": self.embedding, "augment": self.augment_enabled,
+                "command_history": self.command_history, "command_period_s": self.command_period_s}
 
     def inertial(self, state: torch.Tensor) -> torch.Tensor:
         """[B, H, 8] state -> standardized [B, H, len(CNN_INERTIAL)]: heading-frame velocity and
@@ -268,15 +282,27 @@ class CnnPolicy(PilotPolicy):
         x = (x - self.pixel_norm.mean[:, None, None]) / self.pixel_norm.std[:, None, None]
         return self.project(self.encoder(x))
 
-    def forward_normalized(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
-        z = torch.cat((self.encode(image), self.inertial(state).reshape(state.shape[0], -1)), dim=-1)
-        return self.head(z)
+    def past_throttle(self, past_action: torch.Tensor | None) -> torch.Tensor:
+        """[B, K, 4] own past commands -> [B, K] their throttle, standardized like the action."""
+        k = self.command_history
+        if past_action is None or tuple(past_action.shape[-2:]) != (k, N_ACTIONS):
+            raise ValueError(f"cnn policy with command_history {k} takes past_action [B, {k}, {N_ACTIONS}], got "
+                             f"{None if past_action is None else tuple(past_action.shape)}")
+        return (past_action[..., 2] - self.action_norm.mean[2]) / self.action_norm.std[2]
+
+    def forward_normalized(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor,
+                           past_action: torch.Tensor | None = None) -> torch.Tensor:
+        parts = [self.encode(image), self.inertial(state).reshape(state.shape[0], -1)]
+        if self.command_history:
+            parts.append(self.past_throttle(past_action))
+        return self.head(torch.cat(parts, dim=-1))
 
     def forward(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor,
-                normalized: bool = False) -> torch.Tensor:
-        """Sticks [B, 4] in [-1, 1] from state [B, H, 8] and image [B, 3, h, w] (setpoint: the
-        contract's input, unused; normalized=True: the standardized output, for the loss)."""
-        out = self.forward_normalized(state, setpoint, image)
+                past_action: torch.Tensor | None = None, normalized: bool = False) -> torch.Tensor:
+        """Sticks [B, 4] in [-1, 1] from state [B, H, 8], image [B, 3, h, w] and (command_history
+        > 0) its own past commands [B, K, 4] (setpoint: the contract's input, unused;
+        normalized=True: the standardized output, for the loss)."""
+        out = self.forward_normalized(state, setpoint, image, past_action)
         if normalized:
             return out
         return torch.clamp(self.action_norm.inverse(out), -1.0, 1.0)

@@ -94,6 +94,8 @@ class _Graph:
         if contract.image is not None:
             vis.append(h.make_tensor_value_info("image", TP.FLOAT,
                                                 ["batch", 3, contract.image.height, contract.image.width]))
+        if contract.command_history:
+            vis.append(h.make_tensor_value_info("past_action", TP.FLOAT, ["batch", contract.command_history, N_ACTION]))
         return vis
 
     def flat_obs(self, contract: PolicyContract, mean=None, std=None) -> str:
@@ -283,8 +285,11 @@ def cnn_model(path: str | Path | None = None, contract: PolicyContract | None = 
         c_in = c
     feat = g.op("Flatten", [g.op("GlobalAveragePool", [x])], axis=1)  # [B, c]
     obs = g.flat_obs(contract)
-    z = g.op("Concat", [feat, obs], axis=1)
-    n_in = c_in + contract.history * (N_STATE + N_SETPOINT)
+    parts = [feat, obs]
+    if contract.command_history:  # its own past commands, flattened
+        parts.append(g.op("Flatten", ["past_action"], axis=1))
+    z = g.op("Concat", parts, axis=1)
+    n_in = c_in + contract.history * (N_STATE + N_SETPOINT) + contract.command_history * N_ACTION
     w1 = (rng.normal(size=(n_in, hidden)) / np.sqrt(n_in)).astype(np.float32)
     w2 = (rng.normal(size=(hidden, N_ACTION)) / np.sqrt(hidden)).astype(np.float32)
     z = g.op("Tanh", [g.op("Gemm", [z, g.const(w1, "w"), g.const(np.zeros(hidden), "b")])])
@@ -303,6 +308,25 @@ def history_probe_model(path: str | Path | None = None, contract: PolicyContract
     zeros = g.op("Mul", [g.op("Concat", [oldest, newest], axis=1), g.const(0.0)])
     y = g.op("Concat", [oldest, newest, zeros], axis=1)
     return _save(g.model(g.inputs(contract), y, contract, "history probe"), path)
+
+
+def past_command_probe_model(path: str | Path | None = None, contract: PolicyContract | None = None):
+    """sticks = (throttle of the oldest past command, throttle of the newest, x of the newest
+    state, 0): shows which of its own past commands the runtime feeds (a cnn contract with
+    command_history; the image is declared, not read); its throttle is the pose's x, so a
+    test can tell which tick gave a command."""
+    contract = contract or contract_for("cnn", image=ImageSpec(height=8, width=8), command_history=3)
+    if not contract.command_history:
+        raise ValueError("past_command_probe_model needs a contract with command_history >= 1")
+    g = _Graph()
+    thr = g.op("Gather", ["past_action", g.const(2, "i", np.int64)], axis=2)  # [B, K]
+    oldest = g.op("Gather", [thr, g.const([0], "i", np.int64)], axis=1)  # [B, 1]
+    newest = g.op("Gather", [thr, g.const([contract.command_history - 1], "i", np.int64)], axis=1)
+    x = g.op("Gather", ["state", g.const(0, "i", np.int64)], axis=2)  # [B, H]
+    x_new = g.op("Gather", [x, g.const([contract.history - 1], "i", np.int64)], axis=1)
+    zero = g.op("Mul", [oldest, g.const(0.0)])
+    y = g.op("Concat", [oldest, newest, x_new, zero], axis=1)
+    return _save(g.model(g.inputs(contract), y, contract, "past command probe"), path)
 
 
 def model_without_contract(path: str | Path | None = None):

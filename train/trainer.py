@@ -51,6 +51,7 @@ import torch
 from torch import nn
 
 from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
+from deploy.history import pick_past_commands
 from train.features import IMAGE_KEY
 from train.data import DatasetError, PolicyData, load_dataset, rows_of, shifted_rows, split_episodes, window_indices
 from train.policies import (DEFAULT_HISTORY, FEATURE_NAMES, POLICIES, PilotPolicy, build_policy,
@@ -114,6 +115,10 @@ class TrainConfig:
     frame_cache_dir: str | None = None
     # keep every k-th epoch's weights in epochs/epoch_NNN (0: only the best and the last)
     keep_every: int = 0
+    # cnn: its own past commands as an input (deploy.contract command_history; 0: none) and s
+    # between them; in training they are the dataset's actions that far before each label
+    command_history: int = 0
+    command_period_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -137,6 +142,12 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.patience must be >= 0 epochs, got {self.patience!r}")
         if not (isinstance(self.keep_every, int) and self.keep_every >= 0):
             raise ValueError(f"TrainConfig.keep_every must be an integer >= 0 epochs, got {self.keep_every!r}")
+        if not (isinstance(self.command_history, int) and self.command_history >= 0):
+            raise ValueError(f"TrainConfig.command_history must be an integer >= 0, got {self.command_history!r}")
+        if self.command_history and self.policy != "cnn":
+            raise ValueError(f"TrainConfig.command_history is a cnn input; the {self.policy!r} policy has none")
+        if not (self.command_period_s > 0 and math.isfinite(self.command_period_s)):
+            raise ValueError(f"TrainConfig.command_period_s must be > 0 s, got {self.command_period_s!r}")
 
     @property
     def frames(self) -> int:
@@ -343,7 +354,8 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
         frames, stats[IMAGE_KEY] = _camera_frames(data, cfg, rows, progress and dist.main)
     policy = _new_policy(cfg, stats, frames)
     global_batch, local_batch = _batch_sizes(len(rows.train), cfg.batch_size, dist)
-    tensors = _Tensors.on_device(data, rows, cfg.frames, dist.device, frames)
+    tensors = _Tensors.on_device(data, rows, cfg.frames, dist.device, frames, cfg.command_history,
+                                 cfg.command_period_s)
     policy.to(dist.device)
     model = _data_parallel(policy, dist)
     opt = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -461,7 +473,8 @@ def _new_policy(cfg: TrainConfig, stats: dict, frames: np.ndarray | None = None)
     """The untrained policy: initial weights from torch.manual_seed(cfg.seed), the dataset's
     normalization (cnn: its image size from the frames)."""
     torch.manual_seed(cfg.seed)
-    extra = {} if frames is None else {"image_size": tuple(frames.shape[1:3])}
+    extra = {} if frames is None else {"image_size": tuple(frames.shape[1:3]), "command_history": cfg.command_history,
+                                       "command_period_s": cfg.command_period_s}
     policy = build_policy(cfg.policy, history=cfg.frames, hidden=cfg.hidden, **extra)
     apply_stats(policy, stats)
     return policy
@@ -491,25 +504,53 @@ class _Tensors:
     val_targets: torch.Tensor
     # cnn: every row's camera frame [N, H, W, 3] uint8 (None: no image input)
     images: torch.Tensor | None = None
+    # cnn with command_history K: [n, K] rows of the past commands paired with each training /
+    # validation window (None: no such input)
+    train_past: torch.Tensor | None = None
+    val_past: torch.Tensor | None = None
 
     @classmethod
     def on_device(cls, data: PolicyData, rows: _Rows, history: int, dev: torch.device,
-                  frames: np.ndarray | None = None) -> "_Tensors":
+                  frames: np.ndarray | None = None, command_history: int = 0,
+                  command_period_s: float = 0.5) -> "_Tensors":
         images = None if frames is None else torch.from_numpy(np.ascontiguousarray(frames)).to(dev)
+        past = [None, None]
+        if command_history:
+            past = [torch.from_numpy(past_command_rows(data.episode_index, lbl, command_history,
+                                                       command_period_s * data.fps)).to(dev)
+                    for lbl in (rows.train_labels, rows.val_labels)]  # fmt: skip
         return cls(torch.from_numpy(data.state).to(dev), torch.from_numpy(data.setpoint).to(dev),
                    torch.from_numpy(data.action).to(dev),
                    torch.from_numpy(window_indices(data.episode_index, history, rows.train)).to(dev),
                    torch.from_numpy(window_indices(data.episode_index, history, rows.val)).to(dev),
                    torch.from_numpy(rows.train_labels).to(dev), torch.from_numpy(rows.val_labels).to(dev),
-                   images)  # fmt: skip
+                   images, *past)  # fmt: skip
 
-    def inputs(self, w: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def inputs(self, w: torch.Tensor, past: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """The policy's inputs for windows w [B, H]: (state, setpoint), and for a cnn the
-        newest frame's image [B, 3, H, W] RGB 0..1 (the contract's layout)."""
+        newest frame's image [B, 3, H, W] RGB 0..1 (the contract's layout) and, given past
+        ([B, K] rows), its past commands [B, K, 4]."""
         if self.images is None:
             return self.state[w], self.setpoint[w]
         img = self.images[w[:, -1]].permute(0, 3, 1, 2).float().mul_(1.0 / 255.0)
-        return self.state[w], self.setpoint[w], img
+        if past is None:
+            return self.state[w], self.setpoint[w], img
+        return self.state[w], self.setpoint[w], img, self.action[past]
+
+
+def past_command_rows(episode_index: np.ndarray, label_rows: np.ndarray, count: int, period_frames: float) -> np.ndarray:
+    """[len(label_rows), count] rows of the commands a policy fed its own past commands sees
+    when it gives the action of each label row: deploy.history.pick_past_commands on the frame
+    grid (time = row number), clamped at the episode's first row (the runtime's seed: the
+    human's sticks at engage)."""
+    n = len(episode_index)
+    rows = np.asarray(label_rows, dtype=np.int64)
+    if n == 0 or rows.size == 0:
+        return np.zeros((rows.size, count), np.int64)
+    is_start = np.r_[True, episode_index[1:] != episode_index[:-1]]
+    start_of = np.maximum.accumulate(np.where(is_start, np.arange(n), 0))
+    idx = pick_past_commands(np.arange(n, dtype=np.float64), rows, count, period_frames)
+    return np.maximum(idx, start_of[rows][:, None])
 
 
 def _data_parallel(policy: PilotPolicy, dist: _Dist) -> nn.Module:
@@ -532,7 +573,8 @@ def _checkpoint_meta(cfg: TrainConfig, policy: PilotPolicy, stats: dict, data: P
             "action_delay": {"frames": rows.shift, "s": rows.shift / data.fps, "fit_r2_by_frames": rows.delay_fit},
             "contract": {"policy_type": cfg.policy, "rate_hz": data.fps, "history": cfg.frames, "channel_map": "AETR",
                          "state_names": list(STATE_NAMES), "setpoint_names": list(SETPOINT_NAMES),
-                         "action_names": list(ACTION_NAMES), "source_dataset": data.repo_id}}  # fmt: skip
+                         "action_names": list(ACTION_NAMES), "source_dataset": data.repo_id,
+                         "command_history": cfg.command_history, "command_period_s": cfg.command_period_s}}  # fmt: skip
 
 
 def _camera_frames(data: PolicyData, cfg: TrainConfig, rows: _Rows, progress: bool) -> tuple[np.ndarray, dict]:
@@ -571,7 +613,7 @@ def _train_epoch(model: nn.Module, policy: PilotPolicy, opt, loss_fn: nn.Module,
     for b in batches:
         mine = torch.from_numpy(b[dist.rank * local_batch:(dist.rank + 1) * local_batch]).to(dist.device)
         w = t.train_windows[mine]
-        pred = model(*t.inputs(w), normalized=True)
+        pred = model(*t.inputs(w, None if t.train_past is None else t.train_past[mine]), normalized=True)
         loss = loss_fn(pred, policy.action_norm(t.action[t.train_targets[mine]]))
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -594,7 +636,7 @@ def _validation_loss(policy: PilotPolicy, t: _Tensors, loss_fn: nn.Module) -> fl
     with torch.no_grad():
         for i in range(0, n, 4096):
             w = t.val_windows[i:i + 4096]
-            pred = policy.forward_normalized(*t.inputs(w))
+            pred = policy.forward_normalized(*t.inputs(w, None if t.val_past is None else t.val_past[i:i + 4096]))
             tgt = policy.action_norm(t.action[t.val_targets[i:i + 4096]])
             total += float(loss_fn(pred, tgt)) * len(w)
     policy.train()

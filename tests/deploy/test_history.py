@@ -51,3 +51,17 @@ def test_bad_arguments_say_what_was_wrong(kw, match):
     args = {"times": np.array([0.0]), "now": 0.0, "history": 2, "period_s": 0.02, **kw}
     with pytest.raises(ValueError, match=match):
         pick_history(**args)
+
+
+def test_past_commands_are_one_period_back_never_the_one_being_computed():
+    from deploy.history import pick_past_commands
+
+    times = np.arange(0.0, 1.01, 0.1)  # a command every 0.1 s, the newest at 1.0
+    # 3 slots 0.3 s apart at now = 1.0: targets 0.1, 0.4, 0.7 (now - 3P .. now - P)
+    assert pick_past_commands(times, 1.0, 3, 0.3).tolist() == [1, 4, 7]
+    # a command given at the very tick (1.0) is never among them, even with a short period
+    assert 10 not in pick_past_commands(times, 1.0, 2, 0.05).tolist()
+    # before any command that old: the oldest (the seed) repeats
+    assert pick_past_commands(times, 0.2, 3, 0.3).tolist() == [0, 0, 0]
+    # it is pick_history one period back
+    assert pick_past_commands(times, 0.95, 4, 0.2).tolist() == pick_history(times, 0.75, 4, 0.2).tolist()

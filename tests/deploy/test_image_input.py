@@ -114,3 +114,100 @@ def test_image_spec_in_the_contract():
     with pytest.raises(ContractError, match="image must be an object with fields"):
         PolicyContract.from_json(bad)
     assert dataclasses.replace(c.image, height=96).height == 96
+
+
+# --- the policy's own past commands (contract.command_history) ---
+
+
+@pytest.fixture(scope="module")
+def past_probe(tmp_path_factory):
+    c = syn.contract_for("cnn", image=ImageSpec(height=8, width=8), command_history=3, command_period_s=0.5)
+    p = tmp_path_factory.mktemp("past") / "probe.onnx"
+    syn.past_command_probe_model(p, contract=c)
+    return p
+
+
+def _tick(pol_or_ctrl, state, k, dt=0.01):
+    """Tick k: a new camera frame, the pose at x = k / 1000 m (the probe's throttle answer)."""
+    t = k * dt
+    pose = Pose((k / 1000.0, 1.0, 0.0))
+    state.write("image", np.random.default_rng(k).integers(0, 256, (8, 8, 3), dtype=np.uint8), t=t)
+    state.write("pose", pose, t=t)
+    return pol_or_ctrl.infer(pose, SP, dt) if isinstance(pol_or_ctrl, OnnxPolicy) else pol_or_ctrl.compute(pose, SP, dt)
+
+
+def test_past_commands_start_as_the_humans_sticks_then_are_the_policys_own_one_period_back(past_probe):
+    state = high_level_state()
+    pol = OnnxPolicy(past_probe, state=state)
+    assert pol.contract.command_history == 3 and "past_action" in pol.info.inputs
+    pol.engage(Sticks(throttle=0.3), POSE)
+    seen = np.array([_tick(pol, state, k) for k in range(160)])  # 100 Hz ticks; tick k's throttle: k / 1000
+    oldest, newest = seen[:, 0], seen[:, 1]
+    # newest slot (0.5 s back): the human's throttle until the policy's first command is 0.5 s old
+    assert np.allclose(newest[:50], 0.3) and np.allclose(newest[50:], (np.arange(50, 160) - 50) / 1000.0)
+    # oldest slot (1.5 s back)
+    assert np.allclose(oldest[:150], 0.3) and np.allclose(oldest[150:], (np.arange(150, 160) - 150) / 1000.0)
+    # engage again: forgotten, the new human sticks are the seed
+    pol.engage(Sticks(throttle=-0.4), POSE)
+    assert _tick(pol, state, 200)[1] == pytest.approx(-0.4)
+
+
+def test_the_runtime_and_training_pick_the_same_past_commands(past_probe):
+    """Training's rows on the dataset's grid (train.trainer.past_command_rows, 50 fps, the
+    human's first row standing for the seed) and the runtime's ring at 50 Hz ticks give the
+    policy the commands of the same ticks."""
+    from train.trainer import past_command_rows
+
+    state = high_level_state()
+    pol = OnnxPolicy(past_probe, state=state)
+    pol.engage(Sticks(throttle=0.0), POSE)
+    n = 120
+    rows = past_command_rows(np.zeros(n, np.int64), np.arange(n), 3, 0.5 * 50)
+    for k in range(n):
+        _tick(pol, state, k, dt=0.02)
+        got_ticks = np.rint(pol._past_in[0, :, 2] * 1000.0)  # the seed (throttle 0) reads as tick 0
+        assert got_ticks.tolist() == rows[k].tolist(), k
+
+
+def test_without_the_seed_the_tick_is_refused_and_under_the_guard_the_pid_flies(past_probe):
+    from deploy.runtime import PolicyInputError
+
+    state = high_level_state()
+    pol = OnnxPolicy(past_probe, state=state)
+    with pytest.raises(PolicyInputError, match="engage"):
+        _tick(pol, state, 0)
+    ctrl = _guarded(past_probe, state)  # engaged: seeded with the human's throttle -0.2
+    _tick(ctrl, state, 1)
+    assert ctrl.rung == Rung.POLICY and ctrl.last_policy_action[1] == pytest.approx(-0.2)  # the seed
+
+
+def test_command_history_in_the_contract_and_the_model(tmp_path):
+    from deploy.runtime import PolicyLoadError
+
+    c = syn.contract_for("cnn", image=ImageSpec(height=8, width=8), command_history=2, command_period_s=0.25)
+    back = PolicyContract.from_json(c.to_json())
+    assert (back.command_history, back.command_period_s) == (2, 0.25)
+    # without past commands the JSON is what builds before the field wrote (they read it)
+    plain = syn.contract_for("mlp")
+    assert "command" not in plain.to_json() and PolicyContract.from_json(plain.to_json()).command_history == 0
+    with pytest.raises(ContractError, match="command_history must be an integer >= 0"):
+        dataclasses.replace(c, command_history=-1)
+    with pytest.raises(ContractError, match="command_period_s must be a positive"):
+        dataclasses.replace(c, command_period_s=0.0)
+    # a contract that asks for past commands on a graph without that input does not load
+    syn.cnn_model(tmp_path / "m.onnx", contract=dataclasses.replace(c, command_history=0))
+    from deploy.contract import CONTRACT_KEY
+    import onnx
+
+    m = onnx.load(str(tmp_path / "m.onnx"))
+    for p in m.metadata_props:
+        if p.key == CONTRACT_KEY:
+            p.value = c.to_json()
+    onnx.save(m, str(tmp_path / "bad.onnx"))
+    with pytest.raises(PolicyLoadError, match="past_action"):
+        OnnxPolicy(tmp_path / "bad.onnx")
+    syn.cnn_model(tmp_path / "ok.onnx", contract=c)  # the synthetic cnn with the input loads and flies
+    state = high_level_state()
+    pol = OnnxPolicy(tmp_path / "ok.onnx", state=state)
+    pol.engage(Sticks(), POSE)
+    assert np.isfinite(_tick(pol, state, 0)).all()

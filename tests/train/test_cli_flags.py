@@ -53,6 +53,8 @@ def test_train_options_reach_the_checkpoint(dataset_dir, tmp_path, capsys):
     (("--policy", "mlp", "--history", "3"), "--history is for --policy history"),
     (("--policy", "cnn",), "no video feature"),  # the cnn trains from the camera: this dataset has none
     (("--hidden", "a,b"), "--hidden takes comma-separated layer widths"),
+    (("--policy", "history", "--command-history", "2"), "are for --policy cnn"),
+    (("--command-period", "0.2",), "are for --policy cnn"),
 ])
 def test_train_refuses(argv, words, dataset_dir, tmp_path, capsys):
     rc, o = run(capsys, "train", "--dataset", str(dataset_dir), "--out", str(tmp_path), *argv)

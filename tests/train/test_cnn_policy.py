@@ -144,3 +144,73 @@ def test_training_learns_what_only_the_image_shows_and_exports_it(video_dataset,
         pred = policy(torch.from_numpy(data.state[rows][:, None]), torch.from_numpy(data.setpoint[rows][:, None]),
                       torch.from_numpy(img)).numpy()  # fmt: skip
     assert np.corrcoef(pred[:, 0], data.action[rows, 0])[0, 1] > 0.8
+
+
+@pytest.fixture(scope="module")
+def battery_dataset(tmp_path_factory):
+    """5 episodes x 150 frames at 50 fps: each episode's throttle sits at its own level (a
+    battery's charge) that no image shows; its own earlier throttle does."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("bat") / "ds"
+    ds = LeRobotDataset.create("test/cnn_battery", 50, dataset_features(with_video=True, image_shape=(H, W, 3)),
+                               root=root, use_videos=True)  # fmt: skip
+    rng = np.random.default_rng(1)
+    try:
+        for e, level in enumerate((-0.3, 0.2, -0.05, 0.35, 0.05)):
+            for k in range(150):
+                thr = level + 0.03 * np.sin(0.1 * k)
+                frame = {"observation.state": np.zeros(8, np.float32), "observation.setpoint": np.zeros(8, np.float32),
+                         "action": np.array([0.0, 0.0, thr, 0.0], np.float32), "control_source": np.array([0]),
+                         "takeover": np.array([0]), "task": "cnn",
+                         IMAGE_KEY: rng.integers(40, 200, (H, W, 3), dtype=np.uint8)}  # fmt: skip
+                ds.add_frame(frame)
+            ds.save_episode()
+    finally:
+        ds.finalize()
+    return root
+
+
+def test_past_commands_are_an_input_from_the_cli_to_the_onnx_and_carry_what_the_image_cannot(battery_dataset,
+                                                                                              tmp_path, capsys):
+    import json
+
+    from deploy.runtime import OnnxPolicy
+    from pilot.cli import main
+    from train.data import load_dataset
+    from train.export import compare_with_torch, read_contract
+    from train.trainer import load_checkpoint, past_command_rows
+
+    ck = tmp_path / "ck"
+    rc = main(["train", "--dataset", str(battery_dataset), "--policy", "cnn", "--out", str(ck), "--epochs", "25",
+               "--batch-size", "64", "--lr", "0.002", "--hidden", "32", "--patience", "0", "--val-fraction", "0.2",
+               "--threads", "1", "--command-history", "2", "--command-period", "0.2", "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    policy, meta = load_checkpoint(ck, expect_type="cnn")
+    assert (meta["policy_config"]["command_history"], meta["policy_config"]["command_period_s"]) == (2, 0.2)
+    assert (meta["contract"]["command_history"], meta["contract"]["command_period_s"]) == (2, 0.2)
+    data = load_dataset(battery_dataset)
+    val = np.flatnonzero(np.isin(data.episode_index, meta["dataset"]["val_episodes"]))
+    past = data.action[past_command_rows(data.episode_index, val, 2, 0.2 * 50)]  # [n, 2, 4]
+    assert main(["export", str(ck), str(tmp_path / "p.onnx")]) == 0
+    c = read_contract(tmp_path / "p.onnx")
+    assert (c.command_history, c.command_period_s) == (2, 0.2)
+    assert OnnxPolicy(tmp_path / "p.onnx").info.inputs["past_action"][1:] == [2, 4]
+    from train.vision_data import load_frames
+
+    frames, _ = load_frames(data, cache_dir=tmp_path / "cache")
+    img = (np.asarray(frames[val]).transpose(0, 3, 1, 2) / 255.0).astype(np.float32)
+    s, sp = data.state[val][:, None], data.setpoint[val][:, None]
+    assert compare_with_torch(ck, tmp_path / "p.onnx", s, sp, img, past.astype(np.float32)) < 1e-5
+    with torch.no_grad():
+        pred = policy(torch.from_numpy(s), torch.from_numpy(sp), torch.from_numpy(img),
+                      torch.from_numpy(past.astype(np.float32))).numpy()  # fmt: skip
+    # the held-out episode's throttle level comes from its own past commands: within 0.05 of it
+    assert np.abs(pred[:, 2] - data.action[val, 2]).mean() < 0.05, json.dumps(meta["epochs_log"][-3:])
+    # only their throttle is read: roll, pitch, yaw of the past commands change nothing
+    other = past.copy()
+    other[..., [0, 1, 3]] = 0.7
+    with torch.no_grad():
+        again = policy(torch.from_numpy(s), torch.from_numpy(sp), torch.from_numpy(img),
+                       torch.from_numpy(other.astype(np.float32))).numpy()  # fmt: skip
+    assert np.array_equal(pred, again)
