@@ -34,6 +34,9 @@ def configure_train(p: argparse.ArgumentParser) -> None:
                    help="--policy cnn: its own past commands as an input, this many (default 0: none)")
     p.add_argument("--command-period", type=float, default=None,
                    help="--policy cnn: s between those past commands (default 0.5)")
+    p.add_argument("--expert-labels", action="store_true",
+                   help="DAgger: learn the privileged expert's sticks (complementary_info.expert_action) where it "
+                        "labelled a frame, the recorded action elsewhere")
     p.add_argument("--resume", default=None, help="checkpoint folder to resume from (OUT/last)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
@@ -117,13 +120,36 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.hidden:
             kw["hidden"] = _widths(args.hidden)
         cfg = TrainConfig(**kw)
-        r = train(args.dataset, args.out, cfg, resume=args.resume, progress=not args.no_progress)
+        data = _expert_labelled(args.dataset) if args.expert_labels else args.dataset
+        r = train(data, args.out, cfg, resume=args.resume, progress=not args.no_progress)
     except (DatasetError, CheckpointError, ValueError) as e:
         print(f"cyberpilot train: {e}", file=sys.stderr)
         return 1
     print(json.dumps({"checkpoint": str(r.checkpoint), "best_val_loss": r.best_val_loss, "epochs": len(r.epochs),
                       "samples_per_s": r.samples_per_s, "wall_s": r.wall_s, "stopped_early": r.stopped_early}))
     return 0
+
+
+def _expert_labelled(root: str):
+    """The dataset with the expert's sticks as the action where it labelled a frame (train.relabel)."""
+    import json as _json
+    from pathlib import Path
+
+    from train.aggregate import read_columns
+    from train.data import DatasetError, load_dataset
+    from train.features import EXPERT_ACTION, EXPERT_ACTION_KNOWN
+    from train.relabel import relabel
+
+    info = Path(root) / "meta" / "info.json"
+    if not info.is_file():
+        raise DatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
+    feats = _json.loads(info.read_text()).get("features", {})
+    if EXPERT_ACTION not in feats:
+        raise DatasetError(f"{root}: --expert-labels needs the {EXPERT_ACTION} column (flights recorded with the expert's "
+                           "labels, converted with the intervention features: python -m train.visual_task dagger)")
+    data = load_dataset(root)
+    cols = read_columns(root, [EXPERT_ACTION, EXPERT_ACTION_KNOWN])
+    return relabel(data, cols[EXPERT_ACTION], cols[EXPERT_ACTION_KNOWN])[0]
 
 
 def _widths(text: str) -> tuple[int, ...]:

@@ -12,9 +12,10 @@ Who knows what:
   setpoint is `MarkerHoldMission`, a carrot at most lead_m (m) ahead of the drone on the way
   to the true goal (a function of where the drone is, not of time, so the sticks it shows are
   a function of what the drone sees);
-- the image policy (train.policies.CnnPolicy) gets the FPV image and the on-board inertial
-  signals (T265 velocity in the heading frame, yaw rate), never the goal: the setpoint input
-  of its graph is not read;
+- the image policy (train.policies.CnnPolicy) gets the FPV image, the on-board inertial
+  signals (T265 velocity in the heading frame, yaw rate) and, with command_history, its own
+  past commands (the throttle that holds the drone up on this battery), never the goal: the
+  setpoint input of its graph is not read;
 - the paper's pipeline (the baseline) gets the FPV image at 320 x 240 through the vision
   thread (ArUco detection, pilot.highlevel.vision.task) -> the marker mission
   (pilot.highlevel.vision.approach.MarkerApproachMission, re-aimed at each detection) -> PID.
@@ -408,6 +409,82 @@ def _record_one(task, out: Path, seed: int, skill: float, progress, k: int) -> d
     return r
 
 
+# --- DAgger: the privileged expert labels the states the image policy visits --------------
+
+
+def record_student_flight(task: MarkerHoldTask, setup: EpisodeSetup, policy: str, out: Path) -> dict:
+    """One flight of the image policy (GuardedOnnx, from engage_at_s) recorded to an MCAP file
+    with the privileged expert beside it (train.relabel.ExpertLabelTask on /expert/sticks:
+    pilot.highlevel.control.CascadePid on the TRUE pose and the truth mission's setpoint, its
+    integrators re-seeded from the flown sticks every second): the states the policy visits,
+    and what the expert would command in each (DAgger, Ross et al. 2011; the recipe of Kaufmann
+    et al. 2020 and Chen et al. 2019 for vision-based control)."""
+    from pilot.recorder import Recorder
+    from train.relabel import ExpertLabelTask
+
+    ctrl = GuardedOnnx(str(policy))()
+    metadata = {"source": "sim", "mission": "marker_hold", "seed": setup.seed, "pilot": "policy", "controller": "policy",
+                "policy": str(policy), "channel_map": "AETR", "profile": task.profile, "expert_labels": True,
+                "camera": {"width": task.camera_width, "height": task.camera_height, "rate_hz": task.camera_rate_hz},
+                "task": f"hold {task.standoff_m} m in front of marker {task.marker_id}, facing it",
+                "scenario": setup.scenario.as_dict()}  # fmt: skip
+    t0 = time.perf_counter()
+    with Recorder(out, metadata, clock="sim") as rec:
+        stack = make_stack(task, setup, controller=ctrl)
+        ctrl.attach(stack.state)
+        stack.hook = rec.relay_hook
+        try:
+            stack.add_task(rec.task(stack.state, rate_hz=stack.config.pose_hz))
+            stack.add_task(ExpertLabelTask(stack, rec))
+            log = stack.run()
+        finally:
+            stack.close()
+    t_engage, lost = _cyber_t0_and_lost(log)
+    r = episode_result(task, log, stack.goal_t265, stack.goal_yaw, setup.seed, t_engage, lost + _guard_fallbacks(ctrl))
+    return {"file": str(out), "wall_s": time.perf_counter() - t0, "crashed": bool(log.crashed),
+            "final_error_cm": r.final_error_cm, "success": r.success}
+
+
+def _student_one(task, out: Path, seed: int, policy: str, progress, k: int) -> dict:
+    setup = episode_setup(task, seed + k, held_out=False)
+    r = record_student_flight(task, setup, policy, out / f"flight_{k:03d}.mcap")
+    if progress is not None:
+        progress(f"flight {k}: seed {seed + k} final error {r['final_error_cm']:.1f} cm"
+                 f"{' CRASH' if r['crashed'] else ''} ({r['wall_s']:.1f} s)")
+    return r
+
+
+def dagger_round(task: MarkerHoldTask, policy: str, base: str | Path, out_dir: str | Path, episodes: int,
+                 seed: int = 1000, workers: int | None = 1, image_size: tuple[int, int] = (48, 64),
+                 progress=None) -> dict:
+    """One DAgger round: the policy flies `episodes` training scenarios (seed ..) with the
+    expert's labels recorded, they are converted (video at image_size, the intervention
+    columns: complementary_info.expert_action) and merged after the base dataset (converted
+    with the same features, e.g. the demonstrations) into out_dir/dataset; train it with
+    `cyberpilot train --expert-labels` (the expert's sticks where it labelled, the
+    demonstrator's elsewhere). Returns the round's summary."""
+    from functools import partial
+
+    from sim.parallel import process_map
+    from train.convert import ConvertConfig, convert
+    from train.dataset_tools import merge
+
+    out = Path(out_dir)
+    flights = out / "flights"
+    flights.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    res = process_map(partial(_student_one, task, flights, seed, str(policy), progress), list(range(episodes)), workers)
+    fly_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    rep = convert([r["file"] for r in res], out / "flights_dataset",
+                  ConvertConfig(image_size=image_size, interventions=True, workers=workers), repo_id="local/flights_dataset",
+                  progress=lambda msg: None)  # fmt: skip
+    merge([base, out / "flights_dataset"], out / "dataset")
+    return {"dataset": str(out / "dataset"), "flights": len(res), "flight_success_rate": sum(r["success"] for r in res) / len(res),
+            "crashed": sum(r["crashed"] for r in res), "frames": rep.frames, "fly_s": fly_s,
+            "convert_merge_s": time.perf_counter() - t1}  # fmt: skip
+
+
 # --- evaluation ----------------------------------------------------------------------------
 
 
@@ -492,6 +569,17 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--skill", type=float, default=0.9)
     r.add_argument("--workers", type=int, default=1)
     r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    d = sub.add_parser("dagger", help="one DAgger round: the policy flies training scenarios, the true-pose expert "
+                                      "labels them, merged after a base dataset")
+    d.add_argument("--policy", required=True, help="the .onnx image policy that flies")
+    d.add_argument("--base", required=True, help="dataset the flights are merged after (converted with the intervention "
+                                                 "features, e.g. the demonstrations)")
+    d.add_argument("--out", required=True, help="folder: flights/, flights_dataset/, dataset/ (the merge)")
+    d.add_argument("--episodes", type=int, default=40)
+    d.add_argument("--seed", type=int, default=1000, help="first training scenario flown")
+    d.add_argument("--image-size", default="48x64", help="HxW of the flights' video (the base's)")
+    d.add_argument("--workers", type=int, default=1)
+    d.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     e = sub.add_parser("eval", help="fly policies beside the ArUco + PID pipeline on held-out seeds")
     e.add_argument("--policy", action="append", default=[], help="an .onnx image policy (repeatable)")
     e.add_argument("--episodes", type=int, default=20)
@@ -513,6 +601,16 @@ def main(argv: list[str] | None = None) -> int:
                    "demonstrator_success_rate": sum(r["success"] for r in res) / len(res)}
         print(json.dumps(summary) if args.json else f"recorded {len(res)} demonstrations into {args.out}")
         return 0 if summary["crashed"] == 0 else 1
+    if args.cmd == "dagger":
+        if args.episodes < 1:
+            p.error("--episodes must be >= 1")
+        try:
+            size = tuple(int(v) for v in args.image_size.lower().split("x"))
+        except ValueError:
+            p.error(f"--image-size takes HxW, e.g. 48x64; got {args.image_size!r}")
+        rep = dagger_round(task, args.policy, args.base, args.out, args.episodes, args.seed, args.workers, size, _say)
+        print(json.dumps(rep) if args.json else f"DAgger round: {rep['flights']} flights merged into {rep['dataset']}")
+        return 0
     if args.wider:
         task = replace(task, dr=task.dr.held_out())
     policies = {Path(pth).stem: GuardedOnnx(str(pth)) for pth in args.policy}

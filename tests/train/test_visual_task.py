@@ -112,3 +112,51 @@ def test_cli_eval_and_record_flags(synth_cnn, tmp_path, capsys):
     assert meta["seed"] == 4 and meta["skill"] == 1.0 and meta["mission"] == "marker_hold"  # --seed, --skill
     with pytest.raises(SystemExit):
         main(["record", "--out", str(rec), "--episodes", "0"])
+
+
+def test_cli_dagger_round_records_the_experts_labels_merges_them_and_train_learns_them(synth_cnn, tmp_path, capsys):
+    """`dagger`: the policy flies a training scenario with the true-pose expert's sticks beside it,
+    the flight is merged after the base; `cyberpilot train --expert-labels` takes the expert's
+    sticks where it labelled, the demonstrator's elsewhere (and refuses a dataset without them)."""
+    from pilot.cli import main as cli
+    from pilot.recorder import read_recording
+    from train.aggregate import read_columns
+    from train.cli_policy import _expert_labelled
+    from train.convert import ConvertConfig, convert
+    from train.data import load_dataset
+    from train.features import EXPERT_ACTION, EXPERT_ACTION_KNOWN
+
+    rec = tmp_path / "rec"
+    assert main(["record", "--out", str(rec), "--episodes", "1", "--json"]) == 0
+    capsys.readouterr()
+    base = tmp_path / "base"
+    convert([str(rec / "episode_000.mcap")], base, ConvertConfig(image_size=(24, 32), interventions=True),
+            progress=lambda m: None)  # fmt: skip
+    out = tmp_path / "dg"
+    assert main(["dagger", "--policy", str(synth_cnn), "--base", str(base), "--out", str(out), "--episodes", "1",
+                 "--seed", "7", "--image-size", "24x32", "--workers", "1", "--json"]) == 0  # fmt: skip
+    r = json.loads(capsys.readouterr().out)
+    assert r["flights"] == 1 and r["dataset"] == str(out / "dataset")  # --episodes, --out
+    meta = read_recording(out / "flights" / "flight_000.mcap").config
+    assert meta["seed"] == 7 and meta["policy"] == str(synth_cnn) and meta["expert_labels"]  # --seed, --policy
+    root = out / "dataset"
+    data = load_dataset(root)
+    cols = read_columns(root, [EXPERT_ACTION, EXPERT_ACTION_KNOWN])
+    known = cols[EXPERT_ACTION_KNOWN].reshape(-1) > 0.5
+    demo = data.episode_index == 0
+    assert not known[demo].any() and known[~demo].mean() > 0.95  # the base first, the flight labelled
+    assert json.loads((root / "meta" / "info.json").read_text())["features"]["observation.images.fpv"]["shape"][:2] == [24, 32]
+    relabelled = _expert_labelled(str(root))
+    np.testing.assert_array_equal(relabelled.action[known], np.clip(cols[EXPERT_ACTION][known], -1, 1))
+    np.testing.assert_array_equal(relabelled.action[~known], data.action[~known])
+    assert not np.allclose(relabelled.action[known], data.action[known])  # the expert's are not what flew
+    ck = tmp_path / "ck"
+    assert cli(["train", "--dataset", str(root), "--policy", "cnn", "--out", str(ck), "--epochs", "1", "--hidden", "8",
+                "--val-fraction", "0", "--expert-labels", "--no-progress"]) == 0  # fmt: skip
+    stats = json.loads((ck / "config.json").read_text())["stats"]["action"]["mean"]
+    assert np.allclose(stats, relabelled.action.mean(axis=0), atol=0.02)  # it learned the relabelled actions
+    capsys.readouterr()
+    assert cli(["train", "--dataset", str(tmp_path / "rec_ds_missing"), "--policy", "cnn", "--out", str(ck),
+                "--expert-labels"]) == 1
+    with pytest.raises(SystemExit):
+        main(["dagger", "--policy", str(synth_cnn), "--base", str(base), "--out", str(out), "--episodes", "0"])
