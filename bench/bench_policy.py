@@ -140,9 +140,12 @@ def cnn_policy_model(out: Path):
     from train.policies import DEFAULT_IMAGE_SIZE, build_policy
 
     torch.manual_seed(0)
-    m = build_policy("cnn", history=1, hidden=(128,), image_size=DEFAULT_IMAGE_SIZE).eval()
+    # the visual task's recipe (README): its own 4 past commands 0.5 s apart as an input too
+    m = build_policy("cnn", history=1, hidden=(128,), image_size=DEFAULT_IMAGE_SIZE, command_history=4,
+                     command_period_s=0.5).eval()
     c = dataclasses.replace(syn.contract_for("cnn", source_dataset="bench (random weights)"),
-                            image=ImageSpec(height=DEFAULT_IMAGE_SIZE[0], width=DEFAULT_IMAGE_SIZE[1]))
+                            image=ImageSpec(height=DEFAULT_IMAGE_SIZE[0], width=DEFAULT_IMAGE_SIZE[1]),
+                            command_history=4, command_period_s=0.5)
     p = write_onnx(m, c, out / "cnn_policy.onnx")
     return m, p, c
 
@@ -179,9 +182,12 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
     start = Sticks(throttle=-0.2)
     g_ort.start(start)
     g_torch.start(start)
+    pol.engage(start)  # seeds its past commands (command_history), as the guard's engage does
     feeds = [torch.from_numpy(pol._state_in), torch.from_numpy(pol._setpoint_in)]  # the same buffers, no copy
     if pol._image_in is not None:
         feeds.append(torch.from_numpy(pol._image_in))
+    if pol._past_in is not None:
+        feeds.append(torch.from_numpy(pol._past_in))
     poses = [Pose(tuple(rng.normal(0, 0.05, 3) + (0, 1, 0)), tuple(rng.normal(0, 0.1, 3)), float(rng.normal(0, 0.05)),
                   float(rng.normal(0, 0.05))) for _ in range(256)]  # fmt: skip
     sp = Setpoint((0.0, 1.0, 0.0))
@@ -194,6 +200,8 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
         t0 = time.perf_counter()
         a = pol.session.run(pol._outputs, pol._feeds)[0][0]
         inf = time.perf_counter() - t0
+        if pol._commands is not None:  # kept for the next ticks' past commands, as OnnxPolicy.run does
+            pol._commands.push(pol._clock, a)
         return g_ort.check(a, inf, pose, sp, dt)
 
     def torch_tick(pose, new_frame=True):
@@ -212,12 +220,15 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
     for k in range(200):  # warm up both (allocator, caches, lazy init)
         ort_tick(poses[k % 256])
         torch_tick(poses[k % 256])
-    for k in range(256):  # both backends fly the same sticks
-        ra, rb = ort_tick(poses[k]), torch_tick(poses[k], new_frame=False)  # the same frame
-        if ra[0] is not None and rb[0] is not None:
-            a, b = ra[0], rb[0]
-            max_diff = max(max_diff, abs(a.roll - b.roll), abs(a.pitch - b.pitch), abs(a.throttle - b.throttle),
-                           abs(a.yaw - b.yaw))
+    for k in range(256):  # both backends give the same sticks on the same prepared inputs
+        frame_in()
+        pol.prepare(poses[k], sp, dt)
+        a = pol.session.run(pol._outputs, pol._feeds)[0][0]
+        with torch.inference_mode():
+            b = module(*feeds).numpy()[0]
+        if pol._commands is not None:
+            pol._commands.push(pol._clock, a)
+        max_diff = max(max_diff, float(np.max(np.abs(np.clip(a, -1.0, 1.0) - np.clip(b, -1.0, 1.0)))))
     # blocks of BLOCK ticks, alternating backends: each runs in its own steady state (on board
     # only one runs), both share the machine's noise over the run
     for k0 in range(0, ticks, BLOCK):
@@ -274,6 +285,8 @@ _RSS_CHILD = textwrap.dedent('''
         feeds = [torch.from_numpy(pol._state_in), torch.from_numpy(pol._setpoint_in)]
         if pol._image_in is not None:
             feeds.append(torch.from_numpy(pol._image_in))
+        if pol._past_in is not None:
+            feeds.append(torch.from_numpy(pol._past_in))
         def run():
             with torch.inference_mode():
                 return module(*feeds).numpy()[0]

@@ -119,9 +119,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     try:
         if args.hidden:
             kw["hidden"] = _widths(args.hidden)
+        data, weights = args.dataset, None
+        if args.expert_labels:  # the human's delay is undone in its own rows; the expert has none
+            data, weights = _expert_labelled(args.dataset)
+            kw["action_delay_s"] = 0.0
         cfg = TrainConfig(**kw)
-        data = _expert_labelled(args.dataset) if args.expert_labels else args.dataset
-        r = train(data, args.out, cfg, resume=args.resume, progress=not args.no_progress)
+        r = train(data, args.out, cfg, resume=args.resume, progress=not args.no_progress, row_weights=weights)
     except (DatasetError, CheckpointError, ValueError) as e:
         print(f"cyberpilot train: {e}", file=sys.stderr)
         return 1
@@ -130,15 +133,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _expert_labelled(root: str):
-    """The dataset with the expert's sticks as the action where it labelled a frame (train.relabel)."""
+def _expert_labelled(root: str, max_delay_s: float = 0.4):
+    """(data, row weights): the dataset with the expert's sticks as the action where it labelled
+    a frame, and elsewhere the recorded (human) action with the human's reaction delay undone
+    (estimated on those rows alone: train.trainer.estimate_action_delay; train.relabel)."""
     import json as _json
     from pathlib import Path
+
+    import numpy as np
 
     from train.aggregate import read_columns
     from train.data import DatasetError, load_dataset
     from train.features import EXPERT_ACTION, EXPERT_ACTION_KNOWN
-    from train.relabel import relabel
+    from train.relabel import relabel, undo_human_delay
+    from train.trainer import estimate_action_delay
 
     info = Path(root) / "meta" / "info.json"
     if not info.is_file():
@@ -149,7 +157,10 @@ def _expert_labelled(root: str):
                            "labels, converted with the intervention features: python -m train.visual_task dagger)")
     data = load_dataset(root)
     cols = read_columns(root, [EXPERT_ACTION, EXPERT_ACTION_KNOWN])
-    return relabel(data, cols[EXPERT_ACTION], cols[EXPERT_ACTION_KNOWN])[0]
+    labelled, known = relabel(data, cols[EXPERT_ACTION], cols[EXPERT_ACTION_KNOWN])
+    human = np.flatnonzero(known < 0.5)
+    shift = estimate_action_delay(data, human, max_delay_s)[0] if len(human) else 0
+    return undo_human_delay(labelled, known, shift)
 
 
 def _widths(text: str) -> tuple[int, ...]:

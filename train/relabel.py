@@ -73,3 +73,23 @@ def relabel(data: PolicyData, expert_action: np.ndarray, known: np.ndarray) -> t
     known = np.asarray(known).reshape(-1) > 0.5
     action = np.where(known[:, None], np.clip(expert_action, -1.0, 1.0), data.action).astype(np.float32)
     return replace(data, action=action), known.astype(np.float64)
+
+
+def undo_human_delay(data: PolicyData, known: np.ndarray, shift: int) -> tuple[PolicyData, np.ndarray]:
+    """For a relabelled dataset that mixes the expert's labels (known: [N] 0/1; the expert has no
+    reaction delay) with a human's (delayed by `shift` frames): each human row's action becomes
+    the one `shift` frames later in its episode (its reaction undone), the expert's stay; the
+    human rows with no such later row get weight 0. Train the result with action_delay_s=0.
+    Returns (data, row weights)."""
+    known = np.asarray(known).reshape(-1) > 0.5
+    if shift < 0:
+        raise ValueError(f"shift must be >= 0 frames, got {shift}")
+    n = len(data)
+    later = np.arange(n) + shift
+    ok = later < n
+    ok[ok] = data.episode_index[later[ok]] == data.episode_index[ok.nonzero()[0]]
+    action = data.action.copy()
+    move = ~known & ok
+    action[move] = data.action[later[move]]
+    weights = np.where(known | ok, 1.0, 0.0)
+    return replace(data, action=action), weights

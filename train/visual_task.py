@@ -32,6 +32,12 @@ success_position_m and |yaw error| below success_yaw_deg.
 
     python -m train.visual_task record --episodes 40 --out runs/vision/recordings
     python -m train.visual_task eval --policy runs/vision/policy.onnx --episodes 20 --json
+    python -m train.visual_task dagger --policy runs/vision/policy.onnx --base DATASET --out runs/vision/dagger1
+
+`dagger` (one round of DAgger with a privileged expert): the policy flies training scenarios
+with the true-pose PID expert's sticks recorded beside it (train.relabel.ExpertLabelTask); the
+flights are merged after a base dataset, and `cyberpilot train --expert-labels` learns the
+expert's sticks on the states the policy visited, the demonstrator's on its own.
 """
 
 from __future__ import annotations

@@ -146,10 +146,13 @@ def test_cli_dagger_round_records_the_experts_labels_merges_them_and_train_learn
     demo = data.episode_index == 0
     assert not known[demo].any() and known[~demo].mean() > 0.95  # the base first, the flight labelled
     assert json.loads((root / "meta" / "info.json").read_text())["features"]["observation.images.fpv"]["shape"][:2] == [24, 32]
-    relabelled = _expert_labelled(str(root))
+    relabelled, weights = _expert_labelled(str(root))
     np.testing.assert_array_equal(relabelled.action[known], np.clip(cols[EXPERT_ACTION][known], -1, 1))
-    np.testing.assert_array_equal(relabelled.action[~known], data.action[~known])
     assert not np.allclose(relabelled.action[known], data.action[known])  # the expert's are not what flew
+    # the demonstrator's rows: its reaction delay undone (its action k frames later), the last k weighted 0
+    k = int(np.sum(weights[demo] == 0))
+    assert 0 < k <= 20 and weights[~demo].all()
+    np.testing.assert_array_equal(relabelled.action[demo][:-k], data.action[demo][k:])
     ck = tmp_path / "ck"
     assert cli(["train", "--dataset", str(root), "--policy", "cnn", "--out", str(ck), "--epochs", "1", "--hidden", "8",
                 "--val-fraction", "0", "--expert-labels", "--no-progress"]) == 0  # fmt: skip
