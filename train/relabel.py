@@ -38,13 +38,14 @@ class ExpertLabelTask:
 
     name = "expert_labels"
 
-    def __init__(self, stack, rec, rate_hz: float | None = None, resync_s: float | None = 1.0):
+    def __init__(self, stack, rec, rate_hz: float | None = None, resync_s: float | None = 1.0, expert_config=None):
         from sim.human import ExpertHuman
 
         self.stack, self.rec = stack, rec
         self.rate_hz = rate_hz or stack.config.control_hz
         self.resync_s = resync_s
-        self.expert = ExpertHuman()
+        # expert_config: the expert's CascadeConfig (None: CascadePid's own gains)
+        self.expert = ExpertHuman(expert_config)
         self.expert.reset(np.random.default_rng(0))  # it draws nothing: no noise, no delay
         self._next_sync: float | None = None
 

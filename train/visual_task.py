@@ -421,11 +421,14 @@ def _record_one(task, out: Path, seed: int, skill: float, progress, k: int) -> d
 def record_student_flight(task: MarkerHoldTask, setup: EpisodeSetup, policy: str, out: Path) -> dict:
     """One flight of the image policy (GuardedOnnx, from engage_at_s) recorded to an MCAP file
     with the privileged expert beside it (train.relabel.ExpertLabelTask on /expert/sticks:
-    pilot.highlevel.control.CascadePid on the TRUE pose and the truth mission's setpoint, its
-    integrators re-seeded from the flown sticks every second): the states the policy visits,
+    the demonstrator's own cascade, sim.human.HUMAN_EXPERT, without its delay and noise, on the
+    TRUE pose and the truth mission's setpoint, its integrators re-seeded from the flown sticks
+    every second; CascadePid's stiffer own gains taught tilts past the guard's 30 deg): the
+    states the policy visits,
     and what the expert would command in each (DAgger, Ross et al. 2011; the recipe of Kaufmann
     et al. 2020 and Chen et al. 2019 for vision-based control)."""
     from pilot.recorder import Recorder
+    from sim.human import HUMAN_EXPERT
     from train.relabel import ExpertLabelTask
 
     ctrl = GuardedOnnx(str(policy))()
@@ -441,7 +444,7 @@ def record_student_flight(task: MarkerHoldTask, setup: EpisodeSetup, policy: str
         stack.hook = rec.relay_hook
         try:
             stack.add_task(rec.task(stack.state, rate_hz=stack.config.pose_hz))
-            stack.add_task(ExpertLabelTask(stack, rec))
+            stack.add_task(ExpertLabelTask(stack, rec, expert_config=HUMAN_EXPERT))
             log = stack.run()
         finally:
             stack.close()
