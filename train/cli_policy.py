@@ -30,6 +30,13 @@ def configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads per process")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this much wall time")
+    p.add_argument("--command-history", type=int, default=None,
+                   help="--policy cnn: its own past commands as an input, this many (default 0: none)")
+    p.add_argument("--command-period", type=float, default=None,
+                   help="--policy cnn: s between those past commands (default 0.5)")
+    p.add_argument("--expert-labels", action="store_true",
+                   help="DAgger: learn the privileged expert's sticks (complementary_info.expert_action) where it "
+                        "labelled a frame, the recorded action elsewhere")
     p.add_argument("--resume", default=None, help="checkpoint folder to resume from (OUT/last)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
@@ -98,22 +105,62 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"cyberpilot train: --history is for --policy history (an {args.policy} policy sees one frame)",
               file=sys.stderr)
         return 2
+    if (args.command_history is not None or args.command_period is not None) and args.policy != "cnn":
+        print(f"cyberpilot train: --command-history/--command-period are for --policy cnn (an {args.policy} "
+              "policy gets no past commands)", file=sys.stderr)
+        return 2
     kw = {"policy": args.policy, "seed": args.seed}
+    if args.command_period is not None:
+        kw["command_period_s"] = args.command_period
     for name in ("epochs", "batch_size", "lr", "history", "loss", "patience", "val_fraction", "threads",
-                 "max_minutes"):  # fmt: skip
+                 "max_minutes", "command_history"):  # fmt: skip
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)
     try:
         if args.hidden:
             kw["hidden"] = _widths(args.hidden)
+        data, weights = args.dataset, None
+        if args.expert_labels:  # the human's delay is undone in its own rows; the expert has none
+            data, weights = _expert_labelled(args.dataset)
+            kw["action_delay_s"] = 0.0
         cfg = TrainConfig(**kw)
-        r = train(args.dataset, args.out, cfg, resume=args.resume, progress=not args.no_progress)
+        r = train(data, args.out, cfg, resume=args.resume, progress=not args.no_progress, row_weights=weights)
     except (DatasetError, CheckpointError, ValueError) as e:
         print(f"cyberpilot train: {e}", file=sys.stderr)
         return 1
     print(json.dumps({"checkpoint": str(r.checkpoint), "best_val_loss": r.best_val_loss, "epochs": len(r.epochs),
                       "samples_per_s": r.samples_per_s, "wall_s": r.wall_s, "stopped_early": r.stopped_early}))
     return 0
+
+
+def _expert_labelled(root: str, max_delay_s: float = 0.4):
+    """(data, row weights): the dataset with the expert's sticks as the action where it labelled
+    a frame, and elsewhere the recorded (human) action with the human's reaction delay undone
+    (estimated on those rows alone: train.trainer.estimate_action_delay; train.relabel)."""
+    import json as _json
+    from pathlib import Path
+
+    import numpy as np
+
+    from train.aggregate import read_columns
+    from train.data import DatasetError, load_dataset
+    from train.features import EXPERT_ACTION, EXPERT_ACTION_KNOWN
+    from train.relabel import relabel, undo_human_delay
+    from train.trainer import estimate_action_delay
+
+    info = Path(root) / "meta" / "info.json"
+    if not info.is_file():
+        raise DatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
+    feats = _json.loads(info.read_text()).get("features", {})
+    if EXPERT_ACTION not in feats:
+        raise DatasetError(f"{root}: --expert-labels needs the {EXPERT_ACTION} column (flights recorded with the expert's "
+                           "labels, converted with the intervention features: python -m train.visual_task dagger)")
+    data = load_dataset(root)
+    cols = read_columns(root, [EXPERT_ACTION, EXPERT_ACTION_KNOWN])
+    labelled, known = relabel(data, cols[EXPERT_ACTION], cols[EXPERT_ACTION_KNOWN])
+    human = np.flatnonzero(known < 0.5)
+    shift = estimate_action_delay(data, human, max_delay_s)[0] if len(human) else 0
+    return undo_human_delay(labelled, known, shift)
 
 
 def _widths(text: str) -> tuple[int, ...]:
