@@ -68,6 +68,71 @@ class PolicyOutputError(DeployError, RuntimeError):
     """The model returned something that is not four finite stick values."""
 
 
+class CameraInput:
+    """The newest camera frame for an image policy, at the policy's size (height x width px,
+    uint8 RGB HWC; cv2.INTER_AREA, as train.convert made the training frames), under the image
+    rules: none yet ("missing"), older than max_image_age_s (s) behind the newest pose
+    ("stale"), new frames whose pixels have not changed for max_frozen_s (s) ("frozen": a
+    driver re-sending its last buffer), or not H x W x 3 uint8 ("format"): ImageInputError.
+    who names the policy in the messages. One reader for the ONNX runtime and train's lerobot
+    adapter."""
+
+    def __init__(self, who: str, height: int, width: int, max_image_age_s: float = 0.5, max_frozen_s: float = 0.5):
+        self.who, self.height, self.width = who, height, width
+        self.max_image_age_s = max_image_age_s
+        self.max_frozen_s = max_frozen_s
+        self.last_seq = -1  # the shared variable's seq of the last frame read
+        self.frame = None  # the last new frame at the policy's size (uint8 HWC)
+        self._frame_t = 0.0  # s: its time (the shared variable's stamp)
+        # s: stamp of the last frame whose pixels changed, while the newer ones repeat it (None: live)
+        self._unchanged_since: float | None = None
+
+    def reset(self) -> None:
+        """A new engagement: a frozen camera's time starts again."""
+        self._unchanged_since = None
+
+    def read(self, state: SharedState | None) -> tuple[np.ndarray, bool]:
+        """(the newest frame at the policy's size, whether it is new since the last read), from
+        state's "image" and "pose"; raises PolicyInputError without a state, ImageInputError
+        when the rules above say the image cannot be trusted."""
+        if state is None:
+            raise PolicyInputError(f"{self.who} has no shared state to read the 'image' variable from (attach(state))")
+        snap = state.snapshot("image", "pose")
+        s, pose_s = snap["image"], snap["pose"]
+        if s is None:
+            raise ImageInputError("missing", f"{self.who}: no camera image yet (shared variable 'image' never written)")
+        now = pose_s.t if pose_s is not None else s.t
+        if now - s.t > self.max_image_age_s:
+            raise ImageInputError("stale", f"{self.who}: the camera image is {now - s.t:.2f} s older than the pose "
+                                           f"(limit {self.max_image_age_s:g} s)")
+        new = s.seq != self.last_seq
+        if new:
+            img = self._fit(s.value)
+            prev = self.frame
+            if prev is not None and np.array_equal(img, prev):
+                if self._unchanged_since is None:
+                    self._unchanged_since = self._frame_t
+            else:
+                self._unchanged_since = None
+                self.frame = img if img is not s.value else img.copy()
+                self._frame_t = s.t
+            self.last_seq = s.seq
+        if self._unchanged_since is not None and now - self._unchanged_since > self.max_frozen_s:
+            raise ImageInputError("frozen", f"{self.who}: the camera's frames have not changed for "
+                                            f"{now - self._unchanged_since:.2f} s (limit {self.max_frozen_s:g} s)")
+        return self.frame, new
+
+    def _fit(self, img) -> np.ndarray:
+        if not (isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3):
+            raise ImageInputError("format", f"{self.who} needs an H x W x 3 uint8 RGB image, got "
+                                            f"{getattr(img, 'shape', type(img).__name__)} {getattr(img, 'dtype', '')}")
+        if img.shape[:2] == (self.height, self.width):
+            return img
+        import cv2
+
+        return cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
+
+
 def _run_options():
     import onnxruntime as ort
 
@@ -269,16 +334,9 @@ class OnnxPolicy:
         self._inv255 = np.float32(1.0 / 255.0)
         self.last_infer_s = math.nan  # s, wall time of the last session.run
         self._run_options = _run_options()  # its terminate flag stops a run (deploy.watchdog)
-        self.last_image_seq = -1
-        # s: an image older than this (than the newest pose) is an input error: a dead camera
-        # must not leave a cnn policy flying on a frozen frame
-        self.max_image_age_s = max_image_age_s
-        # s: new frames whose pixels have not changed for this long are a frozen camera
-        self.max_frozen_s = max_frozen_s
-        self._prev_image = None  # the last new frame at the contract's size (uint8 HWC)
-        self._prev_image_t = 0.0  # s: its time (the shared variable's stamp)
-        # s: stamp of the last frame whose pixels changed, while the newer ones repeat it (None: live)
-        self._unchanged_since: float | None = None
+        # a dead or frozen camera must not leave a cnn policy flying on its last frame
+        self._camera = (CameraInput("cnn policy", c.image.height, c.image.width, max_image_age_s, max_frozen_s)
+                        if c.image is not None else None)
 
     def attach(self, state: SharedState) -> None:
         self.state = state
@@ -293,7 +351,8 @@ class OnnxPolicy:
             self._hist.clear()
         if self._commands is not None:
             self._commands.clear()
-        self._unchanged_since = None
+        if self._camera is not None:
+            self._camera.reset()
 
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
         """A new engagement: the history is forgotten, and the past commands (command_history)
@@ -335,44 +394,9 @@ class OnnxPolicy:
             self._commands.pick(self._clock, self._past_in[0])
 
     def _prepare_image(self) -> None:
-        spec = self.contract.image
-        if self.state is None:
-            raise PolicyInputError("cnn policy has no shared state to read the 'image' variable from (attach(state))")
-        snap = self.state.snapshot("image", "pose")
-        s, pose_s = snap["image"], snap["pose"]
-        if s is None:
-            raise ImageInputError("missing", "cnn policy: no camera image yet (shared variable 'image' never written)")
-        now = pose_s.t if pose_s is not None else s.t
-        if now - s.t > self.max_image_age_s:
-            raise ImageInputError("stale", f"cnn policy: the camera image is {now - s.t:.2f} s older than the pose "
-                                           f"(limit {self.max_image_age_s:g} s)")
-        if s.seq != self.last_image_seq:  # a new frame: resize, HWC uint8 -> CHW float 0..1, in place
-            img = self._fit(s.value, spec)
-            prev = self._prev_image
-            if prev is not None and np.array_equal(img, prev):
-                if self._unchanged_since is None:
-                    self._unchanged_since = self._prev_image_t
-            else:
-                self._unchanged_since = None
-                self._prev_image = img if img is not s.value else img.copy()
-                self._prev_image_t = s.t
+        img, new = self._camera.read(self.state)
+        if new:  # HWC uint8 -> CHW float 0..1, in place
             np.multiply(img.transpose(2, 0, 1), self._inv255, out=self._image_in[0], casting="unsafe")
-            self.last_image_seq = s.seq
-        if self._unchanged_since is not None and now - self._unchanged_since > self.max_frozen_s:
-            raise ImageInputError("frozen", f"cnn policy: the camera's frames have not changed for "
-                                            f"{now - self._unchanged_since:.2f} s (limit {self.max_frozen_s:g} s)")
-
-    @staticmethod
-    def _fit(img, spec) -> np.ndarray:
-        """The frame at the contract's size (cv2.INTER_AREA, as train.convert made the training frames)."""
-        if not (isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3):
-            raise ImageInputError("format", f"cnn policy needs an H x W x 3 uint8 RGB image, got "
-                                            f"{getattr(img, 'shape', type(img).__name__)} {getattr(img, 'dtype', '')}")
-        if img.shape[:2] == (spec.height, spec.width):
-            return img
-        import cv2
-
-        return cv2.resize(img, (spec.width, spec.height), interpolation=cv2.INTER_AREA)
 
     def run(self) -> np.ndarray:
         """Run the model on the prepared buffers: the raw action (4,), float32."""

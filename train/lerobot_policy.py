@@ -33,7 +33,7 @@ before the next inference). `reset`/`engage` empty the queue (`policy.reset()`, 
 processors' reset): a new engagement starts with a fresh chunk from what the camera sees now.
 
 The camera image is read on every policy step (also those that only pop the queue) so the
-stale and frozen rules are the runtime's (deploy.runtime.OnnxPolicy: max_image_age_s behind
+stale and frozen rules are the runtime's (deploy.runtime.CameraInput: max_image_age_s behind
 the newest pose, unchanged pixels for max_frozen_s). `tick_s` keeps the wall time of every
 tick (s) and `chunk_ticks` which of them inferred a chunk.
 
@@ -211,8 +211,11 @@ class LerobotPolicy:
         self.policy, self.pre, self.post, self.info = load_lerobot(path, rate_hz, goal_blind, n_action_steps)
         self.state = state
         self.period_s = 1.0 / self.info.rate_hz
-        self.max_image_age_s = max_image_age_s
-        self.max_frozen_s = max_frozen_s
+        self._camera = None
+        if self.info.image_size is not None:
+            from deploy.runtime import CameraInput
+
+            self._camera = CameraInput("lerobot policy", *self.info.image_size, max_image_age_s, max_frozen_s)
         self._state_vec = np.zeros(len(STATE_NAMES), np.float32)
         self._setpoint_vec = np.zeros(len(SETPOINT_NAMES), np.float32)
         self.last_infer_s = math.nan  # s, wall time of the last tick
@@ -234,10 +237,8 @@ class LerobotPolicy:
         self._next_step = 0.0  # s: when the next select_action is due
         self._started = False
         self._action = np.full(len(ACTION_NAMES), np.nan, np.float32)
-        self._last_seq = -1
-        self._image = None  # the newest frame at the checkpoint's size, uint8 HWC
-        self._image_t = 0.0  # s: its stamp
-        self._unchanged_since: float | None = None
+        if self._camera is not None:
+            self._camera.reset()
 
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
         self.reset(pose)
@@ -288,56 +289,12 @@ class LerobotPolicy:
         if SETPOINT_KEY in inputs:
             obs[SETPOINT_KEY] = setpoint_vector(setpoint, self._setpoint_vec).copy()
         if IMAGE_KEY in inputs:
-            obs[IMAGE_KEY] = self._read_image()
+            obs[IMAGE_KEY] = self._camera.read(self.state)[0]  # deploy.runtime's image rules
         torch = self._torch
         with torch.inference_mode():
             batch = prepare_observation_for_inference(obs, torch.device("cpu"))
             action = self.post(self.policy.select_action(self.pre(batch)))
         return np.asarray(action.reshape(-1).numpy(), np.float32)
-
-    def _read_image(self) -> np.ndarray:
-        """The newest camera frame at the checkpoint's size (uint8 HWC), under deploy.runtime's
-        rules: missing, stale (older than max_image_age_s behind the pose) or frozen (new
-        frames with unchanged pixels for max_frozen_s) is an ImageInputError (the guard's breach)."""
-        from deploy.runtime import ImageInputError, PolicyInputError
-
-        if self.state is None:
-            raise PolicyInputError("lerobot image policy has no shared state to read the 'image' variable from (attach(state))")
-        snap = self.state.snapshot("image", "pose")
-        s, pose_s = snap["image"], snap["pose"]
-        if s is None:
-            raise ImageInputError("missing", "lerobot policy: no camera image yet (shared variable 'image' never written)")
-        now = pose_s.t if pose_s is not None else s.t
-        if now - s.t > self.max_image_age_s:
-            raise ImageInputError("stale", f"lerobot policy: the camera image is {now - s.t:.2f} s older than the pose "
-                                           f"(limit {self.max_image_age_s:g} s)")
-        if s.seq != self._last_seq:
-            img = self._fit(s.value)
-            if self._image is not None and np.array_equal(img, self._image):
-                if self._unchanged_since is None:
-                    self._unchanged_since = self._image_t
-            else:
-                self._unchanged_since = None
-                self._image = img if img is not s.value else img.copy()
-                self._image_t = s.t
-            self._last_seq = s.seq
-        if self._unchanged_since is not None and now - self._unchanged_since > self.max_frozen_s:
-            raise ImageInputError("frozen", f"lerobot policy: the camera's frames have not changed for "
-                                            f"{now - self._unchanged_since:.2f} s (limit {self.max_frozen_s:g} s)")
-        return self._image
-
-    def _fit(self, img) -> np.ndarray:
-        from deploy.runtime import ImageInputError
-
-        if not (isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3):
-            raise ImageInputError("format", f"lerobot policy needs an H x W x 3 uint8 RGB image, got "
-                                            f"{getattr(img, 'shape', type(img).__name__)} {getattr(img, 'dtype', '')}")
-        h, w = self.info.image_size
-        if img.shape[:2] == (h, w):
-            return img
-        import cv2
-
-        return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
 
     def timing(self) -> dict:
         """Wall time per tick (ms): every tick, the ticks that inferred a chunk, the others."""
