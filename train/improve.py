@@ -270,7 +270,7 @@ def record_dart(out: str | Path, mission: str, seed: int, cfg: ImproveConfig) ->
         stack.hook = rec.relay_hook
         try:
             stack.add_task(rec.task(stack.state, rate_hz=scfg.pose_hz))
-            stack.add_task(ExpertLabelTask(stack, rec, resync_s=None))  # its clean twin flies
+            stack.add_task(ExpertLabelTask(stack, rec))  # its clean twin flies: never seeded
             log = stack.run()
         finally:
             stack.close()
@@ -317,9 +317,10 @@ def frame_weights(cols: dict, cfg: ImproveConfig) -> np.ndarray:
 
     if cfg.labels == "expert":
         known = cols[EXPERT_ACTION_KNOWN].reshape(-1) > 0.5
-        # a supervised flight's human frames are no DAgger labels: the expert's integrators are
-        # re-seeded from what flew (train.relabel), so there a label is mostly the human's own
-        # sticks (retrained on round 1 of a DAgger run with them, circle_1 and figure_eight_0.5
+        # a supervised flight's human frames are no DAgger labels: while the human flies the
+        # expert's integrators run open loop (train.relabel re-seeds them at the hand-over)
+        # (with the earlier labels, re-seeded from what flew, they were mostly the human's own
+        # sticks: retrained on round 1 of a DAgger run with them, circle_1 and figure_eight_0.5
         # flew 0.00 success; on the same aggregate without them 0.33-0.67 and 1.00)
         src, ep = cols["control_source"].reshape(-1), cols["episode_index"].reshape(-1)
         human = src == CONTROL_SOURCES.index("human")

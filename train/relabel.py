@@ -3,9 +3,9 @@ on the true pose labels the states the policy visits.
 
 Two halves:
 - flying (`ExpertLabelTask`): a task beside the stack's control task, at its rate, running
-  sim.human.ExpertHuman (pilot.highlevel.control.CascadePid on the true pose and the mission's
-  setpoint, its integrators warm the whole flight, never flying) and recording its sticks on
-  /expert/sticks; train.convert turns them into `complementary_info.expert_action`;
+  the sim's PID expert (pilot.highlevel.control.CascadePid, sim.human.ExpertHuman's) on the true
+  pose and the mission's setpoint, never flying, its integrators its own, and recording its
+  sticks on /expert/sticks; train.convert turns them into `complementary_info.expert_action`;
 - training (`relabel`): a dataset's rows with the action replaced by the expert's where it is
   known, and the rows without a label weighted 0 (train.trainer's row weights).
 
@@ -21,47 +21,57 @@ from dataclasses import replace
 
 import numpy as np
 
+from pilot.highlevel.shared import Setpoint, Sticks
 from pilot.recorder import messages as m
 from train.data import PolicyData
 
 
 class ExpertLabelTask:
     """The privileged expert's sticks at every tick, written to rec's /expert/sticks. stack: a
-    sim.stack.SimStack (its true pose, its shared "setpoint"); rec: a pilot.recorder.Recorder.
+    sim.stack.SimStack (its true pose, its shared "setpoint", its human task, its authority);
+    rec: a pilot.recorder.Recorder.
 
-    resync_s: while someone else flies, the expert's integrators would wind up open loop (its
-    corrections never reach the drone: on a policy flight its throttle integral reached its
-    -0.5 limit in 8 s while the drone held height), so every resync_s they are re-seeded from
-    the sticks flown then (CascadePid.engage: bumpless), and a label is what flew plus the
-    expert's correction for the state, with at most resync_s of its own memory. None: never
-    (DART: the expert's clean twin flies the drone, so its integrators see their own effect)."""
+    The expert's integrators are its own: they are seeded only from the human's sticks, at each
+    hand-over from the human to the cyber pilot (CascadePid.engage: bumpless; in the sim the
+    mission starts there, in hover, so the human's sticks then hold the drone's trim: battery,
+    mass, wind), never from what the policy flies, and run on the true pose from there. Re-seeding
+    them from the flown sticks every second made a label the policy's own stick plus a
+    correction (issue #16: label fit R^2 0.66 against 0.90 on DART data, and each round pulled
+    the policy toward itself). The human's frames weigh 0 (train.improve), so the open-loop
+    windup while the human flies does not matter: the next hand-over re-seeds. A flight the
+    cyber pilot never flies (DART: the expert's clean twin flies as the human) is never seeded,
+    so its integrators see their own effect from the start."""
 
     name = "expert_labels"
 
-    def __init__(self, stack, rec, rate_hz: float | None = None, resync_s: float | None = 1.0):
-        from sim.human import ExpertHuman
+    def __init__(self, stack, rec, rate_hz: float | None = None):
+        from pilot.highlevel.control import CascadePid
 
         self.stack, self.rec = stack, rec
         self.rate_hz = rate_hz or stack.config.control_hz
-        self.resync_s = resync_s
-        self.expert = ExpertHuman()
-        self.expert.reset(np.random.default_rng(0))  # it draws nothing: no noise, no delay
-        self._next_sync: float | None = None
+        self.pid = CascadePid()  # the sim's PID expert (sim.human.ExpertHuman's): no noise, no delay
+        self._last_t: float | None = None  # s, the last tick
+        self._cyber_before = False  # whether the cyber pilot had the sticks at the last tick
+        self.handovers = 0  # hand-overs seen (each seeded the integrators from the human's sticks)
 
     def step(self, now: float) -> None:
+        from pilot.midlevel.command_link import Authority
         from sim.human import HumanView
 
         st = self.stack
         sp = st.state.read("setpoint")
         view = HumanView(now, st.truth_pose(), sp.value if sp is not None else None, st.sim.battery.voltage)
-        if self._next_sync is not None and now >= self._next_sync - 1e-9:
-            flown = st.control.last_sticks  # what the control task sent: the cyber pilot's, or the human's mirrored
-            if flown is not None:
-                self.expert.pid.engage(flown, view.pose)
-            self._next_sync = now + self.resync_s
-        s = self.expert.sticks(now, view)
-        if self._next_sync is None and self.resync_s is not None:
-            self._next_sync = now + self.resync_s
+        cyber = st.authority_source() == Authority.CYBER
+        human = st.human_task.last_sticks  # the human's sticks at the transmitter, whoever flies
+        if self._last_t is None:  # as ExpertHuman starts: at the hover guess
+            self.pid.engage(Sticks(throttle=self.pid.config.hover_throttle), view.pose)
+        if cyber and not self._cyber_before and human is not None:
+            self.pid.engage(human, view.pose)
+            self.handovers += 1
+        self._cyber_before = cyber
+        dt = 0.01 if self._last_t is None else max(now - self._last_t, 1e-4)  # s
+        self._last_t = now
+        s = self.pid.compute(view.pose, view.setpoint or Setpoint.hold(view.pose), dt)
         if now >= 0:
             self.rec.write("/expert/sticks", now, m.sticks(m.seconds_to_ns(now), s))
 

@@ -213,7 +213,7 @@ def test_the_weight_rule():
     w = frame_weights(cols, ImproveConfig(intervention_weight=3, human_weight=1))
     assert w.tolist() == [1, 1, 1, 0, 0, 3, 3, 0]  # the policy's and the PID's own frames are no labels
     # DAgger: the expert's label where known, on a demonstration's frames and on the states the
-    # policy visited; a supervised flight's human frames (its labels re-seeded from the human) are none
+    # policy visited; a supervised flight's human frames (the expert open loop there) are none
     assert frame_weights(cols, ImproveConfig(labels="expert")).tolist() == [1, 0, 0, 1, 1, 0, 0, 0]
 
 
