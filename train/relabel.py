@@ -17,13 +17,43 @@ expert's own on the true pose, the same as on the policy's flights.
 
 from __future__ import annotations
 
-from dataclasses import replace
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from pilot.highlevel.shared import Setpoint, Sticks
 from pilot.recorder import messages as m
 from train.data import PolicyData
+from train.errors import TrainError
+
+
+INTEGRALS = ("held", "own")
+
+
+@dataclass(frozen=True)
+class ExpertLabelConfig:
+    # what the expert's integrators do while the cyber pilot flies (they are never seeded from
+    # what the policy flies: issue #16's labels, re-seeded from the flown sticks every second,
+    # were mostly the policy's own stick plus a correction, label fit R^2 0.66 against 0.90 on
+    # DART data, and each round pulled the policy toward itself):
+    # "held": at each hand-over they are seeded from the human's trim and then held there (the
+    #   label is that trim plus the cascade's proportional and derivative terms on the true pose);
+    # "own": seeded the same, then they integrate on the true pose. Open loop (the expert's
+    #   corrections never reach the drone) they wind on the policy's small lags: on round 1 of a
+    #   DAgger run the throttle label stood 0.35 stick (mean) off what flew, and round 2
+    #   retrained on it flew 0.28 success
+    integrals: str = "held"
+    # s: time constant of the human's mean sticks that seed the integrators at a hand-over (the
+    # mission starts there, in hover, so their mean is the drone's trim: battery, mass, wind;
+    # an instant's sticks carry the pilot's oscillation, 0.05-0.1 stick of throttle)
+    trim_tau_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.integrals not in INTEGRALS:
+            raise TrainError(f"ExpertLabelConfig.integrals must be one of {INTEGRALS}, got {self.integrals!r}")
+        if not self.trim_tau_s > 0:
+            raise TrainError(f"ExpertLabelConfig.trim_tau_s must be > 0 s, got {self.trim_tau_s!r}")
 
 
 class ExpertLabelTask:
@@ -31,28 +61,31 @@ class ExpertLabelTask:
     sim.stack.SimStack (its true pose, its shared "setpoint", its human task, its authority);
     rec: a pilot.recorder.Recorder.
 
-    The expert's integrators are its own: they are seeded only from the human's sticks, at each
-    hand-over from the human to the cyber pilot (CascadePid.engage: bumpless; in the sim the
-    mission starts there, in hover, so the human's sticks then hold the drone's trim: battery,
-    mass, wind), never from what the policy flies, and run on the true pose from there. Re-seeding
-    them from the flown sticks every second made a label the policy's own stick plus a
-    correction (issue #16: label fit R^2 0.66 against 0.90 on DART data, and each round pulled
-    the policy toward itself). The human's frames weigh 0 (train.improve), so the open-loop
-    windup while the human flies does not matter: the next hand-over re-seeds. A flight the
-    cyber pilot never flies (DART: the expert's clean twin flies as the human) is never seeded,
-    so its integrators see their own effect from the start."""
+    Until the first hand-over to the cyber pilot the expert runs as sim.human.ExpertHuman (a
+    flight the cyber pilot never flies, DART, where the expert's clean twin flies as the human,
+    keeps it all along: its integrators see their own effect). At each hand-over the label's
+    integrators are seeded from the human's mean sticks (CascadePid.engage: bumpless), then
+    held or left to integrate (config.integrals). The human's frames weigh 0 (train.improve),
+    so what the labels do while the human flies does not matter."""
 
     name = "expert_labels"
 
-    def __init__(self, stack, rec, rate_hz: float | None = None):
-        from pilot.highlevel.control import CascadePid
+    def __init__(self, stack, rec, rate_hz: float | None = None, config: ExpertLabelConfig | None = None):
+        from pilot.highlevel.control import CascadeConfig, CascadePid
 
         self.stack, self.rec = stack, rec
         self.rate_hz = rate_hz or stack.config.control_hz
+        self.config = config or ExpertLabelConfig()
         self.pid = CascadePid()  # the sim's PID expert (sim.human.ExpertHuman's): no noise, no delay
+        c = CascadeConfig()
+        if self.config.integrals == "held":  # the same cascade with ki = 0: engage seeds, nothing moves them
+            c = replace(c, velocity_horizontal=replace(c.velocity_horizontal, ki=0.0),
+                        velocity_vertical=replace(c.velocity_vertical, ki=0.0))
+        self.label_pid = CascadePid(c)  # the labels' while the cyber pilot flies
         self._last_t: float | None = None  # s, the last tick
         self._cyber_before = False  # whether the cyber pilot had the sticks at the last tick
-        self.handovers = 0  # hand-overs seen (each seeded the integrators from the human's sticks)
+        self._trim: np.ndarray | None = None  # the human's mean sticks (roll, pitch, throttle, yaw)
+        self.handovers = 0  # hand-overs seen (each seeded the label's integrators from the human's trim)
 
     def step(self, now: float) -> None:
         from pilot.midlevel.command_link import Authority
@@ -61,17 +94,26 @@ class ExpertLabelTask:
         st = self.stack
         sp = st.state.read("setpoint")
         view = HumanView(now, st.truth_pose(), sp.value if sp is not None else None, st.sim.battery.voltage)
+        setpoint = view.setpoint or Setpoint.hold(view.pose)
         cyber = st.authority_source() == Authority.CYBER
         human = st.human_task.last_sticks  # the human's sticks at the transmitter, whoever flies
         if self._last_t is None:  # as ExpertHuman starts: at the hover guess
             self.pid.engage(Sticks(throttle=self.pid.config.hover_throttle), view.pose)
-        if cyber and not self._cyber_before and human is not None:
-            self.pid.engage(human, view.pose)
-            self.handovers += 1
-        self._cyber_before = cyber
         dt = 0.01 if self._last_t is None else max(now - self._last_t, 1e-4)  # s
         self._last_t = now
-        s = self.pid.compute(view.pose, view.setpoint or Setpoint.hold(view.pose), dt)
+        if human is not None and not cyber:
+            h = np.array([human.roll, human.pitch, human.throttle, human.yaw])
+            k = 1.0 - math.exp(-dt / self.config.trim_tau_s)
+            self._trim = h if self._trim is None else self._trim + k * (h - self._trim)
+        if cyber and not self._cyber_before and self._trim is not None:
+            r, p, t, y = (float(v) for v in self._trim)
+            self.label_pid.engage(Sticks(roll=r, pitch=p, throttle=t, yaw=y), view.pose)
+            self.handovers += 1
+        self._cyber_before = cyber
+        s = self.pid.compute(view.pose, setpoint, dt)  # (always: ExpertHuman's sticks, bit for bit)
+        if self.handovers:
+            label = self.label_pid.compute(view.pose, setpoint, dt)
+            s = label if cyber else s
         if now >= 0:
             self.rec.write("/expert/sticks", now, m.sticks(m.seconds_to_ns(now), s))
 
