@@ -318,7 +318,7 @@ def frame_weights(cols: dict, cfg: ImproveConfig) -> np.ndarray:
     if cfg.labels == "expert":
         known = cols[EXPERT_ACTION_KNOWN].reshape(-1) > 0.5
         # a supervised flight's human frames are no DAgger labels: while the human flies the
-        # expert's integrators run open loop (train.relabel re-seeds them at the hand-over)
+        # expert runs open loop (train.relabel seeds the labels' integrators at the hand-over)
         # (with the earlier labels, re-seeded from what flew, they were mostly the human's own
         # sticks: retrained on round 1 of a DAgger run with them, circle_1 and figure_eight_0.5
         # flew 0.00 success; on the same aggregate without them 0.33-0.67 and 1.00)

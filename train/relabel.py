@@ -43,7 +43,7 @@ class ExpertLabelConfig:
     #   corrections never reach the drone) they wind on the policy's small lags: on round 1 of a
     #   DAgger run the throttle label stood 0.35 stick (mean) off what flew, and round 2
     #   retrained on it flew 0.28 success
-    integrals: str = "held"
+    integrals: str = "own"
     # s: time constant of the human's mean sticks that seed the integrators at a hand-over (the
     # mission starts there, in hover, so their mean is the drone's trim: battery, mass, wind;
     # an instant's sticks carry the pilot's oscillation, 0.05-0.1 stick of throttle)
