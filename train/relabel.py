@@ -38,11 +38,12 @@ class ExpertLabelConfig:
     # were mostly the policy's own stick plus a correction, label fit R^2 0.66 against 0.90 on
     # DART data, and each round pulled the policy toward itself):
     # "held": at each hand-over they are seeded from the human's trim and then held there (the
-    #   label is that trim plus the cascade's proportional and derivative terms on the true pose);
+    #   label is that trim plus the cascade's proportional and derivative terms on the true pose;
+    #   (on a DAgger run the rounds degraded as with the re-seeded labels: 0.50 success after 3);
     # "own": seeded the same, then they integrate on the true pose. Open loop (the expert's
-    #   corrections never reach the drone) they wind on the policy's small lags: on round 1 of a
-    #   DAgger run the throttle label stood 0.35 stick (mean) off what flew, and round 2
-    #   retrained on it flew 0.28 success
+    #   corrections never reach the drone) they wind on the policy's small lags: on round 1 of
+    #   a DAgger run the throttle label stood 0.33-0.35 stick (mean) off what flew; two runs
+    #   dipped at round 2 (0.22, 0.28 success) and flew 0.94, 0.89 after round 3 (README, #16)
     integrals: str = "own"
     # s: time constant of the human's mean sticks that seed the integrators at a hand-over (the
     # mission starts there, in hover, so their mean is the drone's trim: battery, mass, wind;
