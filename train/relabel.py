@@ -3,9 +3,9 @@ on the true pose labels the states the policy visits.
 
 Two halves:
 - flying (`ExpertLabelTask`): a task beside the stack's control task, at its rate, running
-  sim.human.ExpertHuman (pilot.highlevel.control.CascadePid on the true pose and the mission's
-  setpoint, its integrators warm the whole flight, never flying) and recording its sticks on
-  /expert/sticks; train.convert turns them into `complementary_info.expert_action`;
+  the sim's PID expert (pilot.highlevel.control.CascadePid, sim.human.ExpertHuman's) on the true
+  pose and the mission's setpoint, never flying, its integrators its own, and recording its
+  sticks on /expert/sticks; train.convert turns them into `complementary_info.expert_action`;
 - training (`relabel`): a dataset's rows with the action replaced by the expert's where it is
   known, and the rows without a label weighted 0 (train.trainer's row weights).
 
@@ -17,52 +17,107 @@ expert's own on the true pose, the same as on the policy's flights.
 
 from __future__ import annotations
 
-from dataclasses import replace
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from pilot.highlevel.shared import Setpoint, Sticks
 from pilot.recorder import messages as m
 from train.data import PolicyData
+from train.errors import TrainError
+
+
+INTEGRALS = ("held", "own")
+
+
+@dataclass(frozen=True)
+class ExpertLabelConfig:
+    # what the expert's integrators do while the cyber pilot flies (they are never seeded from
+    # what the policy flies: issue #16's labels, re-seeded from the flown sticks every second,
+    # were mostly the policy's own stick plus a correction, label fit R^2 0.66 against 0.90 on
+    # DART data, and each round pulled the policy toward itself):
+    # "held": at each hand-over they are seeded from the human's trim and then held there (the
+    #   label is that trim plus the cascade's proportional and derivative terms on the true pose;
+    #   (on a DAgger run the rounds degraded as with the re-seeded labels: 0.50 success after 3);
+    # "own": seeded the same, then they integrate on the true pose. Open loop (the expert's
+    #   corrections never reach the drone) they wind on the policy's small lags: on round 1 of
+    #   a DAgger run the throttle label stood 0.33-0.35 stick (mean) off what flew; two runs
+    #   dipped at round 2 (0.22, 0.28 success) and flew 0.94, 0.89 after round 3 (README, #16)
+    integrals: str = "own"
+    # s: time constant of the human's mean sticks that seed the integrators at a hand-over (the
+    # mission starts there, in hover, so their mean is the drone's trim: battery, mass, wind;
+    # an instant's sticks carry the pilot's oscillation, 0.05-0.1 stick of throttle)
+    trim_tau_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.integrals not in INTEGRALS:
+            raise TrainError(f"ExpertLabelConfig.integrals must be one of {INTEGRALS}, got {self.integrals!r}")
+        if not self.trim_tau_s > 0:
+            raise TrainError(f"ExpertLabelConfig.trim_tau_s must be > 0 s, got {self.trim_tau_s!r}")
 
 
 class ExpertLabelTask:
     """The privileged expert's sticks at every tick, written to rec's /expert/sticks. stack: a
-    sim.stack.SimStack (its true pose, its shared "setpoint"); rec: a pilot.recorder.Recorder.
+    sim.stack.SimStack (its true pose, its shared "setpoint", its human task, its authority);
+    rec: a pilot.recorder.Recorder.
 
-    resync_s: while someone else flies, the expert's integrators would wind up open loop (its
-    corrections never reach the drone: on a policy flight its throttle integral reached its
-    -0.5 limit in 8 s while the drone held height), so every resync_s they are re-seeded from
-    the sticks flown then (CascadePid.engage: bumpless), and a label is what flew plus the
-    expert's correction for the state, with at most resync_s of its own memory. None: never
-    (DART: the expert's clean twin flies the drone, so its integrators see their own effect)."""
+    Until the first hand-over to the cyber pilot the expert runs as sim.human.ExpertHuman (a
+    flight the cyber pilot never flies, DART, where the expert's clean twin flies as the human,
+    keeps it all along: its integrators see their own effect). At each hand-over the label's
+    integrators are seeded from the human's mean sticks (CascadePid.engage: bumpless), then
+    held or left to integrate (config.integrals). The human's frames weigh 0 (train.improve),
+    so what the labels do while the human flies does not matter."""
 
     name = "expert_labels"
 
-    def __init__(self, stack, rec, rate_hz: float | None = None, resync_s: float | None = 1.0, expert_config=None):
-        from sim.human import ExpertHuman
+    def __init__(self, stack, rec, rate_hz: float | None = None, config: ExpertLabelConfig | None = None,
+                 expert_config=None):
+        from pilot.highlevel.control import CascadeConfig, CascadePid
 
         self.stack, self.rec = stack, rec
         self.rate_hz = rate_hz or stack.config.control_hz
-        self.resync_s = resync_s
-        # expert_config: the expert's CascadeConfig (None: CascadePid's own gains)
-        self.expert = ExpertHuman(expert_config)
-        self.expert.reset(np.random.default_rng(0))  # it draws nothing: no noise, no delay
-        self._next_sync: float | None = None
+        self.config = config or ExpertLabelConfig()
+        # expert_config: the expert's CascadeConfig (None: CascadePid's own gains, the sim's PID
+        # expert; the visual task's DAgger uses sim.human.HUMAN_EXPERT, the demonstrator's own)
+        c = expert_config or CascadeConfig()
+        self.pid = CascadePid(c)  # sim.human.ExpertHuman's: no noise, no delay
+        if self.config.integrals == "held":  # the same cascade with ki = 0: engage seeds, nothing moves them
+            c = replace(c, velocity_horizontal=replace(c.velocity_horizontal, ki=0.0),
+                        velocity_vertical=replace(c.velocity_vertical, ki=0.0))
+        self.label_pid = CascadePid(c)  # the labels' while the cyber pilot flies
+        self._last_t: float | None = None  # s, the last tick
+        self._cyber_before = False  # whether the cyber pilot had the sticks at the last tick
+        self._trim: np.ndarray | None = None  # the human's mean sticks (roll, pitch, throttle, yaw)
+        self.handovers = 0  # hand-overs seen (each seeded the label's integrators from the human's trim)
 
     def step(self, now: float) -> None:
+        from pilot.midlevel.command_link import Authority
         from sim.human import HumanView
 
         st = self.stack
         sp = st.state.read("setpoint")
         view = HumanView(now, st.truth_pose(), sp.value if sp is not None else None, st.sim.battery.voltage)
-        if self._next_sync is not None and now >= self._next_sync - 1e-9:
-            flown = st.control.last_sticks  # what the control task sent: the cyber pilot's, or the human's mirrored
-            if flown is not None:
-                self.expert.pid.engage(flown, view.pose)
-            self._next_sync = now + self.resync_s
-        s = self.expert.sticks(now, view)
-        if self._next_sync is None and self.resync_s is not None:
-            self._next_sync = now + self.resync_s
+        setpoint = view.setpoint or Setpoint.hold(view.pose)
+        cyber = st.authority_source() == Authority.CYBER
+        human = st.human_task.last_sticks  # the human's sticks at the transmitter, whoever flies
+        if self._last_t is None:  # as ExpertHuman starts: at the hover guess
+            self.pid.engage(Sticks(throttle=self.pid.config.hover_throttle), view.pose)
+        dt = 0.01 if self._last_t is None else max(now - self._last_t, 1e-4)  # s
+        self._last_t = now
+        if human is not None and not cyber:
+            h = np.array([human.roll, human.pitch, human.throttle, human.yaw])
+            k = 1.0 - math.exp(-dt / self.config.trim_tau_s)
+            self._trim = h if self._trim is None else self._trim + k * (h - self._trim)
+        if cyber and not self._cyber_before and self._trim is not None:
+            r, p, t, y = (float(v) for v in self._trim)
+            self.label_pid.engage(Sticks(roll=r, pitch=p, throttle=t, yaw=y), view.pose)
+            self.handovers += 1
+        self._cyber_before = cyber
+        s = self.pid.compute(view.pose, setpoint, dt)  # (always: ExpertHuman's sticks, bit for bit)
+        if self.handovers:
+            label = self.label_pid.compute(view.pose, setpoint, dt)
+            s = label if cyber else s
         if now >= 0:
             self.rec.write("/expert/sticks", now, m.sticks(m.seconds_to_ns(now), s))
 
