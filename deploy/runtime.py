@@ -241,62 +241,63 @@ def load_session(path: str | os.PathLike, channel_map: str = "AETR", intra_op_th
     return sess, info
 
 
-class _History:
-    """The last frames (one per tick) with their times (s of policy clock), and the pick of
-    contract.history of them 1 / rate_hz apart by deploy.history.pick_history. The ring holds
-    enough frames for ticks up to max_tick_hz (one frame older than the oldest slot)."""
+class _TimedRing:
+    """The newest `cap` rows (`width` float32 each) with their times (s of policy clock)."""
 
-    def __init__(self, history: int, rate_hz: float, width: int, max_tick_hz: float = 1000.0):
-        self.h, self.period = history, 1.0 / rate_hz
-        self.cap = int(math.ceil((history - 1) * self.period * max_tick_hz)) + 2
-        self.frames = np.zeros((self.cap, width), np.float32)
-        self.times = np.zeros(self.cap)
-        self.n = 0  # frames stored
+    def __init__(self, cap: int, width: int):
+        self.cap = cap
+        self.rows = np.zeros((cap, width), np.float32)
+        self.times = np.zeros(cap)
+        self.n = 0  # rows stored
         self.head = -1  # index of the newest
 
     def clear(self) -> None:
         self.n, self.head = 0, -1
 
     def push(self, t: float) -> np.ndarray:
-        """Slot for the frame at t (s); fill it in place."""
+        """The row for t (s); fill it in place."""
         self.head = (self.head + 1) % self.cap
         self.n = min(self.n + 1, self.cap)
         self.times[self.head] = t
-        return self.frames[self.head]
+        return self.rows[self.head]
+
+    def ordered(self) -> np.ndarray:
+        """Ring slots of the stored rows, oldest first."""
+        return (self.head - self.n + 1 + np.arange(self.n)) % self.cap
+
+
+class _History(_TimedRing):
+    """The last frames (one per tick), and the pick of contract.history of them 1 / rate_hz
+    apart by deploy.history.pick_history. The ring holds enough frames for ticks up to
+    max_tick_hz (one frame older than the oldest slot)."""
+
+    def __init__(self, history: int, rate_hz: float, width: int, max_tick_hz: float = 1000.0):
+        self.h, self.period = history, 1.0 / rate_hz
+        super().__init__(int(math.ceil((history - 1) * self.period * max_tick_hz)) + 2, width)
 
     def pick(self, out: np.ndarray) -> None:
         """out[j] = the frame for history slot j (oldest first) at the newest frame's time."""
-        order = (self.head - self.n + 1 + np.arange(self.n)) % self.cap  # ring slots, oldest first
+        order = self.ordered()
         times = self.times[order]
-        out[:] = self.frames[order[pick_history(times, times[-1], self.h, self.period)]]
+        out[:] = self.rows[order[pick_history(times, times[-1], self.h, self.period)]]
 
 
-class _Commands:
-    """The policy's own outputs (clamped sticks, ACTION_NAMES order) with their tick times (s of
-    policy clock), and the pick of `count` of them by deploy.history.pick_past_commands. The
-    ring holds enough for ticks up to max_tick_hz (one command older than the oldest slot)."""
+class _Commands(_TimedRing):
+    """The policy's own outputs (clamped sticks, ACTION_NAMES order) with their tick times, and
+    the pick of `count` of them by deploy.history.pick_past_commands. The ring holds enough for
+    ticks up to max_tick_hz (one command older than the oldest slot)."""
 
     def __init__(self, count: int, period_s: float, max_tick_hz: float = 1000.0):
         self.count, self.period = count, period_s
-        self.cap = int(math.ceil(count * period_s * max_tick_hz)) + 2
-        self.actions = np.zeros((self.cap, len(ACTION_NAMES)), np.float32)
-        self.times = np.zeros(self.cap)
-        self.n = 0
-        self.head = -1
+        super().__init__(int(math.ceil(count * period_s * max_tick_hz)) + 2, len(ACTION_NAMES))
 
-    def clear(self) -> None:
-        self.n, self.head = 0, -1
-
-    def push(self, t: float, action) -> None:
-        self.head = (self.head + 1) % self.cap
-        self.n = min(self.n + 1, self.cap)
-        self.times[self.head] = t
-        np.clip(action, -1.0, 1.0, out=self.actions[self.head])
+    def push_action(self, t: float, action) -> None:
+        np.clip(action, -1.0, 1.0, out=self.push(t))
 
     def pick(self, now: float, out: np.ndarray) -> None:
         """out[j] = the command for slot j (oldest first) at tick time now (s)."""
-        order = (self.head - self.n + 1 + np.arange(self.n)) % self.cap
-        out[:] = self.actions[order[pick_past_commands(self.times[order], now, self.count, self.period)]]
+        order = self.ordered()
+        out[:] = self.rows[order[pick_past_commands(self.times[order], now, self.count, self.period)]]
 
 
 class OnnxPolicy:
@@ -359,7 +360,7 @@ class OnnxPolicy:
         start as the human's sticks (the throttle that was holding the drone up)."""
         self.reset(pose)
         if self._commands is not None:
-            self._commands.push(self._clock, sticks_to_action(human_sticks))
+            self._commands.push_action(self._clock, sticks_to_action(human_sticks))
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
         a = self.infer(pose, setpoint, dt)
@@ -410,7 +411,7 @@ class OnnxPolicy:
         self.last_infer_s = time.perf_counter() - t0
         a = out[0]
         if self._commands is not None and action_is_finite(a):  # the next ticks' past commands
-            self._commands.push(self._clock, a)
+            self._commands.push_action(self._clock, a)
         return a
 
     def terminate(self) -> None:
