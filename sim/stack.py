@@ -149,11 +149,8 @@ class MidLevelTask:
                 self.command = cmd
         q = self._q
         if not q or q[0][0] > now:
-            core = self.core
-            last = core.last_rx_t
-            if last is not None and now - last > core.rx_timeout_s:  # (check_rx_timeout's own test)
-                core.check_rx_timeout(now)
-                self._timer[0] = core.rx_timeout_after_s()
+            self.core.check_rx_timeout(now)  # (does nothing before its deadline)
+            self._timer[0] = self.core.rx_timeout_after_s()
             return
         data = b"".join([d for _, d in self.rx.read_until(now)])
         out = self.core.on_rx_bytes(data, now, self.command)
