@@ -25,7 +25,7 @@ from typing import Any, Callable, ContextManager, Generic, Mapping, NamedTuple, 
 
 import numpy as np
 
-from pilot.rc.channels import AETR, US_HALF_RANGE, US_MID, ChannelMap, put_sticks_us
+from pilot.rc.channels import AETR, ChannelMap, put_sticks_us, us_to_normalized
 from pilot.rc.frame import NUM_CHANNELS
 
 T = TypeVar("T")
@@ -379,16 +379,9 @@ class Sticks:
     @classmethod
     def from_channels_us(cls, channels_us, channel_map: ChannelMap = AETR) -> "Sticks":
         """The sticks read from 16 channel values (us)."""
-        # pilot.rc.channels.us_to_normalized's value for one float (NaN -> -1 included), per stick,
-        # spelled out (every status and every flight-log row)
-        x = (float(channels_us[channel_map.roll]) - US_MID) / US_HALF_RANGE
-        r = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
-        x = (float(channels_us[channel_map.pitch]) - US_MID) / US_HALF_RANGE
-        p = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
-        x = (float(channels_us[channel_map.throttle]) - US_MID) / US_HALF_RANGE
-        t = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
-        x = (float(channels_us[channel_map.yaw]) - US_MID) / US_HALF_RANGE
-        return cls(r, p, t, x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0))
+        m = channel_map
+        return cls(us_to_normalized(float(channels_us[m.roll])), us_to_normalized(float(channels_us[m.pitch])),
+                   us_to_normalized(float(channels_us[m.throttle])), us_to_normalized(float(channels_us[m.yaw])))
 
 
 @dataclass(frozen=True)

@@ -101,6 +101,8 @@ def us_to_raw(us, protocol: Protocol):
 def us_to_normalized(us):
     """Microseconds -> normalized stick [-1, 1] (clipped): 988 -> -1, 1500 -> 0, 2012 -> +1."""
     x = (us - US_MID) / US_HALF_RANGE
+    if type(x) is float:  # the per-status path: min(1.0, max(-1.0, x)), spelled out (NaN -> -1 too)
+        return x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
     return np.clip(x, -1.0, 1.0) if isinstance(x, np.ndarray) else min(1.0, max(-1.0, x))
 
 
