@@ -19,6 +19,7 @@ to an unread pipe that could block it).
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing
 import os
 import subprocess
@@ -75,17 +76,22 @@ def _wait_ready(log, proc: subprocess.Popen, timeout_s: float = 20.0) -> None:
 def measure(kind: str, duration_s: float, period_s: float) -> dict:
     with sitl.PtyPair() as rx, sitl.PtyPair() as fc, tempfile.TemporaryFile("w+") as log:
         if kind.startswith("midlevel"):
-            port = sitl.free_udp_port()
             extra = ["--realtime"] if kind == "midlevel-realtime" else []
+            # port 0: the relay binds a free port itself and names it in its ready line
             cmd = [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx.slave_path, "--fc", fc.slave_path,
-                   "--command-port", str(port), *extra]  # fmt: skip
-            relay = subprocess.Popen(cmd, stderr=log, text=True)
-            high = sitl.start_highlevel(port)
+                   "--json", "--command-port", "0", *extra]  # fmt: skip
+            relay = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True)
+            ready = relay.stdout.readline()  # once its ports are open
+            if not ready:
+                relay.wait()
+                log.seek(0)
+                raise RuntimeError(f"relay did not start: {log.read()}")
+            high = sitl.start_highlevel(json.loads(ready)["command_port"])
         else:
             relay = subprocess.Popen([sys.executable, "-m", "bench.bench_relay", "--copy", rx.slave_path, fc.slave_path],
                                      stderr=log, text=True)
             high = None
-        _wait_ready(log, relay)
+            _wait_ready(log, relay)
         time.sleep(0.5)
         load = multiprocessing.Process(target=_burn, args=(time.monotonic() + duration_s + 2.0,), daemon=True)
         load.start()

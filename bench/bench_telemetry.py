@@ -83,7 +83,7 @@ def _run(seconds: float, telemetry: bool, realtime: bool) -> dict:
     with sitl.PtyPair() as rx, sitl.PtyPair() as fc:
         cmd = [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx.slave_path, "--fc", fc.slave_path,
                "--rx-protocol", "crsf", "--fc-protocol", "crsf", "--json",
-               "--command-port", str(sitl.free_udp_port())] + (["--realtime"] if realtime else []) \
+               "--command-port", "0"] + (["--realtime"] if realtime else []) \
             + ([] if telemetry else ["--no-telemetry"])  # fmt: skip
         mid = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         assert json.loads(mid.stdout.readline())["event"] == "ready"

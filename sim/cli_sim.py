@@ -418,7 +418,7 @@ def _run_realtime(cfg, args) -> int:
     try:
         rt.start_midlevel()
         print(f"sim: real time, mid-level pid {rt.proc.pid} relaying {rt.rx_pty.slave_path} -> {rt.fc_pty.slave_path}, "
-              f"commands on udp {rt.port}", file=sys.stderr)
+              f"commands on udp {rt.proc.command_port}", file=sys.stderr)
 
         def progress(t):
             st = rt.stack

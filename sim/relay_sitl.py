@@ -11,6 +11,7 @@ mid-level must pass through bit-exact), so each output frame is matched to its i
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import select
@@ -174,10 +175,47 @@ class FcPortSim(threading.Thread):
                 )
 
 
-def start_midlevel(rx_path: str, fc_path: str, command_port: int, extra: list[str] | None = None) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx_path, "--fc", fc_path,
-           "--command-port", str(command_port), *(extra or [])]  # fmt: skip
-    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+class MidLevelProcess(subprocess.Popen):
+    """`cyberpilot midlevel` as a child process. It binds its command port itself (port 0: any
+    free one) and names it in its --json ready line: a port picked beforehand and handed over
+    can be taken in between, which made start-up fail now and then on a busy machine."""
+
+    def __init__(self, rx_path: str, fc_path: str, extra: list[str] | None = None):
+        cmd = [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx_path, "--fc", fc_path, "--json",
+               "--command-port", "0", *(extra or [])]  # fmt: skip
+        super().__init__(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.ready: dict = {}
+
+    @property
+    def command_port(self) -> int:
+        return self.ready["command_port"]
+
+    def wait_ready(self, timeout_s: float = 30.0) -> dict:
+        """Block until the ready line (its serial ports open, its socket bound). RuntimeError, with
+        its stderr, if it exits first or says nothing within timeout_s (then it is killed)."""
+        timer = threading.Timer(timeout_s, self.kill)
+        timer.start()
+        try:
+            line = self.stdout.readline()
+        finally:
+            timer.cancel()
+        try:
+            ready = json.loads(line) if line else {}
+        except json.JSONDecodeError:
+            ready = {}
+        if ready.get("event") != "ready":
+            self.kill()
+            raise RuntimeError(f"the mid-level did not start (said {line.strip()!r}): {self.stderr.read()[-800:]}")
+        self.ready = ready
+        return ready
+
+
+def start_midlevel(rx_path: str, fc_path: str, extra: list[str] | None = None,
+                   timeout_s: float = 30.0) -> MidLevelProcess:
+    """Start the mid-level on these pty paths and return it once it is ready (see MidLevelProcess)."""
+    mid = MidLevelProcess(rx_path, fc_path, extra)
+    mid.wait_ready(timeout_s)
+    return mid
 
 
 def start_highlevel(command_port: int, rate_hz: float = 100.0) -> subprocess.Popen:
@@ -241,32 +279,18 @@ def _percentile(values: list[float], q: float) -> float:
     return v[min(len(v) - 1, int(q * len(v)))]
 
 
-def _wait_until_bound(port: int, proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
-    """Wait until something (the mid-level) listens on udp `port`, or proc exits."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end and proc.poll() is None:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                return  # taken: the mid-level has it
-        time.sleep(0.05)
-
-
 def run_demo(duration_s: float = 20.0, period_s: float = 7e-3, kill_highlevel_at_s: float | None = None) -> int:
     """The main job until the full pipeline exists. Prints live stats; returns an exit code."""
     kill_at = kill_highlevel_at_s if kill_highlevel_at_s is not None else duration_s * 0.75
     human = ScriptedHuman(engage_windows=((duration_s * 0.15, duration_s * 0.5), (duration_s * 0.6, 1e9)))
-    port = free_udp_port()
     with PtyPair() as rx, PtyPair() as fc:
-        mid = start_midlevel(rx.slave_path, fc.slave_path, port)
-        high = start_highlevel(port)
-        _wait_until_bound(port, mid)  # the mid-level is up (slow to start on a busy machine)
-        time.sleep(0.3)  # and has opened its serial ports, which it does right after
-        if mid.poll() is not None:
-            print(f"demo: the mid-level exited at start: {mid.stderr.read()}", file=sys.stderr)
-            high.kill()
+        try:
+            mid = start_midlevel(rx.slave_path, fc.slave_path)
+        except RuntimeError as e:
+            print(f"demo: {e}", file=sys.stderr)
             return 1
+        port = mid.command_port
+        high = start_highlevel(port)
         t0 = time.monotonic()
         receiver = ReceiverSim(rx.master, human, period_s, t0, duration_s)
         reader = FcPortSim(fc.master, receiver)

@@ -18,7 +18,7 @@ import time
 from collections import deque
 
 from pilot.midlevel.command_link import Authority, CommandSender
-from sim.relay_sitl import PtyPair, free_udp_port, start_midlevel
+from sim.relay_sitl import PtyPair, start_midlevel
 from pilot.rc import sbus
 from pilot.highlevel.scheduler import SchedulerConfig, ThreadedScheduler
 from pilot.highlevel.shared import high_level_state
@@ -58,9 +58,7 @@ class RealtimeStack:
         self.rx_pty, self.fc_pty = PtyPair(), PtyPair()
         self.fc_reader = PtyReader(self.fc_pty.master, self.fc_pty.slave_path)  # reads pty B's master
         st.sim.fc.input = self.fc_reader
-        self.port = free_udp_port()
-        self.sender = CommandSender(self.port)
-        st.communication.link = self.sender
+        self.sender: CommandSender | None = None  # once the mid-level has named its command port
         self.midlevel_args = midlevel_args or []
         self.proc = None
         self.scheduler = ThreadedScheduler(
@@ -92,7 +90,9 @@ class RealtimeStack:
         return int(Authority.CYBER)
 
     def start_midlevel(self, timeout_s: float = 10.0) -> None:
-        self.proc = start_midlevel(self.rx_pty.slave_path, self.fc_pty.slave_path, self.port, self.midlevel_args)
+        self.proc = start_midlevel(self.rx_pty.slave_path, self.fc_pty.slave_path, self.midlevel_args, timeout_s)
+        self.sender = CommandSender(self.proc.command_port)
+        self.stack.communication.link = self.sender
         # wait until frames flow through it (the sim is paused, so the FC cannot time out)
         t_end = time.monotonic() + timeout_s
         runner = CompiledLockstep([self.stack.sim.receiver, _RxToPty(self.stack.sim.link, self.rx_pty.master)])
@@ -147,7 +147,8 @@ class RealtimeStack:
                 self.proc.wait(3.0)
             except Exception:  # noqa: BLE001
                 self.proc.kill()
-        self.sender.close()
+        if self.sender is not None:
+            self.sender.close()
         self.rx_pty.close()
         self.fc_pty.close()
         self.stack.close()

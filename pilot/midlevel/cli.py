@@ -47,7 +47,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help=f"s the engage channel must stay high (default {switch.debounce_s})")
     p.add_argument("--stale-after", type=float, default=switch.stale_after_s,
                    help=f"s after which a command is stale (default {switch.stale_after_s})")
-    p.add_argument("--command-port", type=int, default=None, help="UDP port for high-level commands (loopback)")
+    p.add_argument("--command-port", type=int, default=None,
+                   help=f"UDP port for high-level commands (loopback; default {DEFAULT_COMMAND_PORT}); 0: any free "
+                        "port, named in the ready line (no race for a port picked beforehand)")
     p.add_argument("--stats", action="store_true", help="print live stats once a second (stderr; stdout with --json)")
     p.add_argument("--json", action="store_true",
                    help="machine-readable output on stdout: a ready line, stats objects (with --stats), a stopped line")
@@ -127,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
                     hook=recorder.relay_hook if recorder is not None else None, uplink=uplink)
     try:
         listener = CommandListener(CommandGate(max_age_s=config.stale_after_s),
-                                   port=args.command_port or DEFAULT_COMMAND_PORT)
+                                   port=DEFAULT_COMMAND_PORT if args.command_port is None else args.command_port)
         relay = SerialRelay(core, args.rx, args.fc, listener, telemetry_path=args.fc_telemetry)
     except (PortError, OSError) as e:
         print(f"cyberpilot midlevel: {e}", file=sys.stderr)

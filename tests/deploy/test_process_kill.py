@@ -13,8 +13,7 @@ import time
 
 import pytest
 
-from sim.relay_sitl import (FcPortSim, PtyPair, ReceiverSim, ScriptedHuman, _wait_until_bound, classify,
-                                 free_udp_port, passthrough_ok, seq_of, start_midlevel)  # fmt: skip
+from sim.relay_sitl import FcPortSim, PtyPair, ReceiverSim, ScriptedHuman, classify, passthrough_ok, seq_of, start_midlevel
 from tests.deploy.test_onboard import BLOCKER
 
 HIGH_LEVEL = BLOCKER + '''
@@ -56,17 +55,14 @@ class PolicyHuman(ScriptedHuman):
 
 @pytest.mark.realtime
 def test_kill_the_high_level_process(models):
-    port = free_udp_port()
     human = PolicyHuman(engage_windows=((0.5, 1e9),))
     duration, kill_at = 4.5, 2.5
     with PtyPair() as rx, PtyPair() as fc:
-        mid = start_midlevel(rx.slave_path, fc.slave_path, port)
-        high = subprocess.Popen([sys.executable, "-c", HIGH_LEVEL, str(port), str(models["pilot"])],
+        mid = start_midlevel(rx.slave_path, fc.slave_path)
+        high = subprocess.Popen([sys.executable, "-c", HIGH_LEVEL, str(mid.command_port), str(models["pilot"])],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             assert high.stdout.readline().strip() == "ready", high.stderr.read()
-            _wait_until_bound(port, mid)
-            time.sleep(0.3)  # the mid-level opens its ports right after binding
             assert mid.poll() is None, mid.stderr.read()
             t0 = time.monotonic()
             receiver = ReceiverSim(rx.master, human, 7e-3, t0, duration)

@@ -10,17 +10,17 @@ import time
 import pytest
 
 from pilot.highlevel.fly import POSE_DATAGRAM
-from sim.relay_sitl import (FcPortSim, PtyPair, ReceiverSim, ScriptedHuman, _wait_until_bound, classify,
-                                 free_udp_port, passthrough_ok, start_midlevel)
+from sim.relay_sitl import (FcPortSim, PtyPair, ReceiverSim, ScriptedHuman, classify, free_udp_port, passthrough_ok,
+                            start_midlevel)
 
 
 @pytest.mark.realtime
 def test_fly_commands_the_midlevel_from_tracker_poses():
-    cmd_port, pose_port = free_udp_port(), free_udp_port()
+    pose_port = free_udp_port()
     human = ScriptedHuman(engage_windows=((1.0, 1e9),))
     with PtyPair() as rx, PtyPair() as fc:
-        mid = start_midlevel(rx.slave_path, fc.slave_path, cmd_port)
-        _wait_until_bound(cmd_port, mid)
+        mid = start_midlevel(rx.slave_path, fc.slave_path)
+        cmd_port = mid.command_port
         fly = subprocess.Popen([sys.executable, "-m", "pilot.cli", "fly", "--pose", f"udp:{pose_port}",
                                 "--command-port", str(cmd_port), "--duration", "5", "--displaySampleTime"],
                                stderr=subprocess.PIPE, text=True)

@@ -23,7 +23,7 @@ ENCODE = {"sbus": sbus.encode_frame, "crsf": crsf.encode_frame}
 
 def start(rx: str, fc: str, *extra: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx, "--fc", fc, "--json",
-           "--command-port", str(sitl.free_udp_port()), *extra]  # fmt: skip
+           "--command-port", "0", *extra]  # fmt: skip
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -2,7 +2,7 @@
 ports, and a receiver unplugged mid-flight."""
 
 import os
-import re
+import json
 import subprocess
 import sys
 import time
@@ -17,15 +17,6 @@ from pilot.rc import sbus
 pytestmark = pytest.mark.timeout(120)
 
 
-def _wait_started(mid: subprocess.Popen, timeout_s: float = 10.0) -> None:
-    """The mid-level prints one line on stderr once its ports and socket are open."""
-    line = mid.stderr.readline()
-    if "midlevel:" not in line:
-        mid.kill()
-        raise AssertionError(f"mid-level did not start: {line}{mid.stderr.read()}")
-    os.set_blocking(mid.stderr.fileno(), False)
-
-
 @pytest.fixture
 def ptys():
     with sitl.PtyPair() as rx, sitl.PtyPair() as fc:
@@ -35,11 +26,9 @@ def ptys():
 @pytest.mark.realtime
 def test_takeover_and_killed_high_level_end_to_end(ptys):
     rx, fc = ptys
-    port = sitl.free_udp_port()
-    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path, port)
-    high = sitl.start_highlevel(port)
+    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path)
+    high = sitl.start_highlevel(mid.command_port)
     try:
-        _wait_started(mid)
         time.sleep(0.5)  # the high level is sending
         human = sitl.ScriptedHuman(engage_windows=((0.5, 2.0), (2.5, 1e9)))
         t0 = time.monotonic()
@@ -98,7 +87,7 @@ def test_missing_port_is_a_clear_error(ptys):
     rx, _ = ptys
     out = subprocess.run(
         [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx.slave_path, "--fc", "/dev/does-not-exist",
-         "--command-port", str(sitl.free_udp_port())],
+         "--command-port", "0"],
         capture_output=True, text=True, timeout=30,
     )  # fmt: skip
     assert out.returncode == 1
@@ -111,7 +100,7 @@ def test_busy_port_is_a_clear_error(ptys):
     try:
         out = subprocess.run(
             [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx.slave_path, "--fc", fc.slave_path,
-             "--command-port", str(sitl.free_udp_port())],
+             "--command-port", "0"],
             capture_output=True, text=True, timeout=30,
         )  # fmt: skip
     finally:
@@ -123,9 +112,8 @@ def test_busy_port_is_a_clear_error(ptys):
 @pytest.mark.realtime
 def test_receiver_unplugged_mid_flight_stops_output_and_relay_survives():
     rx, fc = sitl.PtyPair(), sitl.PtyPair()
-    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path, sitl.free_udp_port(), ["--stats"])
+    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path, ["--stats"])
     try:
-        _wait_started(mid)
         human = sitl.ScriptedHuman(engage_windows=())
         receiver = sitl.ReceiverSim(rx.master, human, 0.007, time.monotonic(), duration_s=10.0)
         reader = sitl.FcPortSim(fc.master, receiver)
@@ -147,9 +135,13 @@ def test_receiver_unplugged_mid_flight_stops_output_and_relay_survives():
         assert len(reader.observed) <= receiver.count
         assert all(o.input_frame is not None and o.frame.channels_us == o.input_frame.channels_us
                    for o in reader.observed), "no frames may be invented"
-        stats = mid.stderr.read() or ""
-        assert "frames/s out" in stats  # --stats prints live lines
-        assert re.search(r"rx port errors [1-9]", stats)  # the hang-up was seen and reopening is tried
+        mid.terminate()
+        lines = [json.loads(line) for line in mid.communicate(timeout=10)[0].splitlines()]  # every line is JSON
+        stats = [o for o in lines if o["event"] == "stats"]
+        assert len(stats) >= 2  # --stats reports once a second
+        # the hang-up was seen, and reopening is tried
+        assert stats[-1]["ports"]["rx_errors"] >= 1 and stats[-1]["ports"]["last_rx_error"]
+        assert lines[-1]["event"] == "stopped"
     finally:
         mid.terminate()
         mid.wait(5)
@@ -163,9 +155,8 @@ def test_crsf_receiver_bridged_to_sbus_flight_controller_over_ptys(ptys):
     from pilot.rc.frame import RcFrame
 
     rx, fc = ptys
-    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path, sitl.free_udp_port(), ["--rx-protocol", "crsf"])
+    mid = sitl.start_midlevel(rx.slave_path, fc.slave_path, ["--rx-protocol", "crsf"])
     try:
-        _wait_started(mid)
         sent = []
         parser = sbus.SbusParser(gap_s=None)
         got = []
