@@ -219,8 +219,15 @@ def start_midlevel(rx_path: str, fc_path: str, extra: list[str] | None = None,
 
 
 def start_highlevel(command_port: int, rate_hz: float = 100.0) -> subprocess.Popen:
+    """Start the stand-in high level and return once it has sent its first command (its
+    imports take a second or more on a busy machine: a receiver started before would fly
+    the engage window with no commands)."""
     cmd = [sys.executable, "-m", "sim.relay_sitl", "highlevel", str(command_port), str(rate_hz)]
-    return subprocess.Popen(cmd)
+    high = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    if high.stdout.readline().strip() != "sending":
+        high.kill()
+        raise RuntimeError(f"the stand-in high level did not start (exit {high.wait()})")
+    return high
 
 
 def cyber_sticks(t: float) -> list[float]:
@@ -240,10 +247,14 @@ def highlevel_main(command_port: int, rate_hz: float) -> None:
     sender = CommandSender(command_port)
     period = 1.0 / rate_hz
     next_t = time.monotonic()
+    first = True
     while True:
         now = time.monotonic()
         sender.send(cyber_sticks(now), now)
         sender.poll_status()
+        if first:
+            print("sending", flush=True)  # start_highlevel waits for this line
+            first = False
         next_t += period
         time.sleep(max(0.0, next_t - time.monotonic()))
 
@@ -290,7 +301,12 @@ def run_demo(duration_s: float = 20.0, period_s: float = 7e-3, kill_highlevel_at
             print(f"demo: {e}", file=sys.stderr)
             return 1
         port = mid.command_port
-        high = start_highlevel(port)
+        try:
+            high = start_highlevel(port)
+        except RuntimeError as e:
+            mid.kill()
+            print(f"demo: {e}", file=sys.stderr)
+            return 1
         t0 = time.monotonic()
         receiver = ReceiverSim(rx.master, human, period_s, t0, duration_s)
         reader = FcPortSim(fc.master, receiver)
