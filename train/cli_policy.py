@@ -216,19 +216,15 @@ def _flown_or_reported(fly) -> tuple[bool, object]:
     """(True, fly()), or (False, None) after printing what was wrong with the inputs (a bad
     checkpoint, contract, dataset, value or file, or a policy onnxruntime cannot load)."""
     from deploy.contract import ContractError
+    from deploy.runtime import PolicyLoadError  # (onnxruntime is imported only when a model loads)
     from train.data import DatasetError
     from train.trainer import CheckpointError
 
     try:
         return True, fly()
-    except (CheckpointError, ContractError, DatasetError, ValueError, OSError) as e:
+    except (CheckpointError, ContractError, DatasetError, PolicyLoadError, ValueError, OSError) as e:
         print(f"cyberpilot eval: {e}", file=sys.stderr)
         return False, None
-    except Exception as e:  # deploy.runtime.PolicyLoadError (deploy.runtime imports onnxruntime)
-        if type(e).__name__ == "PolicyLoadError":
-            print(f"cyberpilot eval: {e}", file=sys.stderr)
-            return False, None
-        raise
 
 
 def _cmd_suite(args: argparse.Namespace) -> int:
