@@ -203,7 +203,7 @@ class FlightController:
             return
         n, last_end_t, slots_left, raw = took
         frame = decode_frame(raw)
-        _parser_took_lone_frames(self._parser, n, last_end_t, slots_left, raw, frame)
+        self._parser.took_lone_frames(n, last_end_t, slots_left, raw, frame)
         self._frames += n
         self._last_frame = frame
 
@@ -247,7 +247,7 @@ class FlightController:
         self._core.set_fc_input(timed, self._read_input if src is not None else None)
         if self._wire:
             self._core.wire_on = timed is not None
-            self._core.parser_idle = self._parser is not None and _parser_idle(self._parser)
+            self._core.parser_idle = self._parser is not None and self._parser.idle
 
     def feed_sbus(self, data: bytes, t: float | None) -> int:
         """Feed raw SBUS bytes that arrived at t (s); returns the number of frames decoded."""
@@ -256,7 +256,7 @@ class FlightController:
         for rx in frames:
             self._on_frame(rx.frame, rx.t if rx.t is not None else t)
         if self._wire:
-            self._core.parser_idle = _parser_idle(self._parser)
+            self._core.parser_idle = self._parser.idle
         return len(frames)
 
     def _on_frame(self, frame: RcFrame, t: float | None) -> None:
@@ -308,23 +308,3 @@ def _clip1(v: float) -> float:
     return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
 
 
-def _parser_idle(p: SbusParser) -> bool:
-    """Is the parser locked with nothing buffered or pending, so that feeding it one whole
-    valid frame takes SbusParser.feed's one-frame path (the only one the C core reproduces)?"""
-    return p._locked and not p._buf and not p._gaps and not p._gap_read_end and p._gap_read is None
-
-
-def _parser_took_lone_frames(p: SbusParser, n: int, last_end_t: float, slots_left: int, raw: bytes,
-                             frame: RcFrame) -> None:
-    """Leave an idle parser as n feed(frame_bytes, t) calls would have (each a lone whole
-    valid frame; the last one `raw`, decoded as `frame`): an idle gap before each only ends an
-    empty buffer, so the one-frame path moves the stream offset, the line's last byte time,
-    the telemetry-slot count and the frame count, and clears the byte clock.
-    tests/sim/test_sbus_wire.py checks this against the parser fed for real."""
-    p._gap_read = None
-    p._base += n * FRAME_LEN
-    p._last_end_t = last_end_t
-    p._clock.clear()
-    p._slots_left = slots_left
-    p.stats.frames += n
-    p._last_raw, p._last_frame = raw, frame

@@ -258,7 +258,9 @@ class ParserStats:
     dropped: frames that started in sync but were broken (missing bytes, bad footer, cut by a gap).
     rejected_splices: valid-looking frames not reported because the byte after them starts
         neither a frame nor a telemetry slot (a short frame completed with the next frame's
-        bytes looks like this), counted once per rejected frame.
+        bytes looks like this), or because, out of sync, another valid-looking frame starts
+        inside them and both are followed by a valid frame (one of the two is a splice, and
+        nothing tells which: neither is reported), counted once per rejected frame.
     resyncs: times the parser lost alignment and searched for a frame start again.
     skipped_bytes: bytes discarded while searching (noise, partial frames before the first sync).
     telemetry_bytes: SBUS2 telemetry-slot bytes skipped.
@@ -293,7 +295,11 @@ class SbusParser:
       Out of sync, a candidate header is trusted right after a gap, or when a second valid
       frame follows it back to back with no gap between (both are then reported), never
       across a gap; the stream's very first candidate is also confirmed by a gap right
-      after it. So random bytes do not make false frames.
+      after it. Nor when another confirmed candidate starts inside it: the same bytes read
+      two ways, one of them a splice, so neither is reported. So random bytes make a false
+      frame only by being one, right before a real frame (SBUS has no checksum): without
+      byte times, 2 of 30,000 seeded 1.5 kB streams of garbage runs and frames (3 before the
+      two-readings rule).
     A frame that is broken while in sync is dropped and counted.
 
     gap_s: s of idle line that ends a frame when byte times are fed (2 ms: frames are >= 4 ms
@@ -353,6 +359,30 @@ class SbusParser:
             self._last_end_t = t + (len(data) - 1) * BYTE_TIME_S
         self._take(data, t, out)
         return out
+
+    @property
+    def idle(self) -> bool:
+        """Locked with nothing buffered or pending: feeding one whole valid frame now takes
+        `feed`'s one-frame path (what sim.flight_controller's C core reproduces)."""
+        return self._locked and not self._buf and not self._gaps and not self._gap_read_end and self._gap_read is None
+
+    def took_lone_frames(self, n: int, last_end_t: float, slots_left: int, raw: bytes, frame: RcFrame) -> None:
+        """Leave an idle parser as n feed(frame_bytes, t) calls would have, each a lone whole
+        valid frame (the last one `raw`, decoded as `frame`; last_end_t: s, its last byte's
+        time; slots_left: SBUS2 telemetry slots still to skip): an idle gap before each only
+        ends an empty buffer, so the one-frame path moves the stream offset, the line's last
+        byte time, the telemetry-slot count and the frame count, and clears the byte clock.
+        For a decoder that took those frames itself (sim.flight_controller's C core);
+        tests/sim/test_sbus_wire.py checks this against the parser fed for real."""
+        if not self.idle:
+            raise ValueError("took_lone_frames needs an idle parser (locked, nothing buffered or pending)")
+        self._gap_read = None
+        self._base += n * FRAME_LEN
+        self._last_end_t = last_end_t
+        self._clock.clear()
+        self._slots_left = slots_left
+        self.stats.frames += n
+        self._last_raw, self._last_frame = raw, frame
 
     def feed_read(self, data: bytes, t_start_s: float, t_end_s: float | None = None) -> list[Received]:
         """Feed one host read, with gaps inferred from read times and byte counts.
@@ -509,12 +539,43 @@ class SbusParser:
             if not confirmed:
                 self._skip(1)
                 return True
+            # ... and only if no rival reading of the same bytes is as good: random bytes
+            # that end with a header make a "frame" out of themselves and the real frame's
+            # first bytes, and after an SBUS2 footer its last bytes can pass for slots.
+            rival = self._confirmed_rival()
+            if rival is None:
+                return False
+            if rival:
+                self.stats.rejected_splices += 2
+                self._skip(rival + 1)
+                return True
         self._locked = True
         out.append(self._take_frame())  # a confirming frame is then taken in sync
         return True
 
-    def _confirmed_by_next_frame(self) -> bool | None:
-        """Is the candidate at _buf[0] followed back to back, after any telemetry slots, by a
+    def _confirmed_rival(self) -> int | bool | None:
+        """Out of sync, with the candidate at _buf[0] confirmed: the offset in _buf of a later
+        header inside it whose window is also a valid frame confirmed by a following one (the
+        same bytes read two ways), else False. None: not enough bytes yet to tell."""
+        buf = self._buf
+        j = 0
+        while (j := buf.find(HEADER, j + 1, FRAME_LEN)) > 0:
+            if self._gap_in(self._base + j + 1, self._base + j + FRAME_LEN):
+                continue  # a window across a gap is never one frame
+            if len(buf) < j + FRAME_LEN:
+                if self._gap_at_end:
+                    continue  # cut by the gap
+                return None
+            if is_valid_frame(memoryview(buf)[j : j + FRAME_LEN]):
+                confirmed = self._confirmed_by_next_frame(j)
+                if confirmed is None:
+                    return None
+                if confirmed:
+                    return j
+        return False
+
+    def _confirmed_by_next_frame(self, at: int = 0) -> bool | None:
+        """Is the candidate at _buf[at] followed back to back, after any telemetry slots, by a
         valid frame? None: not enough bytes yet.
 
         An idle gap between the two voids this: any run of bytes that ends at a gap is
@@ -522,11 +583,12 @@ class SbusParser:
         bytes) is confirmed, by the gap itself: it is framed by gaps, as a flight controller
         frames."""
         buf = self._buf
-        pos = FRAME_LEN
-        slots = TELEMETRY_SLOTS_PER_FRAME if buf[FRAME_LEN - 1] in SBUS2_FOOTERS else 0
-        first = self._base == self._start
+        end = at + FRAME_LEN
+        pos = end
+        slots = TELEMETRY_SLOTS_PER_FRAME if buf[end - 1] in SBUS2_FOOTERS else 0
+        first = at == 0 and self._base == self._start
         while True:
-            if self._gap_in(self._base + FRAME_LEN, self._base + pos + 1):
+            if self._gap_in(self._base + end, self._base + pos + 1):
                 return first
             if pos >= len(buf):
                 return (pos == len(buf) and first) if self._gap_at_end else None

@@ -108,3 +108,27 @@ def test_fuzz_crsf():
     # last before garbage is not reported (the byte after it starts no frame).
     last = sum(1 for off in s.frames if not crsf_followed(s, off))
     assert missed <= last + 0.01 * len(s.burst_starts)
+
+
+# Out of sync, bytes that read as a frame two ways (hypothesis found this in a random stream):
+# garbage ending "0f 5c e9", then a real frame whose byte 21 is 0x24 (an SBUS2 footer) and
+# whose last 3 bytes, like the slot after it, start with slot ids. Read from the garbage's
+# 0x0F, "0f 5c e9" + the frame's first 22 bytes is a valid frame, and the real frame's tail
+# and its slot pass for two telemetry slots before the next header: both readings are
+# confirmed by that next frame. One is a splice and nothing tells which: neither may go out.
+TWO_READINGS = bytes.fromhex(
+    "bce4a30f5ce90f38d12456f95157cc12dd1b1e4daae02c251dab04240b0b0453e4b40f9637d6090f5d2287b7"
+    "1a36befe483eb08c5a206ba197082453ded6a32639a327eef332c573bd6263b9749326f20f2c7a08486eeb05"
+    "6ff799cedc9fd64b6fd4b8c3b8db1a0f044b874bebb0e453")
+REAL_AT = (6, 34, 80)  # where the real frames start (6: the one the garbage overlaps)
+
+
+def test_two_readings_of_the_same_bytes_send_neither():
+    spliced = TWO_READINGS[3:28]
+    assert sbus.is_valid_frame(spliced) and sbus.is_valid_frame(TWO_READINGS[6:31])  # both look right
+    for chunks in ([TWO_READINGS], [TWO_READINGS[i : i + 1] for i in range(len(TWO_READINGS))]):
+        p = sbus.SbusParser()
+        got = [r.raw for c in chunks for r in p.feed(c)]
+        assert spliced not in got
+        assert got == [TWO_READINGS[o : o + 25] for o in REAL_AT[1:]]  # the frames after it still go out
+        assert p.stats.rejected_splices >= 2

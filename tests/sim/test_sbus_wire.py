@@ -20,7 +20,6 @@ import sim  # noqa: F401  (registers the ids)
 import sim.native as native
 from pilot.rc import sbus
 from pilot.rc.frame import RcFrame
-from sim.flight_controller import _parser_idle, _parser_took_lone_frames
 from sim.link import TimedByteChannel
 from sim.receiver import Receiver, ReceiverConfig, ReceiverFault, StickSource
 from sim.simulator import SimConfig, Simulator
@@ -39,7 +38,7 @@ def _parser_state(p: sbus.SbusParser) -> dict:
 
 
 def test_parser_sync_matches_feeding_the_parser():
-    """_parser_took_lone_frames leaves a parser as feeding it those frames does."""
+    """SbusParser.took_lone_frames leaves a parser as feeding it those frames does."""
     rng = np.random.default_rng(4)
     frames = [sbus.encode_frame(RcFrame(tuple(rng.uniform(900, 2100, 16).tolist())), footer)
               for footer in (0x00, 0x00, 0x14, 0x00, 0x24, 0x00)]
@@ -51,14 +50,14 @@ def test_parser_sync_matches_feeding_the_parser():
         t += 0.007
     for p in (fed, synced):
         p.line_idle(t)
-    assert _parser_idle(fed) and _parser_state(fed) == _parser_state(synced)
+    assert fed.idle and _parser_state(fed) == _parser_state(synced)
     for data in frames[2:]:
         assert len(fed.feed(data, t)) == 1
         last_t = t
         t += 0.007
-        assert _parser_idle(fed)
+        assert fed.idle
     frame = sbus.decode_frame(frames[-1])
-    _parser_took_lone_frames(synced, len(frames) - 2, last_t + (sbus.FRAME_LEN - 1) * sbus.BYTE_TIME_S, 0,
+    synced.took_lone_frames(len(frames) - 2, last_t + (sbus.FRAME_LEN - 1) * sbus.BYTE_TIME_S, 0,
                              frames[-1], frame)
     assert _parser_state(fed) == _parser_state(synced)
 
