@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from pilot.rc import channels
 from pilot.rc.frame import NUM_CHANNELS, RcFrame, Received
+from pilot.rc.gap_framing import GapFramedParser
 from pilot.rc.line_timing import DEFAULT_MARGIN_S, LineTiming
 from pilot.rc.stream_clock import StreamClock
 from pilot.errors import RcError
@@ -155,7 +156,7 @@ class CrsfStats:
     skipped_bytes: int = 0
 
 
-class CrsfParser:
+class CrsfParser(GapFramedParser):
     """Finds CRSF frames in a byte stream fed in chunks of any size (resyncs byte by byte on
     a bad address, length, type or CRC). RC frames are returned by feed(); other accepted
     frames (link statistics) wait in `take_other()` so a CRSF-to-CRSF relay can pass them on.
@@ -221,25 +222,6 @@ class CrsfParser:
         end = t_start_s if t_end_s is None else t_end_s
         self._last_end_t = end
         return out + self._take(data, end - (len(data) - 1) * BYTE_TIME_S)
-
-    def decided_by(self) -> float | None:
-        """s (the reads' clock) by which line_idle decides what is buffered (a frame waiting for
-        the byte after it, or a partial one), if no byte comes; None: nothing is waiting. The
-        relay wakes then instead of at the next frame, so a held frame goes out a few ms late,
-        not a frame period late."""
-        if not self._buf or self._timing is None or self._last_end_t is None:
-            return None
-        return self._timing.idle_proven_at(self._last_end_t)
-
-    def line_idle(self, t_s: float) -> list[Received]:
-        """Say that no bytes came up to t_s (as SbusParser.line_idle): a partial frame waiting
-        in the buffer is then dropped."""
-        decide_at = self.decided_by()
-        if decide_at is None or t_s < decide_at:
-            return []
-        out: list[Received] = []
-        self._on_gap(out)
-        return out
 
     def _take(self, data: bytes, t: float | None) -> list[Received]:
         self._clock.record(self._base + len(self._buf), t)
@@ -339,10 +321,6 @@ class CrsfParser:
         if len(buf) < pos + length + 2:
             return None
         return buf[pos + length + 1] == crc8(memoryview(buf)[pos + 2 : pos + length + 1])
-
-    def _skip(self, n: int) -> None:
-        self.stats.skipped_bytes += n
-        self._consume(n)
 
     def _consume(self, n: int) -> None:
         del self._buf[:n]

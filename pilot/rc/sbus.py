@@ -20,6 +20,7 @@ import numpy as np
 
 from pilot.rc import channels, native
 from pilot.rc.frame import NUM_CHANNELS, RcFrame, Received
+from pilot.rc.gap_framing import GapFramedParser
 from pilot.rc.line_timing import DEFAULT_MARGIN_S, LineTiming
 from pilot.rc.stream_clock import StreamClock
 from pilot.errors import RcError
@@ -274,7 +275,7 @@ class ParserStats:
     telemetry_bytes: int = 0
 
 
-class SbusParser:
+class SbusParser(GapFramedParser):
     """Finds SBUS frames in a byte stream fed in chunks of any size.
 
     Framing rules, strongest first:
@@ -404,26 +405,6 @@ class SbusParser:
         end = t_start_s if t_end_s is None else t_end_s
         self._last_end_t = end
         self._take(data, end - (len(data) - 1) * BYTE_TIME_S, out)
-        return out
-
-    def decided_by(self) -> float | None:
-        """s (the reads' clock) by which line_idle decides what is buffered (a frame waiting for
-        the byte after it, or a partial one), if no byte comes; None: nothing is waiting. The
-        relay wakes then instead of at the next frame, so a held frame goes out a few ms late,
-        not a frame period late."""
-        if not self._buf or self._timing is None or self._last_end_t is None:
-            return None
-        return self._timing.idle_proven_at(self._last_end_t)
-
-    def line_idle(self, t_s: float) -> list[Received]:
-        """Say that no bytes came up to t_s (s, a clock read after a read or a wait that
-        brought nothing). Once that proves an idle gap after the buffered bytes, they are
-        decided: a frame waiting for the byte after it goes out, a partial one is dropped."""
-        decide_at = self.decided_by()
-        if decide_at is None or t_s < decide_at:
-            return []
-        out: list[Received] = []
-        self._on_gap(out)
         return out
 
     def _take(self, data: bytes, t: float | None, out: list[Received]) -> None:
@@ -673,10 +654,6 @@ class SbusParser:
             if g > self._base:
                 return g if g < self._base + FRAME_LEN else None
         return None
-
-    def _skip(self, n: int) -> None:
-        self.stats.skipped_bytes += n
-        self._consume(n)
 
     def _consume(self, n: int) -> None:
         del self._buf[:n]
