@@ -374,6 +374,14 @@ class SimStack:
                 break
         return self.log_task.flight_log(self.events, self.planner.done)
 
+    def run_until(self, t_s: float) -> None:
+        """Step every task due up to sim time t_s (s), with no crash stop and no flight log: a
+        stack stepped tick by tick from another's task (train.relabel's twin)."""
+        if self._runner is None:
+            self._runner = CompiledLockstep(self.tasks)
+        self._runner.run_until(t_s)
+        self.sim.time = t_s
+
     def _on_record(self, record) -> None:
         if isinstance(record, SwitchEvent):
             self.events.append(record)

@@ -24,6 +24,7 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
     """The `improve` parser (train/commands.py declares the command)."""
     from sim.supervisor import SupervisorConfig
     from train.improve import LABELS, REFERENCE_ROWS, ImproveConfig
+    from train.relabel import INTEGRALS
 
     d, s = ImproveConfig(), SupervisorConfig()
     p.add_argument("--out", required=True, help="run folder (must be new or empty, or give --overwrite)")
@@ -33,6 +34,12 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
                    "trained on the base)")
     p.add_argument("--labels", choices=LABELS, default=d.labels,
                    help="human: HG-DAgger on the supervisor's interventions; expert: DAgger, the sim's PID labels")
+    p.add_argument("--label-integrals", choices=INTEGRALS, default=d.expert_labels.integrals,
+                   help="--labels expert: the expert's integrators on the policy's frames (train.relabel."
+                        "ExpertLabelConfig): held at the hand-over's trim, own (integrating on the policy's states), "
+                        "leaky (own, pulled back to the trim), twin (the expert's own, flying a twin of the drone)")
+    p.add_argument("--label-leak-tau", type=float, default=None, metavar="S",
+                   help=f"s: --label-integrals leaky's time constant (default {d.expert_labels.leak_tau_s})")
     p.add_argument("--rounds", type=int, default=d.rounds)
     p.add_argument("--flights", type=int, default=d.flights, help="supervised flights per round")
     p.add_argument("--suite-missions", nargs="+", default=None, metavar="MISSION",
@@ -83,10 +90,16 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
 
 def refused_option(args) -> str | None:
     """Why an option does not apply (None: all apply), naming it."""
+    from train.improve import ImproveConfig
+
     if args.labels == "expert" and (args.intervention_weight != 3 or args.human_weight != 1):
         return "--intervention-weight/--human-weight: only for --labels human (expert labels weigh every frame 1)"
     if args.dart_demos is not None and (args.labels != "expert" or args.dataset is not None):
         return "--dart-demos: only for --labels expert without --dataset (the DART base it records)"
+    if args.labels != "expert" and args.label_integrals != ImproveConfig().expert_labels.integrals:
+        return "--label-integrals: only for --labels expert"
+    if args.label_leak_tau is not None and (args.labels != "expert" or args.label_integrals != "leaky"):
+        return "--label-leak-tau: only for --labels expert --label-integrals leaky"
     if args.labels == "human" and args.dataset is None:
         return "--labels human needs --dataset (the base demonstrations)"
     if args.recordings and len(args.recordings) > args.rounds:
@@ -96,7 +109,9 @@ def refused_option(args) -> str | None:
 
 def _cmd_improve(args) -> int:
     from sim.supervisor import SupervisorConfig
+    from train.errors import TrainError
     from train.improve import ImproveConfig, ImproveError, improve, markdown
+    from train.relabel import ExpertLabelConfig
     from train.select import SelectConfig
     from train.trainer import TrainConfig
 
@@ -119,12 +134,15 @@ def _cmd_improve(args) -> int:
         cfg = ImproveConfig(rounds=args.rounds, flights=args.flights, missions=tuple(args.suite_missions or ()),
                             seed=args.seed,
                             skill=args.skill, supervisor=sup, labels=args.labels,
+                            expert_labels=ExpertLabelConfig(
+                                integrals=args.label_integrals,
+                                **({"leak_tau_s": args.label_leak_tau} if args.label_leak_tau is not None else {})),
                             intervention_weight=args.intervention_weight, human_weight=args.human_weight, train=tc,
                             select=sel, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
                             references=tuple(args.references),
                             profile=args.profile, duration_s=args.duration, workers=args.workers,
                             **({"dart_demos": args.dart_demos} if args.dart_demos is not None else {}))
-    except ValueError as e:
+    except (ValueError, TrainError) as e:
         say(f"error: {e}")
         return 1
     try:

@@ -55,6 +55,7 @@ import numpy as np
 
 from sim.supervisor import SupervisorConfig
 from train.errors import TrainError
+from train.relabel import ExpertLabelConfig
 from train.report_json import jsonable
 from train.select import SelectConfig
 from train.trainer import TrainConfig
@@ -81,6 +82,8 @@ class ImproveConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     # "human": HG-DAgger on the supervisor's interventions; "expert": DAgger with the sim's PID labels
     labels: str = "human"
+    # labels="expert": what the expert's integrators are on the policy's frames (train.relabel)
+    expert_labels: ExpertLabelConfig = field(default_factory=ExpertLabelConfig)
     # integer weights (times a frame counts per epoch): the module doc's rule
     intervention_weight: int = 3
     human_weight: int = 1
@@ -214,6 +217,7 @@ def fly_supervised(out: str | Path, model: str | Path, mission: str, seed: int, 
             "arm_channel": fcc.arm_channel + 1, "engage_channel": scfg.switch.engage_channel, "camera": None,
             "task": f"fly the {mission} mission", "profile": cfg.profile, "supervisor": asdict(sup_cfg),
             "mission_starts": "at the first hand-over", "expert_labels": expert_labels,
+            "label_rule": asdict(cfg.expert_labels) if expert_labels else None,
             **(metadata or {})}  # fmt: skip
     with Recorder(out, meta, clock="sim") as rec:
         state = high_level_state()
@@ -233,15 +237,19 @@ def fly_supervised(out: str | Path, model: str | Path, mission: str, seed: int, 
             raise ImproveError(f"the policy {model} does not load: {cp.error}")
         stack = SimStack(scfg, controller=cp.controller, human=sup, state=state)
         stack.hook = rec.relay_hook  # after arming (t < 0): the flight starts at t = 0
+        labels = None
         try:
             for t in cp.tasks:
                 stack.add_task(t)
             stack.add_task(rec.task(state, rate_hz=scfg.pose_hz))
-            if expert_labels:
-                stack.add_task(ExpertLabelTask(stack, rec))
+            labels = ExpertLabelTask(stack, rec, config=cfg.expert_labels) if expert_labels else None
+            if labels is not None:
+                stack.add_task(labels)
             log = stack.run()
         finally:
             stack.close()
+            if labels is not None:
+                labels.close()
     return {"file": str(out), "mission": mission, "seed": seed, "sim_s": float(log.t[-1]) if len(log.t) else 0.0,
             "crashed": bool(log.crashed), "guard_events": len(cp.events), **sup.summary()}
 
@@ -270,7 +278,8 @@ def record_dart(out: str | Path, mission: str, seed: int, cfg: ImproveConfig) ->
         stack.hook = rec.relay_hook
         try:
             stack.add_task(rec.task(stack.state, rate_hz=scfg.pose_hz))
-            stack.add_task(ExpertLabelTask(stack, rec))  # its clean twin flies: never seeded
+            # its clean twin flies, never handed over: the integrals rule does not apply
+            stack.add_task(ExpertLabelTask(stack, rec, config=ExpertLabelConfig(integrals="own")))
             log = stack.run()
         finally:
             stack.close()
