@@ -282,7 +282,7 @@ def build_cyber_pilot(model_path: str | None, pid: Controller, state: SharedStat
     did not load, and the controller flies the PID (an event records it)."""
     from deploy.contract import ContractError
     from deploy.runtime import OnnxPolicy, PolicyLoadError
-    from deploy.trim import trim_from_contract
+    from deploy.trim import HumanThrottleTask, IntegralTrim, trim_from_contract
 
     config = config or CyberPilotConfig()
     policy, error = None, None
@@ -300,5 +300,7 @@ def build_cyber_pilot(model_path: str | None, pid: Controller, state: SharedStat
         controller.events.append(ev)
         if on_event is not None:
             on_event(ev)
-    task = CyberPilotTask(state, controller, config, policy=policy, on_shadow=on_shadow)
-    return CyberPilot(controller, controller.events, error, [task], policy)
+    tasks = [CyberPilotTask(state, controller, config, policy=policy, on_shadow=on_shadow)]
+    if isinstance(policy, IntegralTrim) and policy.seed_from_human and policy.seed_window_s > 0:
+        tasks.append(HumanThrottleTask(state, policy, config.rate_hz))  # the trim's seed: the human's mean throttle
+    return CyberPilot(controller, controller.events, error, tasks, policy)

@@ -4,7 +4,9 @@ A policy cloned from demonstrations maps what it sees (state and setpoint; no vo
 past sticks) to sticks, so it cannot know the hover thrust of today's battery, which the
 demonstrator's integrator absorbed, and settles with an altitude offset (and the battery
 sags over a flight). `IntegralTrim` adds ki * integral(y_d - y) dt to the throttle, seeded
-from the human's throttle at engage, as the PID expert's vertical integrator does.
+at engage from the human's throttle, as the PID expert's vertical integrator does: from its
+mean over the last `seed_window_s` while the human flew (`HumanThrottleTask` feeds it on
+board), else from the throttle at that instant.
 
 It is part of the pilot that was validated: `train.export` writes its gains into the
 model's contract (`PolicyContract.trim`) and `deploy.cyber_pilot.build_cyber_pilot` wraps
@@ -15,15 +17,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from typing import Any, Mapping
 
 import numpy as np
 
-from pilot.highlevel.shared import Pose, Setpoint, Sticks
+from pilot.highlevel.shared import Pose, Setpoint, SharedState, Sticks
 
 # The gains train.export puts in a contract (the ones the evaluation flies by default)
 DEFAULT_TRIM: dict[str, Any] = {"throttle_ki": 0.25, "throttle_limit": 0.4, "setpoint_ki": (0.0, 0.0),
-                                "setpoint_limit_m": 0.3, "seed_from_human": True}
+                                "setpoint_limit_m": 0.3, "seed_from_human": True, "seed_window_s": 1.0}
 
 
 def trim_from_contract(controller, trim: Mapping[str, Any] | None):
@@ -55,18 +58,22 @@ class IntegralTrim:
 
     def __init__(self, controller, throttle_ki: float = 0.25, throttle_limit: float = 0.4,
                  setpoint_ki: tuple[float, float] = (0.0, 0.0), setpoint_limit_m: float = 0.3,
-                 seed_from_human: bool = True):
+                 seed_from_human: bool = True, seed_window_s: float = 1.0):
         if not (math.isfinite(throttle_ki) and throttle_ki >= 0 and throttle_limit > 0):
             raise ValueError(f"IntegralTrim throttle_ki must be >= 0 stick/(m s) and throttle_limit > 0, "
                              f"got {throttle_ki!r}, {throttle_limit!r}")
         if len(setpoint_ki) != 2 or any(not (math.isfinite(k) and k >= 0) for k in setpoint_ki) or setpoint_limit_m <= 0:
             raise ValueError(f"IntegralTrim setpoint_ki must be 2 gains >= 0 (1/s) and setpoint_limit_m > 0, "
                              f"got {setpoint_ki!r}, {setpoint_limit_m!r}")
+        if not (math.isfinite(seed_window_s) and seed_window_s >= 0):
+            raise ValueError(f"IntegralTrim seed_window_s must be >= 0 s, got {seed_window_s!r}")
         self.inner = controller
         self.throttle_ki, self.throttle_limit = float(throttle_ki), float(throttle_limit)
         self.setpoint_ki = np.array([setpoint_ki[0], 0.0, setpoint_ki[1]])
         self.setpoint_limit_m = float(setpoint_limit_m)
         self.seed_from_human = seed_from_human
+        self.seed_window_s = float(seed_window_s)
+        self._human: deque[tuple[float, float]] = deque()  # (s, stick): the human's throttle, the last window
         self.throttle_trim = 0.0  # stick
         self.shift = np.zeros(3)  # m, T265 frame
         self._seed_throttle: float | None = None  # the human's throttle at engage, until the first tick
@@ -83,10 +90,31 @@ class IntegralTrim:
         self._clear()
         self.inner.reset(pose)
 
+    def observe_human(self, t: float, throttle: float) -> None:
+        """The human's throttle stick at t (s) while the human flies: the engage's seed is
+        their mean over the last seed_window_s (older samples are dropped)."""
+        if self.seed_window_s <= 0 or not math.isfinite(throttle):
+            return
+        h = self._human
+        if h and t < h[-1][0]:
+            h.clear()  # time went back: another flight
+        h.append((float(t), float(throttle)))
+        while h[0][0] < t - self.seed_window_s:
+            h.popleft()
+
+    def human_throttle_seed(self, human_sticks: Sticks) -> float:
+        """The throttle the trim is seeded to at engage: the human's mean over the window
+        (observe_human), or, with none observed, human_sticks' own."""
+        if not self._human:
+            return human_sticks.throttle
+        return sum(v for _, v in self._human) / len(self._human)
+
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
+        seed = self.human_throttle_seed(human_sticks)
         self._clear()
+        self._human.clear()  # the next engage's window starts after this one
         if self.seed_from_human:
-            self._seed_throttle = human_sticks.throttle
+            self._seed_throttle = seed
         self.inner.engage(human_sticks, pose)
 
     def _moved(self, pose: Pose, setpoint: Setpoint, dt: float) -> Setpoint:
@@ -118,3 +146,24 @@ class IntegralTrim:
         self._seed(float(a[2]))
         a[2] += self.throttle_trim
         return a
+
+
+class HumanThrottleTask:
+    """At the control rate, after the control task: the human's throttle (shared
+    "human_sticks", the mid-level's reading of the transmitter) into trim.observe_human while
+    the human has the sticks (shared "engaged" not true). It only reads; it changes nothing
+    that flies until the next engage's seed."""
+
+    name = "human_throttle"
+
+    def __init__(self, state: SharedState, trim: IntegralTrim, rate_hz: float = 100.0):
+        self.state, self.trim, self.rate_hz = state, trim, rate_hz
+        self._last: object = None  # the last sample seen (each is observed once)
+
+    def step(self, now: float) -> None:
+        snap = self.state.snapshot("engaged", "human_sticks")
+        engaged, human = snap["engaged"], snap["human_sticks"]
+        if human is None or (engaged is not None and engaged.value) or human is self._last:
+            return
+        self._last = human
+        self.trim.observe_human(human.t, human.value.throttle)
