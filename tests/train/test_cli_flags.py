@@ -289,8 +289,38 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert rc == 1 and "round 0 cannot be reused: profile 'clean' (wanted 'paper')" in capsys.readouterr().err
 
 
+def test_improve_expert_labels_rule_reaches_the_label_task(dataset_dir, tmp_path, capsys):
+    """--label-integrals and --label-leak-tau: the rule the supervised flight's label task ran
+    (its recording's metadata, written from the same ExpertLabelConfig) and the report's config."""
+    from pilot.highlevel.control import CascadeConfig
+    from pilot.recorder import read_recording
+    from train import synthetic_models as syn
+
+    hover = tmp_path / "hover.onnx"
+    syn.constant_model([0.0, 0.0, CascadeConfig().hover_throttle, 0.0], hover)
+    out = tmp_path / "run"
+    rc, _ = _improve("--out", str(out), "--dataset", str(dataset_dir), "--policy", str(hover), "--labels", "expert",
+                     "--label-integrals", "leaky", "--label-leak-tau", "0.7", "--rounds", "1", "--flights", "1",
+                     "--suite-missions", "hover_gusts", "--duration", "3", "--engage-at", "1.0", "--engage-by", "1.5",
+                     "--epochs", "1", "--select-episodes", "0", "--eval-episodes", "1", "--references", "--json")
+    o = capsys.readouterr()
+    assert rc == 0, o.err
+    report = json.loads(o.out)
+    assert report["config"]["expert_labels"]["integrals"] == "leaky"
+    assert report["config"]["expert_labels"]["leak_tau_s"] == 0.7
+    rec = read_recording(report["rounds"][1]["flights"][0]["file"])
+    assert rec.config["expert_labels"] is True
+    assert rec.config["label_rule"]["integrals"] == "leaky" and rec.config["label_rule"]["leak_tau_s"] == 0.7
+    rc, _ = _improve("--out", str(tmp_path / "x"), "--labels", "expert", "--label-leak-tau", "0")
+    assert rc == 2 and "--label-leak-tau: only for --labels expert --label-integrals leaky" in capsys.readouterr().err
+    rc, _ = _improve("--out", str(tmp_path / "x"), "--labels", "expert", "--label-integrals", "leaky",
+                     "--label-leak-tau", "0")
+    assert rc == 1 and "leak_tau_s must be > 0 s" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
 @pytest.mark.parametrize("argv, words", [
     (("--labels", "expert", "--intervention-weight", "5"), "only for --labels human"),
+    (("--label-integrals", "twin"), "--label-integrals: only for --labels expert"),
     (("--dart-demos", "3"), "only for --labels expert without --dataset"),
     (("--rounds", "1", "--recordings", "a.mcap", "--recordings", "b.mcap"), "given for 2 rounds"),
 ])
