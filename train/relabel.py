@@ -59,9 +59,10 @@ class ExpertLabelConfig:
     # mission starts there, in hover, so their mean is the drone's trim: battery, mass, wind;
     # an instant's sticks carry the pilot's oscillation, 0.05-0.1 stick of throttle)
     trim_tau_s: float = 1.0
-    # s: "leaky"'s pull back to the trim (about a third of the vertical loop's closed-loop
-    # settling, 2.5 1/s position gain: what a steady error the expert would have removed in
-    # that time may add, not more)
+    # s: "leaky"'s pull back to the trim: 1 / the expert's vertical position gain (2.5 1/s), the
+    # time constant with which it removes an altitude error closed loop, so about as long as
+    # it would have integrated one; a steady error then adds ki * leak_tau_s * the velocity
+    # error (0.015 stick for a drone 1.5 cm low), where "own" adds that every 0.4 s, unbounded
     leak_tau_s: float = 0.4
 
     def __post_init__(self) -> None:
