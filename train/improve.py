@@ -82,8 +82,9 @@ class ImproveConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     # "human": HG-DAgger on the supervisor's interventions; "expert": DAgger with the sim's PID labels
     labels: str = "human"
-    # labels="expert": what the expert's integrators are on the policy's frames (train.relabel)
-    expert_labels: ExpertLabelConfig = field(default_factory=ExpertLabelConfig)
+    # labels="expert": what the expert's integrators are on the policy's frames (train.relabel):
+    # the twin's (the only rule whose rounds met the 1.2x-PID RMSE goal, README #16)
+    expert_labels: ExpertLabelConfig = field(default_factory=lambda: ExpertLabelConfig(integrals="twin"))
     # integer weights (times a frame counts per epoch): the module doc's rule
     intervention_weight: int = 3
     human_weight: int = 1

@@ -54,6 +54,8 @@ class ExpertLabelConfig:
     #   seed: airframe, battery, start and turbulence) on the flight's own setpoint, closed loop,
     #   from the start: what the expert's memory would be had it flown (trim, battery sag,
     #   steady wind), never wound by the policy's errors. Costs a second simulation per flight.
+    #   (train.improve flies "twin"; "own" stays the default of callers that do not choose,
+    #   the visual task's DAgger)
     integrals: str = "own"
     # s: time constant of the human's mean sticks that seed the integrators at a hand-over (the
     # mission starts there, in hover, so their mean is the drone's trim: battery, mass, wind;

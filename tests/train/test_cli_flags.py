@@ -320,7 +320,7 @@ def test_improve_expert_labels_rule_reaches_the_label_task(dataset_dir, tmp_path
 
 @pytest.mark.parametrize("argv, words", [
     (("--labels", "expert", "--intervention-weight", "5"), "only for --labels human"),
-    (("--label-integrals", "twin"), "--label-integrals: only for --labels expert"),
+    (("--label-integrals", "own"), "--label-integrals: only for --labels expert"),
     (("--dart-demos", "3"), "only for --labels expert without --dataset"),
     (("--rounds", "1", "--recordings", "a.mcap", "--recordings", "b.mcap"), "given for 2 rounds"),
 ])
