@@ -4,8 +4,10 @@ on the true pose labels the states the policy visits.
 Two halves:
 - flying (`ExpertLabelTask`): a task beside the stack's control task, at its rate, running
   the sim's PID expert (pilot.highlevel.control.CascadePid, sim.human.ExpertHuman's) on the true
-  pose and the mission's setpoint, never flying, its integrators its own, and recording its
-  sticks on /expert/sticks; train.convert turns them into `complementary_info.expert_action`;
+  pose and the mission's setpoint, never flying, its integrators never seeded from what the
+  policy flies (ExpertLabelConfig.integrals: with "twin", those of the expert flying a twin
+  of the drone, closed loop), and recording its sticks on /expert/sticks; train.convert turns
+  them into `complementary_info.expert_action`;
 - training (`relabel`): a dataset's rows with the action replaced by the expert's where it is
   known, and the rows without a label weighted 0 (train.trainer's row weights).
 
