@@ -66,7 +66,7 @@ def seed_error(seeds: int, windows: list[float]) -> dict:
 def takeovers(policy: str, flights: int, out: str, windows: list[float]) -> dict:
     from pathlib import Path
 
-    import deploy.trim as trim
+    from deploy import trim
     from train.improve import ImproveConfig, _flight_mission, fly_supervised
 
     cfg = ImproveConfig(labels="expert")
