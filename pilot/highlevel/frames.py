@@ -6,7 +6,9 @@ uses (Pose, Setpoint, the planner, the controller).
     y: altitude, + UP (gravity-aligned)
     z: longitudinal, + BACKWARD (opposite the initial heading; forward is -z)
     origin: where the sensor started. yaw psi: rotation about +y, + = nose LEFT (counter-
-    clockwise seen from above), 0 = the initial heading. Example: 1 m up is y = +1; 1 m
+    clockwise seen from above), 0 = the initial heading. Orientation of the device (its own
+    axes x right, y up, z back) as Euler angles: R = Ry(yaw) Rx(pitch) Rz(roll), intrinsic
+    y-x'-z'' (t265_attitude_from_quaternion; pitch + = nose up, roll + = right side up). Example: 1 m up is y = +1; 1 m
     ahead of the start is z = -1; 1 m to the right is x = +1.
 
 World frame (the simulator's, MuJoCo; same as sim/frames.py): ENU, z up.
@@ -87,6 +89,37 @@ def t265_yaw_from_quaternion(q) -> float:
     fx = -(2.0 * (x * z + w * y))
     fz = -(1.0 - 2.0 * (x * x + y * y))
     return math.atan2(-fx, -fz)
+
+
+def t265_attitude_from_quaternion(q, angular_velocity) -> tuple[float, float, float, float]:
+    """(roll, pitch, roll_rate, pitch_rate) of a T265 orientation quaternion q (w, x, y, z; the
+    device in the T265 frame) and its angular velocity (rad/s, T265 frame).
+
+    Convention: R = Ry(yaw) Rx(pitch) Rz(roll), intrinsic y-x'-z'' (yaw about up, as
+    t265_yaw_from_quaternion gives it; pitch about the device's right axis, + = nose up; roll
+    about its back axis, + = right side up), rad. The rates are the Euler angles' time
+    derivatives (rad/s): with w_h the angular velocity in the heading frame (turned by -yaw
+    about up), w_h = (pitch', yaw' - roll' sin(pitch), roll' cos(pitch)). Singular at pitch
+    +-90 deg (roll_rate divides by cos(pitch)), which a flying multirotor never reaches."""
+    w, x, y, z = q
+    wx, wy, wz = angular_velocity
+    if not (type(w) is float and type(x) is float and type(y) is float and type(z) is float):
+        w, x, y, z = map(float, q)
+    # rotation-matrix entries (device axes -> T265 frame) the angles are read from
+    r02 = 2.0 * (x * z + w * y)
+    r22 = 1.0 - 2.0 * (x * x + y * y)
+    r12 = 2.0 * (y * z - w * x)  # = -sin(pitch)
+    r10 = 2.0 * (x * y + w * z)  # = cos(pitch) sin(roll)
+    r11 = 1.0 - 2.0 * (x * x + z * z)  # = cos(pitch) cos(roll)
+    s = -r12
+    pitch = math.asin(1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
+    roll = math.atan2(r10, r11)
+    # the angular velocity in the heading frame: (cos, sin) of yaw from the same column
+    n = math.hypot(r02, r22)
+    c, sn = (r22 / n, r02 / n) if n > 0.0 else (1.0, 0.0)
+    pitch_rate = c * wx - sn * wz
+    roll_rate = (sn * wx + c * wz) / n if n > 0.0 else 0.0  # n = cos(pitch)
+    return roll, pitch, float(roll_rate), float(pitch_rate)
 
 
 def heading_axes(psi: float) -> tuple[np.ndarray, np.ndarray]:

@@ -12,8 +12,8 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
-from pilot.highlevel.frames import t265_yaw_from_quaternion
-from pilot.highlevel.shared import Pose, SharedState
+from pilot.highlevel.frames import t265_attitude_from_quaternion, t265_yaw_from_quaternion
+from pilot.highlevel.shared import Attitude, Pose, SharedState
 
 
 class PoseSource(Protocol):
@@ -23,10 +23,13 @@ class PoseSource(Protocol):
 
 
 def pose_from_t265(position, quaternion, velocity, angular_velocity) -> Pose:
-    """A T265 pose record -> Pose. quaternion (w, x, y, z) of the device in the T265 frame;
-    angular_velocity rad/s in the T265 frame: its y component is the yaw rate (+ = nose left)."""
+    """A T265 pose record -> Pose. position m, velocity m/s, T265 frame; quaternion (w, x, y, z)
+    of the device in the T265 frame; angular_velocity rad/s in the T265 frame: its y component
+    is the yaw rate (+ = nose left). The attitude (roll, pitch and their rates, rad and rad/s)
+    comes from the same quaternion and angular velocity (frames.t265_attitude_from_quaternion)."""
     return Pose(position=position, velocity=velocity, yaw=t265_yaw_from_quaternion(quaternion),
-                yaw_rate=float(angular_velocity[1]))
+                yaw_rate=float(angular_velocity[1]),
+                attitude=Attitude(*t265_attitude_from_quaternion(quaternion, angular_velocity)))
 
 
 class PoseTask:

@@ -7,8 +7,8 @@
 - `SharedState`: named, typed variables (pose, setpoint, sticks, ...), each stored with the
   time it was written (s, scheduler clock) and a write count. A read returns a `Stamped`
   value; `snapshot()` reads several variables under one lock, so they belong together.
-- The high level's records: `Pose` and `Setpoint` (T265 frame, see pilot.highlevel.frames) and `Sticks`
-  (normalized stick values, the paper's s_ll).
+- The high level's records: `Pose` (with its `Attitude`: roll, pitch and their rates) and `Setpoint`
+  (T265 frame, see pilot.highlevel.frames) and `Sticks` (normalized stick values, the paper's s_ll).
 
 Values are immutable (frozen dataclasses, tuples, numbers; numpy arrays are copied and made
 read-only on write), so a reader holding a snapshot never sees it change under it.
@@ -257,27 +257,60 @@ def _checked_vec3(v, what: str) -> Vec3:
 
 
 @dataclass(frozen=True)
+class Attitude:
+    """The T265's tilt, the part of its orientation Pose.yaw leaves out (pilot.highlevel.frames,
+    `t265_attitude_from_quaternion`: T265 frame x right, y up, z back).
+
+    The device's orientation is R = Ry(yaw) Rx(pitch) Rz(roll) (intrinsic y-x'-z'': yaw about
+    up, then pitch about the device's right axis, then roll about its back axis; each a
+    right-handed rotation).
+    roll: rad about the device's +z (back) axis, + = right side UP (banked to the left).
+    pitch: rad about the device's +x (right) axis, + = nose UP.
+    roll_rate, pitch_rate: rad/s, the time derivatives of roll and pitch (Euler-angle rates,
+    not gyro components; the same signs).
+    """
+
+    roll: float = 0.0
+    pitch: float = 0.0
+    roll_rate: float = 0.0
+    pitch_rate: float = 0.0
+
+    def __init__(self, roll: float = 0.0, pitch: float = 0.0, roll_rate: float = 0.0, pitch_rate: float = 0.0) -> None:
+        if not (isfinite(roll) and isfinite(pitch) and isfinite(roll_rate) and isfinite(pitch_rate)):
+            raise ValueError(f"Attitude roll {roll}, pitch {pitch}, roll_rate {roll_rate} and pitch_rate "
+                             f"{pitch_rate} must be finite")
+        d = self.__dict__
+        d["roll"], d["pitch"], d["roll_rate"], d["pitch_rate"] = roll, pitch, roll_rate, pitch_rate
+
+
+@dataclass(frozen=True)
 class Pose:
     """Where the drone is, in the T265 frame (pilot.highlevel.frames: x right, y up, z back of the
     initial heading; origin where the sensor started).
 
     position: m. velocity: m/s. yaw: rad about +y (up), positive = nose left (CCW seen from
-    above), 0 = initial heading. yaw_rate: rad/s, same sign.
+    above), 0 = initial heading. yaw_rate: rad/s, same sign (the angular velocity's y
+    component in the T265 frame). attitude: roll and pitch with their rates (Attitude), or
+    None where the source gives none (a pose without orientation, the sim's truth).
     """
 
     position: Vec3
     velocity: Vec3 = (0.0, 0.0, 0.0)
     yaw: float = 0.0
     yaw_rate: float = 0.0
+    attitude: Attitude | None = None
 
     def __init__(self, position: Vec3, velocity: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0,
-                 yaw_rate: float = 0.0) -> None:
+                 yaw_rate: float = 0.0, attitude: Attitude | None = None) -> None:
         d = self.__dict__
         d["position"] = _checked_vec3(position, "Pose.position")
         d["velocity"] = _checked_vec3(velocity, "Pose.velocity")
         d["yaw"], d["yaw_rate"] = yaw, yaw_rate
         if not (isfinite(yaw) and isfinite(yaw_rate)):
             raise ValueError(f"Pose yaw {yaw} and yaw_rate {yaw_rate} must be finite")
+        if attitude is not None and type(attitude) is not Attitude:
+            raise ValueError(f"Pose attitude must be an Attitude or None, got {type(attitude).__name__}")
+        d["attitude"] = attitude
 
 
 @dataclass(frozen=True)

@@ -51,12 +51,26 @@ def _v(v) -> dict:
     return {"x": v[0], "y": v[1], "z": v[2]}
 
 
-def pose_in_frame(t_ns: int, pose: Pose, frame_id: str = "t265") -> dict:
-    """foxglove.PoseInFrame: yaw about +y (up in the T265 frame) as a quaternion."""
+def orientation(pose: Pose) -> dict:
+    """The device's orientation in the T265 frame as a quaternion {x, y, z, w}: the full one
+    q = qy(yaw) qx(pitch) qz(roll) (pilot.highlevel.frames' convention) where the pose has its
+    attitude, the yaw alone (about +y, up) where it has none."""
     h = 0.5 * pose.yaw
+    cy, sy = math.cos(h), math.sin(h)
+    a = pose.attitude
+    if a is None:
+        return {"x": 0.0, "y": sy, "z": 0.0, "w": cy}
+    cp, sp = math.cos(0.5 * a.pitch), math.sin(0.5 * a.pitch)
+    cr, sr = math.cos(0.5 * a.roll), math.sin(0.5 * a.roll)
+    # qy * qx = (cy cp, cy sp, sy cp, -sy sp) as (w, x, y, z); then * qz(roll)
+    w, x, y, z = cy * cp, cy * sp, sy * cp, -sy * sp
+    return {"x": x * cr + y * sr, "y": y * cr - x * sr, "z": z * cr + w * sr, "w": w * cr - z * sr}
+
+
+def pose_in_frame(t_ns: int, pose: Pose, frame_id: str = "t265") -> dict:
+    """foxglove.PoseInFrame: position and orientation (see `orientation`) in the T265 frame."""
     return {"timestamp": stamp(t_ns), "frame_id": frame_id,
-            "pose": {"position": _v(pose.position),
-                     "orientation": {"x": 0.0, "y": math.sin(h), "z": 0.0, "w": math.cos(h)}}}  # fmt: skip
+            "pose": {"position": _v(pose.position), "orientation": orientation(pose)}}
 
 
 # world (x forward, y left, z up: what Foxglove's 3D panel expects) <- T265 (x right, y up,
@@ -71,8 +85,13 @@ def world_to_t265(t_ns: int) -> dict:
 
 
 def pose_state(t_ns: int, pose: Pose) -> dict:
-    return {"timestamp": stamp(t_ns), "position": _v(pose.position), "velocity": _v(pose.velocity),
-            "yaw": pose.yaw, "yaw_rate": pose.yaw_rate}  # fmt: skip
+    """cyberpilot.PoseState; roll, pitch and their rates only where the pose has its attitude."""
+    msg = {"timestamp": stamp(t_ns), "position": _v(pose.position), "velocity": _v(pose.velocity),
+           "yaw": pose.yaw, "yaw_rate": pose.yaw_rate}  # fmt: skip
+    a = pose.attitude
+    if a is not None:
+        msg["roll"], msg["pitch"], msg["roll_rate"], msg["pitch_rate"] = a.roll, a.pitch, a.roll_rate, a.pitch_rate
+    return msg
 
 
 def setpoint(t_ns: int, sp: Setpoint) -> dict:

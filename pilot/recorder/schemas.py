@@ -57,9 +57,16 @@ COMPRESSED_IMAGE = FOXGLOVE_SCHEMAS["foxglove.CompressedImage"]
 RAW_IMAGE = FOXGLOVE_SCHEMAS["foxglove.RawImage"]
 FRAME_TRANSFORM = FOXGLOVE_SCHEMAS["foxglove.FrameTransform"]
 
-POSE_STATE = _obj("cyberpilot.PoseState", "Pose with rates, T265 frame (x right, y up, z back)", {
+POSE_STATE = _obj("cyberpilot.PoseState", "Pose with rates, T265 frame (x right, y up, z back); orientation "
+                  "R = Ry(yaw) Rx(pitch) Rz(roll), intrinsic y-x'-z'' (pilot.highlevel.frames)", {
     "position": _vec3("m"), "velocity": _vec3("m/s"),
-    "yaw": _num("rad about +y, + = nose left"), "yaw_rate": _num("rad/s, same sign")})
+    "yaw": _num("rad about +y, + = nose left"), "yaw_rate": _num("rad/s, same sign"),
+    "roll": _num("rad about the device's +z (back) axis, + = right side up; absent where the pose has no "
+                 "attitude (the sim's truth, recordings made before it was logged)"),
+    "pitch": _num("rad about the device's +x (right) axis, + = nose up; absent with roll"),
+    "roll_rate": _num("rad/s, d roll / dt; absent with roll"),
+    "pitch_rate": _num("rad/s, d pitch / dt; absent with roll")},
+    optional=("roll", "pitch", "roll_rate", "pitch_rate"))  # fmt: skip
 SETPOINT = _obj("cyberpilot.Setpoint", "Planner output s_hl with feed-forward, T265 frame", {
     "position": _vec3("m"), "yaw": _num("rad"), "velocity": _vec3("m/s feed-forward"),
     "yaw_rate": _num("rad/s feed-forward")})
@@ -130,7 +137,7 @@ TOPICS: dict[str, dict] = {
     "/switch/events": SWITCH_EVENT,
     "/crsf/telemetry": TELEMETRY,  # CRSF telemetry in both directions (FC -> receiver, link statistics)
     "/pose": POSE_IN_FRAME,  # estimate (T265), 200 Hz, for Foxglove's 3D panel
-    "/pose/state": POSE_STATE,  # the same samples with velocity and yaw rate (what training reads)
+    "/pose/state": POSE_STATE,  # the same samples with velocity, yaw rate and attitude (what training reads)
     "/truth/state": POSE_STATE,  # sim only: true pose
     "/setpoint": SETPOINT,
     "/sticks/command": STICKS,  # the control task's output (what it sends to the mid-level)

@@ -91,3 +91,83 @@ def test_agrees_with_the_simulator_frames():
         a = 0.4
         q = ref.quaternion(sim_frames.yaw_quat(yaw0 + a))
         assert f.wrap_angle(f.t265_yaw_from_quaternion(q) - a) == pytest.approx(0.0, abs=1e-9)
+
+
+# --- attitude: roll, pitch and their rates (independent computation: rotation matrices built by hand) ---
+
+
+def _rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _ry(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rz(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _quat_of_matrix(r):
+    """(w, x, y, z) of a rotation matrix (Shepperd's method, the largest pivot), w >= 0."""
+    t = np.trace(r)
+    cands = [1 + t, 1 + 2 * r[0, 0] - t, 1 + 2 * r[1, 1] - t, 1 + 2 * r[2, 2] - t]
+    k = int(np.argmax(cands))
+    if k == 0:
+        w = math.sqrt(cands[0]) / 2
+        q = (w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w))
+    elif k == 1:
+        x = math.sqrt(cands[1]) / 2
+        q = ((r[2, 1] - r[1, 2]) / (4 * x), x, (r[0, 1] + r[1, 0]) / (4 * x), (r[0, 2] + r[2, 0]) / (4 * x))
+    elif k == 2:
+        y = math.sqrt(cands[2]) / 2
+        q = ((r[0, 2] - r[2, 0]) / (4 * y), (r[0, 1] + r[1, 0]) / (4 * y), y, (r[1, 2] + r[2, 1]) / (4 * y))
+    else:
+        z = math.sqrt(cands[3]) / 2
+        q = ((r[1, 0] - r[0, 1]) / (4 * z), (r[0, 2] + r[2, 0]) / (4 * z), (r[1, 2] + r[2, 1]) / (4 * z), z)
+    q = np.array(q)
+    return tuple(float(v) for v in (q if q[0] >= 0 else -q))
+
+
+def _skew_exp(w, dt):
+    """Rodrigues: the rotation matrix of angular velocity w (rad/s) held for dt (s)."""
+    th = np.linalg.norm(w) * dt
+    if th == 0:
+        return np.eye(3)
+    k = np.asarray(w) / np.linalg.norm(w)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * kx + (1 - math.cos(th)) * kx @ kx
+
+
+def test_attitude_signs_on_the_t265_axes():
+    # nose up: the device's forward axis (-z) points up (+y) -> pitch > 0
+    q = _quat_of_matrix(_rx(0.3))
+    assert (_rx(0.3) @ np.array([0, 0, -1.0]))[1] > 0
+    roll, pitch, _, _ = f.t265_attitude_from_quaternion(q, (0.0, 0.0, 0.0))
+    assert pitch == pytest.approx(0.3) and roll == pytest.approx(0.0, abs=1e-12)
+    # right side up: the device's right axis (+x) points up -> roll > 0
+    q = _quat_of_matrix(_rz(0.2))
+    assert (_rz(0.2) @ np.array([1.0, 0, 0]))[1] > 0
+    roll, pitch, _, _ = f.t265_attitude_from_quaternion(q, (0.0, 0.0, 0.0))
+    assert roll == pytest.approx(0.2) and pitch == pytest.approx(0.0, abs=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(yaw=st.floats(-3.1, 3.1), pitch=st.floats(-1.3, 1.3), roll=st.floats(-3.1, 3.1),
+       w=st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3)))
+def test_attitude_against_hand_built_rotations(yaw, pitch, roll, w):
+    r = _ry(yaw) @ _rx(pitch) @ _rz(roll)  # the documented convention, intrinsic y-x'-z''
+    q = _quat_of_matrix(r)
+    got_roll, got_pitch, roll_rate, pitch_rate = f.t265_attitude_from_quaternion(q, w)
+    assert f.wrap_angle(got_roll - roll) == pytest.approx(0.0, abs=1e-9)
+    assert got_pitch == pytest.approx(pitch, abs=1e-9)
+    assert f.wrap_angle(f.t265_yaw_from_quaternion(q) - yaw) == pytest.approx(0.0, abs=1e-9)
+    # the rates: the angles' central difference while the device turns at w (T265 frame: R' = [w]x R)
+    dt = 1e-6
+    a = f.t265_attitude_from_quaternion(_quat_of_matrix(_skew_exp(w, -dt) @ r), w)
+    b = f.t265_attitude_from_quaternion(_quat_of_matrix(_skew_exp(w, dt) @ r), w)
+    assert roll_rate == pytest.approx(f.wrap_angle(b[0] - a[0]) / (2 * dt), abs=2e-4)
+    assert pitch_rate == pytest.approx((b[1] - a[1]) / (2 * dt), abs=2e-4)
