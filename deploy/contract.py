@@ -13,7 +13,11 @@ Feature vectors (one frame; the same names are the LeRobot dataset's feature nam
 - ``observation.setpoint`` = SETPOINT_NAMES: the planner's s_hl with its feed-forward, same
   frame and units;
 - ``action`` = ACTION_NAMES: the four sticks, normalized to [-1, 1] with the flight
-  controller's signs (pilot.highlevel.shared.Sticks).
+  controller's signs (pilot.highlevel.shared.Sticks);
+- ``observation.attitude`` = ATTITUDE_NAMES: the T265's roll and pitch (rad) and their rates
+  (rad/s, d/dt of the angles), pilot.highlevel.shared.Attitude: orientation R = Ry(yaw)
+  Rx(pitch) Rz(roll) in the T265 frame, pitch + = nose up, roll + = right side up. Its own
+  feature, so observation.state keeps its 8 columns (every state policy and its ONNX as before).
 
 ONNX signature (float32; B = batch, H = contract.history, K = contract.command_history):
     inputs  "state" [B, H, 8], "setpoint" [B, H, 8], and for image policies "image"
@@ -23,6 +27,8 @@ ONNX signature (float32; B = batch, H = contract.history, K = contract.command_h
             now - K P .. now - P, P = command_period_s (deploy.history.pick_past_commands),
             oldest first; at engage every slot holds the human's sticks (integral action
             against battery sag without the setpoint: the hover throttle is in them);
+            with attitude_names (= ATTITUDE_NAMES; empty: no such input, as in every
+            contract before it) also "attitude" [B, H, 4], the same frames as "state";
     output  "action" [B, 4] (normalized sticks).
 Frame H-1 is the newest; frames are 1 / rate_hz apart.
 
@@ -48,6 +54,7 @@ STATE_NAMES: tuple[str, ...] = ("x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s
 SETPOINT_NAMES: tuple[str, ...] = ("x_d_m", "y_d_m", "z_d_m", "yaw_d_rad",
                                    "vx_d_m_s", "vy_d_m_s", "vz_d_m_s", "yaw_rate_d_rad_s")  # fmt: skip
 ACTION_NAMES: tuple[str, ...] = ("roll", "pitch", "throttle", "yaw")
+ATTITUDE_NAMES: tuple[str, ...] = ("roll_rad", "pitch_rad", "roll_rate_rad_s", "pitch_rate_rad_s")
 POLICY_TYPES = ("mlp", "history", "cnn")
 
 
@@ -62,6 +69,17 @@ def state_vector(pose: Pose, out: np.ndarray | None = None) -> np.ndarray:
     v[3:6] = pose.velocity
     v[6] = pose.yaw
     v[7] = pose.yaw_rate
+    return v
+
+
+def attitude_vector(pose: Pose, out: np.ndarray | None = None) -> np.ndarray:
+    """Pose.attitude -> observation.attitude (ATTITUDE_NAMES order), float32. ContractError
+    where the pose has none (a source that gives no orientation)."""
+    a = pose.attitude
+    if a is None:
+        raise ContractError("the pose has no attitude (roll, pitch and their rates): its source gives no orientation")
+    v = out if out is not None else np.empty(len(ATTITUDE_NAMES), np.float32)
+    v[0], v[1], v[2], v[3] = a.roll, a.pitch, a.roll_rate, a.pitch_rate
     return v
 
 
@@ -157,6 +175,9 @@ class PolicyContract:
     # as in every contract before it) and s between them
     command_history: int = 0
     command_period_s: float = 0.5
+    # the attitude features the policy reads ("attitude" [B, H, 4] in ATTITUDE_NAMES order),
+    # or () for none (every contract before them)
+    attitude_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.policy_type not in POLICY_TYPES:
@@ -174,6 +195,8 @@ class PolicyContract:
             raise ContractError(f"contract version {self.version!r} is not supported (this build reads {CONTRACT_VERSION})")
         if self.trim is not None and not isinstance(self.trim, Mapping):
             raise ContractError(f"contract trim must be an object of gains or null, got {self.trim!r}")
+        if self.attitude_names and self.image is None:
+            raise ContractError(f"contract attitude_names: only an image policy reads the attitude, not {self.policy_type!r}")
         if (self.policy_type == "cnn") != (self.image is not None):
             raise ContractError(f"contract: a {self.policy_type!r} policy {'needs' if self.policy_type == 'cnn' else 'takes no'} image spec")
 
@@ -181,6 +204,8 @@ class PolicyContract:
         d = asdict(self)
         if not self.command_history:  # as contracts were before the field: older builds read it
             del d["command_history"], d["command_period_s"]
+        if not self.attitude_names:  # likewise
+            del d["attitude_names"]
         return json.dumps(d, sort_keys=True)
 
     @classmethod
@@ -198,7 +223,7 @@ class PolicyContract:
         missing = {"policy_type", "rate_hz"} - set(d)
         if missing:
             raise ContractError(f"contract lacks required fields {sorted(missing)}")
-        for k in ("state_names", "setpoint_names", "action_names"):
+        for k in ("state_names", "setpoint_names", "action_names", "attitude_names"):
             if k in d:
                 d[k] = tuple(d[k])
         if d.get("image") is not None:
@@ -213,7 +238,8 @@ class PolicyContract:
         order as the drone provides, and the drone's channel map."""
         for what, got, want in (("state", self.state_names, STATE_NAMES),
                                 ("setpoint", self.setpoint_names, SETPOINT_NAMES),
-                                ("action", self.action_names, ACTION_NAMES)):  # fmt: skip
+                                ("action", self.action_names, ACTION_NAMES),
+                                ("attitude", self.attitude_names, ATTITUDE_NAMES if self.attitude_names else ())):  # fmt: skip
             if tuple(got) != want:
                 raise ContractError(f"model's {what} features {list(got)} differ from the drone's {list(want)}")
         if self.channel_map != channel_map:

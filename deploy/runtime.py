@@ -20,7 +20,10 @@ sources through the vision thread), resized to the contract's size if it differs
 their tick times and picked by deploy.history.pick_past_commands (K slots, now - K P ..
 now - P), as training paired the dataset's earlier actions with each label; engage() seeds
 the ring with the human's sticks (the hover throttle the human was holding), and a tick
-without that seed is a PolicyInputError. An image that cannot be trusted is an `ImageInputError`
+without that seed is a PolicyInputError. A contract with attitude_names also gets "attitude":
+the pose's roll, pitch and their rates (pilot.highlevel.shared.Attitude, deploy.contract
+attitude_vector), the same history frames as the state; a pose without an attitude (a source
+that gives no orientation) is a PolicyInputError (a breach under the guard: the PID flies). An image that cannot be trusted is an `ImageInputError`
 (the guard's breach: the PID flies): none yet, older than max_image_age_s behind the newest
 pose (stale: the camera stopped), or new frames with unchanged pixels for longer than
 max_frozen_s (frozen: a driver re-sending its last buffer). onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
@@ -38,9 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.contract import (ACTION_NAMES, CONTRACT_KEY, SETPOINT_NAMES, STATE_NAMES, ContractError,
-                             PolicyContract, action_is_finite, action_to_sticks, setpoint_vector,
-                             state_vector, sticks_to_action)  # fmt: skip
+from deploy.contract import (ACTION_NAMES, ATTITUDE_NAMES, CONTRACT_KEY, SETPOINT_NAMES, STATE_NAMES,
+                             ContractError, PolicyContract, action_is_finite, action_to_sticks,
+                             attitude_vector, setpoint_vector, state_vector, sticks_to_action)  # fmt: skip
 from deploy.history import pick_history, pick_past_commands
 from pilot.highlevel.shared import Pose, Setpoint, SharedState, Sticks
 from deploy.errors import DeployError
@@ -224,6 +227,8 @@ def load_session(path: str | os.PathLike, channel_map: str = "AETR", intra_op_th
         want_in["image"] = [None, 3, contract.image.height, contract.image.width]
     if contract.command_history:
         want_in["past_action"] = [None, contract.command_history, len(ACTION_NAMES)]
+    if contract.attitude_names:
+        want_in["attitude"] = [None, contract.history, len(ATTITUDE_NAMES)]
     if set(inputs) != set(want_in):
         raise PolicyLoadError(f"policy model {str(p)!r} has inputs {sorted(inputs)}, its {contract.policy_type!r} "
                               f"contract needs {sorted(want_in)}")
@@ -326,11 +331,17 @@ class OnnxPolicy:
             self._past_in = np.zeros((1, c.command_history, len(ACTION_NAMES)), np.float32)
             self._feeds["past_action"] = self._past_in
             self._commands = _Commands(c.command_history, c.command_period_s)
+        self._attitude_in = None
+        if c.attitude_names:
+            self._attitude_in = np.zeros((1, h, len(ATTITUDE_NAMES)), np.float32)
+            self._feeds["attitude"] = self._attitude_in
         self._ticked = False  # a tick since reset (the clock runs from the first one)
         self._outputs = ["action"]
-        n_s = len(STATE_NAMES)
-        self._hist = _History(h, c.rate_hz, n_s + len(SETPOINT_NAMES)) if h > 1 else None
-        self._frame = np.zeros((h, n_s + len(SETPOINT_NAMES)), np.float32)  # picked history (h > 1)
+        # a history frame: state, setpoint and (attitude_names) the attitude, side by side
+        n_s, n_sp = len(STATE_NAMES), len(SETPOINT_NAMES)
+        width = n_s + n_sp + (len(ATTITUDE_NAMES) if c.attitude_names else 0)
+        self._hist = _History(h, c.rate_hz, width) if h > 1 else None
+        self._frame = np.zeros((h, width), np.float32)  # picked history (h > 1)
         self._clock = 0.0  # s of policy time since reset (sum of dt)
         self._inv255 = np.float32(1.0 / 255.0)
         self.last_infer_s = math.nan  # s, wall time of the last session.run
@@ -372,6 +383,10 @@ class OnnxPolicy:
 
     def prepare(self, pose: Pose, setpoint: Setpoint, dt: float) -> None:
         """Fill the input buffers for this tick (dt: s since the last tick)."""
+        att = self._attitude_in
+        if att is not None and pose.attitude is None:
+            raise PolicyInputError("policy reads the attitude (roll, pitch and their rates) but the pose has none: its "
+                                   "source gives no orientation")
         if self._ticked:
             self._clock += dt
         self._ticked = True
@@ -379,14 +394,20 @@ class OnnxPolicy:
         if hist is None:
             state_vector(pose, self._state_in[0, 0])
             setpoint_vector(setpoint, self._setpoint_in[0, 0])
+            if att is not None:
+                attitude_vector(pose, att[0, 0])
         else:
             slot = hist.push(self._clock)
-            n_s = len(STATE_NAMES)
+            n_s, n_sp = len(STATE_NAMES), len(SETPOINT_NAMES)
             state_vector(pose, slot[:n_s])
-            setpoint_vector(setpoint, slot[n_s:])
+            setpoint_vector(setpoint, slot[n_s:n_s + n_sp])
+            if att is not None:
+                attitude_vector(pose, slot[n_s + n_sp:])
             hist.pick(self._frame)
             self._state_in[0] = self._frame[:, :n_s]
-            self._setpoint_in[0] = self._frame[:, n_s:]
+            self._setpoint_in[0] = self._frame[:, n_s:n_s + n_sp]
+            if att is not None:
+                att[0] = self._frame[:, n_s + n_sp:]
         if self._image_in is not None:
             self._prepare_image()
         if self._commands is not None:

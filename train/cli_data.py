@@ -24,7 +24,8 @@ def _cmd_convert(args) -> int:
     try:
         h, w = (int(v) for v in (args.image_size or DEFAULT_IMAGE_SIZE).lower().split("x"))
         cfg = ConvertConfig(fps=args.fps, video=args.video, image_size=(h, w), min_episode_s=args.min_episode,
-                            max_gap_s=args.max_gap, split=args.split, allow_unfinished=not args.no_recover)
+                            max_gap_s=args.max_gap, split=args.split, allow_unfinished=not args.no_recover,
+                            attitude=args.attitude)
         report = convert(args.recordings, args.to, cfg, repo_id=args.repo_id, overwrite=args.overwrite)
     except (ConversionError, ValueError) as e:
         _say(f"convert: error: {e}")
@@ -72,6 +73,9 @@ def configure_convert(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True, help="FPV video feature")
     p.add_argument("--image-size", default=None,
                    help=f"HxW of the dataset's images (with the video feature; default {DEFAULT_IMAGE_SIZE})")
+    p.add_argument("--attitude", action=argparse.BooleanOptionalAction, default=None,
+                   help="observation.attitude (roll, pitch, their rates): --attitude requires it in every "
+                        "recording, --no-attitude leaves it out; default: written when the recordings have it")
     p.add_argument("--min-episode", type=float, default=1.0, help="s; shorter segments are skipped (counted)")
     p.add_argument("--max-gap", type=float, default=0.1, help="s; clock-alignment tolerance; longer gaps split episodes")
     p.add_argument("--split", choices=("armed", "file"), default="armed")

@@ -34,6 +34,9 @@ def configure_train(p: argparse.ArgumentParser) -> None:
                    help="--policy cnn: its own past commands as an input, this many (default 0: none)")
     p.add_argument("--command-period", type=float, default=None,
                    help="--policy cnn: s between those past commands (default 0.5)")
+    p.add_argument("--attitude", action="store_true",
+                   help="--policy cnn: the T265's roll, pitch and their rates as an input (the dataset's "
+                        "observation.attitude)")
     p.add_argument("--expert-labels", action="store_true",
                    help="DAgger: learn the privileged expert's sticks (complementary_info.expert_action) where it "
                         "labelled a frame, the recorded action elsewhere")
@@ -109,7 +112,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"cyberpilot train: --command-history/--command-period are for --policy cnn (an {args.policy} "
               "policy gets no past commands)", file=sys.stderr)
         return 2
-    kw = {"policy": args.policy, "seed": args.seed}
+    if args.attitude and args.policy != "cnn":
+        print(f"cyberpilot train: --attitude is for --policy cnn (an {args.policy} policy reads no attitude)",
+              file=sys.stderr)
+        return 2
+    kw = {"policy": args.policy, "seed": args.seed, "attitude": args.attitude}
     if args.command_period is not None:
         kw["command_period_s"] = args.command_period
     for name in ("epochs", "batch_size", "lr", "history", "loss", "patience", "val_fraction", "threads",

@@ -5,7 +5,8 @@
 Resampling (all streams are on the recorder's one clock, so no offsets are estimated):
 - frame k of an episode is at t_k = t_start + k / fps;
 - pose (/pose/state, 200 Hz): linear interpolation of position, velocity, yaw rate and the
-  unwrapped yaw (then wrapped to (-pi, pi]);
+  unwrapped yaw (then wrapped to (-pi, pi]); the attitude (observation.attitude: roll, pitch,
+  their rates) likewise, roll and pitch unwrapped, where the recording has it (ConvertConfig.attitude);
 - sticks, authority (/rc/fc, every RC frame, 7-14 ms), setpoint (/setpoint, 20 Hz), FPV
   frame (/camera/fpv, 30 Hz): zero-order hold, the newest sample at or before t_k: what the
   flight controller had at that instant. `action` is the sticks of the frames the mid-level
@@ -65,7 +66,8 @@ import numpy as np
 
 from pilot.rc.channels import ChannelMap
 from pilot.recorder import Recording, RecordingError, read_recording
-from train.features import CONTROL_SOURCES, DEFAULT_FPS, IMAGE_KEY, REPO_ID_FILE, VIDEO_BACKEND, dataset_features
+from train.features import (ATTITUDE_KEY, CONTROL_SOURCES, DEFAULT_FPS, IMAGE_KEY, REPO_ID_FILE, VIDEO_BACKEND,
+                            dataset_features)
 from train.errors import TrainError
 
 ARM_ON_US = 1500.0  # the arm switch counts as on above this (us)
@@ -123,6 +125,11 @@ class ConvertConfig:
     workers: int | None = 1
     # write the intervention features (train.features: is_intervention, teleop/policy/expert actions)
     interventions: bool = False
+    # write observation.attitude (roll, pitch and their rates from /pose/state): True = every
+    # recording must have it, False = never, None = when the recordings have it (recordings made
+    # before the recorder logged it have not: the dataset then has no such feature, and a policy
+    # that reads it refuses the dataset); recordings with and without it are never mixed
+    attitude: bool | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.fps, int) and 1 <= self.fps <= 1000):
@@ -252,6 +259,35 @@ def _xyz(d: dict) -> list[float]:
     return [d["x"], d["y"], d["z"]]
 
 
+# /pose/state's attitude fields, in ATTITUDE_NAMES order (pilot.recorder.schemas.POSE_STATE)
+_ATTITUDE_FIELDS = ("roll", "pitch", "roll_rate", "pitch_rate")
+
+
+def interp_attitude(att: Stream, tk: np.ndarray) -> np.ndarray:
+    """(K, 4) observation.attitude at tk: linear in the rates and the unwrapped roll and pitch."""
+    v = att.values
+    out = np.empty((len(tk), 4))
+    for j in (0, 1):
+        a = np.interp(tk, att.t, np.unwrap(v[:, j]))
+        out[:, j] = np.arctan2(np.sin(a), np.cos(a))
+    for j in (2, 3):
+        out[:, j] = np.interp(tk, att.t, v[:, j])
+    return out
+
+
+def _attitude_stream(msgs, name: str, report: ConversionReport) -> Stream | None:
+    """/pose/state's attitude as a stream, or None where its messages do not all carry it."""
+    have = sum(1 for _, m in msgs if "roll" in m)
+    if have == 0:
+        return None
+    if have < len(msgs):
+        report.warnings.append(f"{name}: /pose/state has the attitude in {have} of {len(msgs)} messages: "
+                               "taken as a recording without it")
+        return None
+    return clean_stream(np.array([t for t, _ in msgs]), np.array([[m[k] for k in _ATTITUDE_FIELDS] for _, m in msgs]),
+                        "attitude", report)
+
+
 @dataclass
 class FlightStreams:
     path: Path
@@ -265,6 +301,8 @@ class FlightStreams:
     task: str
     cyber_source: int  # CONTROL_SOURCES index of the cyber pilot
     interventions: "InterventionStreams | None" = None
+    # (N, 4) ATTITUDE_NAMES order, on the pose's clock; None: /pose/state has no attitude
+    attitude: Stream | None = None
 
 
 @dataclass
@@ -337,11 +375,14 @@ def _flight_streams(rec: Recording, report: ConversionReport, need_images: bool)
     msgs = rec.topic("/pose/state")
     pose = clean_stream(np.array([t for t, _ in msgs]), np.array(
         [[*_xyz(m["position"]), *_xyz(m["velocity"]), m["yaw"], m["yaw_rate"]] for _, m in msgs]), "pose", report)
+    attitude = _attitude_stream(msgs, name, report)
     msgs = rec.topic("/setpoint")
     setpoint = clean_stream(np.array([t for t, _ in msgs]), np.array(
         [[*_xyz(m["position"]), m["yaw"], *_xyz(m["velocity"]), m["yaw_rate"]] for _, m in msgs]), "setpoint", report)
     if high_level_only:
-        return _high_level_streams(rec, report, pose, setpoint, need_images)
+        fs = _high_level_streams(rec, report, pose, setpoint, need_images)
+        fs.attitude = attitude
+        return fs
     fc_topic = "/rc/fc" if rec.topic("/rc/fc") else "/rc/rx"
     if fc_topic == "/rc/rx":
         report.warnings.append(f"{name}: no /rc/fc frames; actions come from the receiver frames")
@@ -362,7 +403,8 @@ def _flight_streams(rec: Recording, report: ConversionReport, need_images: bool)
     images = [(t / 1e9, m) for t, m in (rec.topic("/camera/fpv") or rec.topic("/camera/fpv/raw"))] if need_images else []
     images.sort(key=lambda x: x[0])
     task, cyber = _flight_meta(rec)
-    return FlightStreams(rec.path, pose, sticks, authority, armed, setpoint, takeovers, images, task, cyber)
+    return FlightStreams(rec.path, pose, sticks, authority, armed, setpoint, takeovers, images, task, cyber,
+                         attitude=attitude)
 
 
 def _flight_meta(rec: Recording) -> tuple[str, int]:
@@ -457,6 +499,8 @@ def resample(fs: FlightStreams, start: float, end: float, fps: int) -> dict[str,
     n = int(math.floor((end - start) * fps + 1e-9)) + 1
     tk = start + np.arange(n) / fps
     out = {"t": tk, "observation.state": interp_pose(fs.pose, tk)}
+    if fs.attitude is not None:
+        out[ATTITUDE_KEY] = interp_attitude(fs.attitude, tk)
     for key, s in (("action", fs.sticks), ("observation.setpoint", fs.setpoint), ("cyber", fs.authority)):
         i = hold_index(s.t, tk)
         if (i < 0).any():
@@ -689,8 +733,13 @@ def write_dataset(job: ShardJob, say: Callable[[str], None] | None = None) -> Co
         fs = flight_streams(rec, report, cfg.video, cfg.interventions)
         flights.append((fs, episodes_of(fs, cfg, report)))
         report.files += 1
+    with_attitude = _with_attitude(cfg, [fs for fs, _ in flights])
+    if not with_attitude:
+        for fs, _ in flights:
+            fs.attitude = None
     h, w = cfg.image_size
-    features = dataset_features(with_video=cfg.video, image_shape=(h, w, 3), interventions=cfg.interventions)
+    features = dataset_features(with_video=cfg.video, image_shape=(h, w, 3), interventions=cfg.interventions,
+                                attitude=with_attitude)
     ds = LeRobotDataset.create(job.repo_id, cfg.fps, features, root=root, robot_type=cfg.robot_type,
                                use_videos=cfg.video, video_backend=VIDEO_BACKEND, **_writer_options(cfg))
     try:
@@ -719,6 +768,21 @@ def write_dataset(job: ShardJob, say: Callable[[str], None] | None = None) -> Co
     return report
 
 
+def _with_attitude(cfg: ConvertConfig, flights: list[FlightStreams]) -> bool:
+    """Whether the dataset gets observation.attitude (ConvertConfig.attitude); ConversionError
+    for recordings with and without it together, or without it where it is required."""
+    if cfg.attitude is False:
+        return False
+    without = [str(fs.path) for fs in flights if fs.attitude is None]
+    if not without:
+        return True
+    if cfg.attitude is None and len(without) == len(flights):
+        return False
+    why = "attitude was required" if cfg.attitude else "other recordings have it"
+    raise ConversionError(f"{len(without)} recording(s) have no attitude in /pose/state ({why}): {without[:3]}"
+                          f"{' ...' if len(without) > 3 else ''}; convert them apart, or pass --no-attitude")
+
+
 def _episode_line(k: int, path, start: float, end: float, n: int) -> str:
     return f"episode {k}: {Path(path).name} {start:.2f}..{end:.2f} s, {n} frames"
 
@@ -745,6 +809,16 @@ def merge_reports(reports: list[ConversionReport]) -> ConversionReport:
         for name in ("spans", "skipped_short", "recovered", "gaps", "warnings"):
             getattr(out, name).extend(getattr(r, name))
     return out
+
+
+def _same_attitude(shards: list[Path]) -> None:
+    """Shards decide apart whether they hold observation.attitude (ConvertConfig.attitude None):
+    one with it and one without cannot merge, so that is the mixed recordings' error."""
+    have = [ATTITUDE_KEY in json.loads((p / "meta" / "info.json").read_text())["features"] for p in shards]
+    if any(have) and not all(have):
+        without = [str(p.name) for p, h in zip(shards, have) if not h]
+        raise ConversionError(f"some recordings have the attitude in /pose/state and others not (shards without it: "
+                              f"{without}); convert them apart, or pass --no-attitude")
 
 
 def _convert_in_shards(flights: list[tuple[str, ...]], root: Path, cfg: ConvertConfig, repo_id: str,
@@ -776,6 +850,7 @@ def _convert_in_shards(flights: list[tuple[str, ...]], root: Path, cfg: ConvertC
         process_map(_write_shard, jobs, workers, on_result=done)
         t1 = time.perf_counter()
         full = [Path(j.root) for j, r in zip(jobs, reports) if r.episodes]
+        _same_attitude(full)
         if full:
             _quiet_libraries()
             with contextlib.redirect_stderr(io.StringIO()):  # lerobot's aggregate draws its own tqdm bar
@@ -793,6 +868,7 @@ def _frames(fs: FlightStreams, fr: dict, cfg: ConvertConfig, decode_image):
     state = fr["observation.state"].astype(np.float32)
     sp = fr["observation.setpoint"].astype(np.float32)
     act = fr["action"].astype(np.float32)
+    att = fr[ATTITUDE_KEY].astype(np.float32) if ATTITUDE_KEY in fr else None
     from train.features import HANDBACK, intervention_features
 
     intervention_keys = tuple(intervention_features()) if fs.interventions is not None else ()
@@ -801,6 +877,8 @@ def _frames(fs: FlightStreams, fr: dict, cfg: ConvertConfig, decode_image):
         frame = {"observation.state": state[k], "observation.setpoint": sp[k], "action": act[k],
                  "control_source": np.array([fr["control_source"][k]], np.int64),
                  "takeover": np.array([fr["takeover"][k]], np.int64), "task": fs.task}  # fmt: skip
+        if att is not None:
+            frame[ATTITUDE_KEY] = att[k]
         for key in intervention_keys:
             frame[key] = np.asarray(fr[key][k], np.int64 if key == HANDBACK else np.float32).reshape(-1)
         if cfg.video:

@@ -6,7 +6,8 @@ in memory as arrays, split by episode, and cut into history windows.
     idx = window_indices(data.episode_index, history=10)   # [N, H] row indices
 
 Vector features are deploy.contract's (observation.state, observation.setpoint: T265 frame,
-SI units; action: normalized sticks [-1, 1]), one row per frame at the dataset's fps.
+SI units; action: normalized sticks [-1, 1]; observation.attitude where the dataset has it:
+roll, pitch rad and their rates rad/s), one row per frame at the dataset's fps.
 
 History windows: row i's window holds the H frames ending at i (oldest first, newest last,
 1 / fps apart), repeating the episode's first frame where the window reaches before it;
@@ -24,12 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
+from deploy.contract import ACTION_NAMES, ATTITUDE_NAMES, SETPOINT_NAMES, STATE_NAMES
 from deploy.history import pick_history
-from train.features import REPO_ID_FILE, REQUIRED_FEATURES, VIDEO_BACKEND
+from train.features import ATTITUDE_KEY, REPO_ID_FILE, REQUIRED_FEATURES, VIDEO_BACKEND
 from train.errors import TrainError
 
-_EXPECTED = {"observation.state": STATE_NAMES, "observation.setpoint": SETPOINT_NAMES, "action": ACTION_NAMES}
+_EXPECTED = {"observation.state": STATE_NAMES, "observation.setpoint": SETPOINT_NAMES, "action": ACTION_NAMES,
+             ATTITUDE_KEY: ATTITUDE_NAMES}
 
 
 class DatasetError(TrainError, ValueError):
@@ -55,6 +57,9 @@ class PolicyData:
     # the dataset's repo id and its local folder
     repo_id: str
     root: str
+    # [N, 4] float32: observation.attitude (ATTITUDE_NAMES; rad, rad/s), or None: the dataset has
+    # none (converted from recordings made before the recorder logged it)
+    attitude: np.ndarray | None = None
 
     @property
     def episodes(self) -> np.ndarray:
@@ -105,16 +110,19 @@ def load_dataset(path: str | Path, repo_id: str | None = None, expected_fps: flo
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     repo_id = repo_id or _repo_id_for(root)
     ds = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
-    cols = {k: dataset_column(ds.hf_dataset, k) for k in (*REQUIRED_FEATURES, "episode_index", "frame_index", "timestamp")}
+    keys = (*REQUIRED_FEATURES, *((ATTITUDE_KEY,) if ATTITUDE_KEY in features else ()))
+    cols = {k: dataset_column(ds.hf_dataset, k) for k in (*keys, "episode_index", "frame_index", "timestamp")}
     state = cols["observation.state"].astype(np.float32).reshape(-1, len(STATE_NAMES))
     setpoint = cols["observation.setpoint"].astype(np.float32).reshape(-1, len(SETPOINT_NAMES))
     action = cols["action"].astype(np.float32).reshape(-1, len(ACTION_NAMES))
+    attitude = cols[ATTITUDE_KEY].astype(np.float32).reshape(-1, len(ATTITUDE_NAMES)) if ATTITUDE_KEY in cols else None
     episode = cols["episode_index"].astype(np.int64).reshape(-1)
     frame = cols["frame_index"].astype(np.int64).reshape(-1)
     timestamp = cols["timestamp"].astype(np.float64).reshape(-1)
     if len(action) == 0:
         raise DatasetError(f"{root}: the dataset has no frames")
-    for name, arr in (("observation.state", state), ("observation.setpoint", setpoint), ("action", action)):
+    vectors = [("observation.state", state), ("observation.setpoint", setpoint), ("action", action)]
+    for name, arr in vectors + ([(ATTITUDE_KEY, attitude)] if attitude is not None else []):
         bad = ~np.isfinite(arr)
         if bad.any():
             row = int(np.argmax(bad.any(axis=1)))
@@ -122,7 +130,7 @@ def load_dataset(path: str | Path, repo_id: str | None = None, expected_fps: flo
             raise DatasetError(f"{root}: feature {name!r} has {int(bad.sum())} non-finite values (NaN/Inf); first "
                                f"at episode {episode[row]} frame {frame[row]} in {cols_bad}")
     _check_order_and_timing(root, episode, frame, timestamp, fps)
-    return PolicyData(state, setpoint, action, episode, frame, fps, repo_id, str(root))
+    return PolicyData(state, setpoint, action, episode, frame, fps, repo_id, str(root), attitude)
 
 
 def dataset_column(hf, key: str) -> np.ndarray:
@@ -145,6 +153,8 @@ def _check_features(root: Path, features: dict) -> None:
         raise DatasetError(f"{root}: dataset lacks features {missing} (has {sorted(features)}); a policy "
                            f"needs {list(REQUIRED_FEATURES)} (train.features.dataset_features)")
     for key, names in _EXPECTED.items():
+        if key not in features:  # the optional ones (observation.attitude)
+            continue
         f = features[key]
         shape = tuple(f.get("shape") or ())
         if shape != (len(names),):

@@ -4,6 +4,7 @@
 
 The graph is the whole policy (train.policies: features, normalization, network, clamp):
 inputs "state" [B, H, 8] and "setpoint" [B, H, 8] float32 in raw SI units (deploy.contract),
+and for image policies "image", "past_action" and "attitude" as their contract has them;
 output "action" [B, 4] normalized sticks; the batch axis is dynamic. The contract
 (deploy.contract.PolicyContract: policy type, rate = the dataset's fps, history, feature names
 and order, channel map, source dataset, stats) is JSON in metadata_props[CONTRACT_KEY].
@@ -26,37 +27,16 @@ OPSET = 17
 
 
 class _Graph(torch.nn.Module):
-    """The exported signature: (state, setpoint) -> action, nothing else."""
+    """The exported signature: the contract's inputs in its order (state, setpoint, and for image
+    policies image, past_action, attitude as the contract has them) -> action, nothing else."""
 
-    def __init__(self, policy):
+    def __init__(self, policy, names: list[str]):
         super().__init__()
         self.policy = policy
+        self.names = list(names)
 
-    def forward(self, state: torch.Tensor, setpoint: torch.Tensor) -> torch.Tensor:
-        return self.policy(state, setpoint)
-
-
-class _ImageGraph(torch.nn.Module):
-    """The image policies' signature: (state, setpoint, image) -> action."""
-
-    def __init__(self, policy):
-        super().__init__()
-        self.policy = policy
-
-    def forward(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
-        return self.policy(state, setpoint, image)
-
-
-class _ImageCommandGraph(torch.nn.Module):
-    """Image policies fed their own past commands: (state, setpoint, image, past_action) -> action."""
-
-    def __init__(self, policy):
-        super().__init__()
-        self.policy = policy
-
-    def forward(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor,
-                past_action: torch.Tensor) -> torch.Tensor:
-        return self.policy(state, setpoint, image, past_action)
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.policy(**dict(zip(self.names, inputs)))
 
 
 def _declare_unread_inputs(model, names: list[str], shapes: dict) -> None:
@@ -86,7 +66,8 @@ def contract_from_meta(meta: dict) -> PolicyContract:
                           action_names=tuple(c["action_names"]), channel_map=c["channel_map"], image=image,
                           source_dataset=str(c.get("source_dataset", "")), stats=stats,
                           command_history=int(c.get("command_history", 0)),
-                          command_period_s=float(c.get("command_period_s", 0.5)))  # fmt: skip
+                          command_period_s=float(c.get("command_period_s", 0.5)),
+                          attitude_names=tuple(c.get("attitude_names", ())))  # fmt: skip
 
 
 def export_onnx(checkpoint: str | Path, out_path: str | Path, opset: int = OPSET,
@@ -113,20 +94,27 @@ def write_onnx(policy: torch.nn.Module, contract: PolicyContract, out_path: str 
     out.parent.mkdir(parents=True, exist_ok=True)
     H = contract.history
     example = (torch.zeros(2, H, len(contract.state_names)), torch.zeros(2, H, len(contract.setpoint_names)))
-    names, graph = ["state", "setpoint"], _Graph(policy)
+    names = ["state", "setpoint"]
     shapes = {"state": ["batch", H, len(contract.state_names)], "setpoint": ["batch", H, len(contract.setpoint_names)]}
     if contract.image is not None:
         im = contract.image
         example = (*example, torch.zeros(2, 3, im.height, im.width))
-        names, graph = [*names, "image"], _ImageGraph(policy)
+        names = [*names, "image"]
         shapes["image"] = ["batch", 3, im.height, im.width]
     if contract.command_history:
         if contract.image is None:
             raise ContractError("a contract with command_history needs an image policy (only the cnn reads past commands)")
         k = contract.command_history
         example = (*example, torch.zeros(2, k, len(contract.action_names)))
-        names, graph = [*names, "past_action"], _ImageCommandGraph(policy)
+        names = [*names, "past_action"]
         shapes["past_action"] = ["batch", k, len(contract.action_names)]
+    if contract.attitude_names:
+        if contract.image is None:
+            raise ContractError("a contract with attitude_names needs an image policy (only the cnn reads the attitude)")
+        example = (*example, torch.zeros(2, H, len(contract.attitude_names)))
+        names = [*names, "attitude"]
+        shapes["attitude"] = ["batch", H, len(contract.attitude_names)]
+    graph = _Graph(policy, names)
     tmp = out.with_name(out.name + ".tmp")
     with torch.no_grad(), warnings.catch_warnings():
         # the TorchScript exporter (dynamo=False) is deprecated but exports this graph as is;
@@ -172,20 +160,16 @@ def onnx_session(model_path: str | Path, threads: int = 1):
 
 def compare_with_torch(checkpoint: str | Path, model_path: str | Path, state: np.ndarray,
                        setpoint: np.ndarray, image: np.ndarray | None = None,
-                       past_action: np.ndarray | None = None) -> float:
+                       past_action: np.ndarray | None = None, attitude: np.ndarray | None = None) -> float:
     """Largest |torch - onnxruntime| over a batch of windows (state, setpoint [B, H, 8]; image
     [B, 3, h, w] RGB 0..1 for image policies; past_action [B, K, 4] for those fed their own
-    past commands)."""
+    past commands; attitude [B, H, 4] for those reading it)."""
     policy, _ = load_checkpoint(checkpoint)
-    args = [torch.from_numpy(state), torch.from_numpy(setpoint)]
     feeds = {"state": state, "setpoint": setpoint}
-    if image is not None:
-        args.append(torch.from_numpy(image))
-        feeds["image"] = image
-    if past_action is not None:
-        args.append(torch.from_numpy(past_action))
-        feeds["past_action"] = past_action
+    for name, value in (("image", image), ("past_action", past_action), ("attitude", attitude)):
+        if value is not None:
+            feeds[name] = value
     with torch.no_grad():
-        ref = policy(*args).numpy()
+        ref = policy(**{k: torch.from_numpy(v) for k, v in feeds.items()}).numpy()
     got = onnx_session(model_path).run(["action"], feeds)[0]
     return float(np.max(np.abs(ref - got)))

@@ -2,7 +2,8 @@
 writes them) and the trainer (which reads them).
 
 Names, order and units of the vector features are deploy.contract's (STATE_NAMES,
-SETPOINT_NAMES, ACTION_NAMES), so a model trained on a dataset can be checked against the
+SETPOINT_NAMES, ACTION_NAMES, and ATTITUDE_NAMES for `observation.attitude` where the
+recordings have it), so a model trained on a dataset can be checked against the
 drone that flies it. `control_source` says who had authority at the frame (CONTROL_SOURCES
 index); `takeover` is 1 on the frame at which the human took the sticks back from the
 cyber pilot (channel 8 went low while engaged), 0 otherwise.
@@ -27,7 +28,7 @@ IS_INTERVENTION) and `teleop_action` (lerobot.processor.hil_processor.TELEOP_ACT
 
 from __future__ import annotations
 
-from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
+from deploy.contract import ACTION_NAMES, ATTITUDE_NAMES, SETPOINT_NAMES, STATE_NAMES
 
 DEFAULT_FPS = 50
 # lerobot's video decoder: torchcodec needs the system's FFmpeg shared libraries, which a pip
@@ -36,6 +37,9 @@ VIDEO_BACKEND = "pyav"
 # {"repo_id": ...} in a dataset folder: LeRobot keeps no repo id in a local dataset, `convert --repo-id` does
 REPO_ID_FILE = "meta/cyberpilot.json"
 IMAGE_KEY = "observation.images.fpv"
+# the T265's roll, pitch and their rates (deploy.contract ATTITUDE_NAMES), in datasets converted
+# from recordings that have them (train.convert ConvertConfig.attitude)
+ATTITUDE_KEY = "observation.attitude"
 # who had authority at a frame, by index (pilot.midlevel.command_link.Authority names, lower case)
 CONTROL_SOURCES = ("human", "pid", "policy")
 
@@ -63,9 +67,10 @@ def intervention_features() -> dict:
 
 
 def dataset_features(with_video: bool = True, image_shape: tuple[int, int, int] = (96, 128, 3),
-                     interventions: bool = False) -> dict:
+                     interventions: bool = False, attitude: bool = False) -> dict:
     """The `features` argument of LeRobotDataset.create. image_shape: (height, width, 3).
-    interventions: with the intervention features (the module doc)."""
+    interventions: with the intervention features (the module doc); attitude: with
+    observation.attitude."""
     f = {
         "observation.state": {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": list(STATE_NAMES)},
         "observation.setpoint": {"dtype": "float32", "shape": (len(SETPOINT_NAMES),), "names": list(SETPOINT_NAMES)},
@@ -73,6 +78,8 @@ def dataset_features(with_video: bool = True, image_shape: tuple[int, int, int] 
         "control_source": {"dtype": "int64", "shape": (1,), "names": ["control_source"]},
         "takeover": {"dtype": "int64", "shape": (1,), "names": ["takeover"]},
     }
+    if attitude:
+        f[ATTITUDE_KEY] = {"dtype": "float32", "shape": (len(ATTITUDE_NAMES),), "names": list(ATTITUDE_NAMES)}
     if interventions:
         f.update(intervention_features())
     if with_video:

@@ -41,6 +41,12 @@ Policies (`POLICIES`):
              hover throttle the battery's charge asks for is in it, which no image shows
              (integral action without the setpoint). Roll, pitch and yaw are not read: they
              carry no such bias, and copying them would only echo the last command.
+             With attitude=True it also reads the T265's roll and pitch and their rates
+             (action = policy(state, setpoint, image, past_action, attitude), attitude
+             [B, H, 4] in deploy.contract ATTITUDE_NAMES order, rad and rad/s; the same
+             frames as state), standardized with the dataset's stats: the camera is fixed to
+             the body, so the marker's place in the image moves with the tilt, which the
+             network can only tell from an offset when it knows the tilt.
 """
 
 from __future__ import annotations
@@ -176,6 +182,8 @@ class HistoryPolicy(PilotPolicy):
 CNN_INERTIAL = (3, 4, 5, 10)
 # (height, width) of the cnn policy's image, pixels
 DEFAULT_IMAGE_SIZE = (48, 64)
+# the attitude input's width: roll, pitch, roll rate, pitch rate (deploy.contract ATTITUDE_NAMES)
+N_ATTITUDE = 4
 
 
 class ImageAugment(nn.Module):
@@ -224,8 +232,9 @@ class CnnPolicy(PilotPolicy):
     def __init__(self, history: int = 1, hidden: tuple[int, ...] = (128,),
                  image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE, channels: tuple[int, ...] = (16, 32, 32, 32),
                  embedding: int = 128, augment: bool = True, command_history: int = 0,
-                 command_period_s: float = 0.5):
+                 command_period_s: float = 0.5, attitude: bool = False):
         super().__init__(history, hidden)
+        self.attitude_enabled = bool(attitude)
         if not (isinstance(command_history, int) and command_history >= 0):
             raise ValueError(f"cnn command_history must be an integer >= 0 (past commands), got {command_history!r}")
         if not command_period_s > 0:
@@ -255,12 +264,17 @@ class CnnPolicy(PilotPolicy):
             n_flat = self.encoder(torch.zeros(1, 3, h, w)).shape[1]
         self.project = nn.Sequential(nn.Linear(n_flat, self.embedding), nn.SiLU())
         self.register_buffer("inertial_index", torch.tensor(CNN_INERTIAL, dtype=torch.long), persistent=False)
-        self.head = _mlp(self.embedding + len(CNN_INERTIAL) * history + command_history, self.hidden, N_ACTIONS)
+        n_att = N_ATTITUDE * history if self.attitude_enabled else 0
+        if self.attitude_enabled:  # in the checkpoint only when read: older checkpoints load as before
+            self.attitude_norm = Standardizer(N_ATTITUDE)
+        self.head = _mlp(self.embedding + len(CNN_INERTIAL) * history + n_att + command_history, self.hidden,
+                         N_ACTIONS)
 
     def config(self) -> dict:
         return {**super().config(), "image_size": list(self.image_size), "channels": list(self.channels),
                 "embedding": self.embedding, "augment": self.augment_enabled,
-                "command_history": self.command_history, "command_period_s": self.command_period_s}
+                "command_history": self.command_history, "command_period_s": self.command_period_s,
+                **({"attitude": True} if self.attitude_enabled else {})}
 
     def inertial(self, state: torch.Tensor) -> torch.Tensor:
         """[B, H, 8] state -> standardized [B, H, len(CNN_INERTIAL)]: heading-frame velocity and
@@ -290,19 +304,31 @@ class CnnPolicy(PilotPolicy):
                              f"{None if past_action is None else tuple(past_action.shape)}")
         return (past_action[..., 2] - self.action_norm.mean[2]) / self.action_norm.std[2]
 
+    def tilt(self, attitude: torch.Tensor | None) -> torch.Tensor:
+        """[B, H, 4] roll, pitch, their rates (ATTITUDE_NAMES) -> standardized [B, H * 4]."""
+        if attitude is None or tuple(attitude.shape[-2:]) != (self.history, N_ATTITUDE):
+            raise ValueError(f"cnn policy with attitude takes attitude [B, {self.history}, {N_ATTITUDE}] (roll, pitch "
+                             f"rad, their rates rad/s), got {None if attitude is None else tuple(attitude.shape)}")
+        return self.attitude_norm(attitude).reshape(attitude.shape[0], -1)
+
     def forward_normalized(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor,
-                           past_action: torch.Tensor | None = None) -> torch.Tensor:
+                           past_action: torch.Tensor | None = None,
+                           attitude: torch.Tensor | None = None) -> torch.Tensor:
         parts = [self.encode(image), self.inertial(state).reshape(state.shape[0], -1)]
+        if self.attitude_enabled:
+            parts.append(self.tilt(attitude))
         if self.command_history:
             parts.append(self.past_throttle(past_action))
         return self.head(torch.cat(parts, dim=-1))
 
     def forward(self, state: torch.Tensor, setpoint: torch.Tensor, image: torch.Tensor,
-                past_action: torch.Tensor | None = None, normalized: bool = False) -> torch.Tensor:
-        """Sticks [B, 4] in [-1, 1] from state [B, H, 8], image [B, 3, h, w] and (command_history
-        > 0) its own past commands [B, K, 4] (setpoint: the contract's input, unused;
-        normalized=True: the standardized output, for the loss)."""
-        out = self.forward_normalized(state, setpoint, image, past_action)
+                past_action: torch.Tensor | None = None, attitude: torch.Tensor | None = None,
+                normalized: bool = False) -> torch.Tensor:
+        """Sticks [B, 4] in [-1, 1] from state [B, H, 8], image [B, 3, h, w], (command_history
+        > 0) its own past commands [B, K, 4] and (attitude) roll, pitch and their rates
+        [B, H, 4] (setpoint: the contract's input, unused; normalized=True: the standardized
+        output, for the loss)."""
+        out = self.forward_normalized(state, setpoint, image, past_action, attitude)
         if normalized:
             return out
         return torch.clamp(self.action_norm.inverse(out), -1.0, 1.0)

@@ -96,6 +96,9 @@ class _Graph:
                                                 ["batch", 3, contract.image.height, contract.image.width]))
         if contract.command_history:
             vis.append(h.make_tensor_value_info("past_action", TP.FLOAT, ["batch", contract.command_history, N_ACTION]))
+        if contract.attitude_names:
+            vis.append(h.make_tensor_value_info("attitude", TP.FLOAT,
+                                                ["batch", contract.history, len(contract.attitude_names)]))
         return vis
 
     def flat_obs(self, contract: PolicyContract, mean=None, std=None) -> str:
@@ -288,8 +291,11 @@ def cnn_model(path: str | Path | None = None, contract: PolicyContract | None = 
     parts = [feat, obs]
     if contract.command_history:  # its own past commands, flattened
         parts.append(g.op("Flatten", ["past_action"], axis=1))
+    if contract.attitude_names:  # roll, pitch and their rates, flattened
+        parts.append(g.op("Flatten", ["attitude"], axis=1))
     z = g.op("Concat", parts, axis=1)
-    n_in = c_in + contract.history * (N_STATE + N_SETPOINT) + contract.command_history * N_ACTION
+    n_in = c_in + contract.history * (N_STATE + N_SETPOINT + len(contract.attitude_names)) \
+        + contract.command_history * N_ACTION
     w1 = (rng.normal(size=(n_in, hidden)) / np.sqrt(n_in)).astype(np.float32)
     w2 = (rng.normal(size=(hidden, N_ACTION)) / np.sqrt(hidden)).astype(np.float32)
     z = g.op("Tanh", [g.op("Gemm", [z, g.const(w1, "w"), g.const(np.zeros(hidden), "b")])])

@@ -50,9 +50,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from deploy.contract import ACTION_NAMES, SETPOINT_NAMES, STATE_NAMES
+from deploy.contract import ACTION_NAMES, ATTITUDE_NAMES, SETPOINT_NAMES, STATE_NAMES
 from deploy.history import pick_past_commands
-from train.features import IMAGE_KEY
+from train.features import ATTITUDE_KEY, IMAGE_KEY
 from train.data import DatasetError, PolicyData, load_dataset, rows_of, shifted_rows, split_episodes, window_indices
 from train.policies import (DEFAULT_HISTORY, FEATURE_NAMES, POLICIES, PilotPolicy, build_policy,
                             observation_features)
@@ -119,6 +119,9 @@ class TrainConfig:
     # between them; in training they are the dataset's actions that far before each label
     command_history: int = 0
     command_period_s: float = 0.5
+    # cnn: the T265's roll, pitch and their rates as an input (the dataset's observation.attitude;
+    # deploy.contract attitude_names)
+    attitude: bool = False
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -146,6 +149,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.command_history must be an integer >= 0, got {self.command_history!r}")
         if self.command_history and self.policy != "cnn":
             raise ValueError(f"TrainConfig.command_history is a cnn input; the {self.policy!r} policy has none")
+        if self.attitude and self.policy != "cnn":
+            raise ValueError(f"TrainConfig.attitude is a cnn input; the {self.policy!r} policy has none")
         if not (self.command_period_s > 0 and math.isfinite(self.command_period_s)):
             raise ValueError(f"TrainConfig.command_period_s must be > 0 s, got {self.command_period_s!r}")
 
@@ -213,7 +218,8 @@ def dataset_stats(data: PolicyData, rows: np.ndarray, label_rows: np.ndarray | N
     label_rows = rows if label_rows is None else label_rows
     with torch.no_grad():
         feats = observation_features(torch.from_numpy(data.state[rows]), torch.from_numpy(data.setpoint[rows])).numpy()
-    return {"observation.state": {**_stats(data.state[rows]), "names": list(STATE_NAMES)},
+    extra = {} if data.attitude is None else {ATTITUDE_KEY: {**_stats(data.attitude[rows]), "names": list(ATTITUDE_NAMES)}}
+    return {**extra, "observation.state": {**_stats(data.state[rows]), "names": list(STATE_NAMES)},
             "observation.setpoint": {**_stats(data.setpoint[rows]), "names": list(SETPOINT_NAMES)},
             "action": {**_stats(data.action[label_rows]), "names": list(ACTION_NAMES)},
             "features": {**_stats(feats), "names": list(FEATURE_NAMES)}}  # fmt: skip
@@ -245,6 +251,8 @@ def apply_stats(policy: PilotPolicy, stats: dict) -> None:
     policy.action_norm.set_stats(stats["action"]["mean"], stats["action"]["std"])
     if hasattr(policy, "pixel_norm") and IMAGE_KEY in stats:  # cnn: the pixels' RGB 0..1 stats
         policy.pixel_norm.set_stats(stats[IMAGE_KEY]["mean"], stats[IMAGE_KEY]["std"])
+    if getattr(policy, "attitude_enabled", False):  # cnn reading the attitude
+        policy.attitude_norm.set_stats(stats[ATTITUDE_KEY]["mean"], stats[ATTITUDE_KEY]["std"])
 
 
 # --- checkpoints -------------------------------------------------------------------------
@@ -346,6 +354,10 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
     torch.set_num_threads(cfg.threads or 1)
     data = dataset if isinstance(dataset, PolicyData) else load_dataset(dataset)
     out = Path(out_dir)
+    if cfg.attitude and data.attitude is None:
+        raise DatasetError(f"{data.root}: the policy reads the attitude but the dataset has no {ATTITUDE_KEY} (converted "
+                           "from recordings made before the recorder logged roll and pitch): record again, or train "
+                           "without --attitude")
 
     rows = _training_rows(data, cfg, row_weights)
     stats = dataset_stats(data, rows.train, rows.train_labels)
@@ -355,7 +367,7 @@ def train(dataset: str | Path | PolicyData, out_dir: str | Path, config: TrainCo
     policy = _new_policy(cfg, stats, frames)
     global_batch, local_batch = _batch_sizes(len(rows.train), cfg.batch_size, dist)
     tensors = _Tensors.on_device(data, rows, cfg.frames, dist.device, frames, cfg.command_history,
-                                 cfg.command_period_s)
+                                 cfg.command_period_s, cfg.attitude)
     policy.to(dist.device)
     model = _data_parallel(policy, dist)
     opt = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -474,7 +486,7 @@ def _new_policy(cfg: TrainConfig, stats: dict, frames: np.ndarray | None = None)
     normalization (cnn: its image size from the frames)."""
     torch.manual_seed(cfg.seed)
     extra = {} if frames is None else {"image_size": tuple(frames.shape[1:3]), "command_history": cfg.command_history,
-                                       "command_period_s": cfg.command_period_s}
+                                       "command_period_s": cfg.command_period_s, "attitude": cfg.attitude}
     policy = build_policy(cfg.policy, history=cfg.frames, hidden=cfg.hidden, **extra)
     apply_stats(policy, stats)
     return policy
@@ -508,11 +520,13 @@ class _Tensors:
     # validation window (None: no such input)
     train_past: torch.Tensor | None = None
     val_past: torch.Tensor | None = None
+    # cnn reading the attitude: every row's observation.attitude [N, 4] (None: not read)
+    attitude: torch.Tensor | None = None
 
     @classmethod
     def on_device(cls, data: PolicyData, rows: _Rows, history: int, dev: torch.device,
                   frames: np.ndarray | None = None, command_history: int = 0,
-                  command_period_s: float = 0.5) -> "_Tensors":
+                  command_period_s: float = 0.5, attitude: bool = False) -> "_Tensors":
         images = None if frames is None else torch.from_numpy(np.ascontiguousarray(frames)).to(dev)
         past = [None, None]
         if command_history:
@@ -524,18 +538,21 @@ class _Tensors:
                    torch.from_numpy(window_indices(data.episode_index, history, rows.train)).to(dev),
                    torch.from_numpy(window_indices(data.episode_index, history, rows.val)).to(dev),
                    torch.from_numpy(rows.train_labels).to(dev), torch.from_numpy(rows.val_labels).to(dev),
-                   images, *past)  # fmt: skip
+                   images, *past, torch.from_numpy(data.attitude).to(dev) if attitude else None)  # fmt: skip
 
-    def inputs(self, w: torch.Tensor, past: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
-        """The policy's inputs for windows w [B, H]: (state, setpoint), and for a cnn the
-        newest frame's image [B, 3, H, W] RGB 0..1 (the contract's layout) and, given past
-        ([B, K] rows), its past commands [B, K, 4]."""
-        if self.images is None:
-            return self.state[w], self.setpoint[w]
-        img = self.images[w[:, -1]].permute(0, 3, 1, 2).float().mul_(1.0 / 255.0)
-        if past is None:
-            return self.state[w], self.setpoint[w], img
-        return self.state[w], self.setpoint[w], img, self.action[past]
+    def inputs(self, w: torch.Tensor, past: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """The policy's inputs (its forward's keywords) for windows w [B, H]: state, setpoint,
+        and for a cnn the newest frame's image [B, 3, H, W] RGB 0..1 (the contract's layout),
+        given past ([B, K] rows) its past commands [B, K, 4], and the windows' attitude [B, H, 4]
+        where it reads it."""
+        out = {"state": self.state[w], "setpoint": self.setpoint[w]}
+        if self.images is not None:
+            out["image"] = self.images[w[:, -1]].permute(0, 3, 1, 2).float().mul_(1.0 / 255.0)
+        if past is not None:
+            out["past_action"] = self.action[past]
+        if self.attitude is not None:
+            out["attitude"] = self.attitude[w]
+        return out
 
 
 def past_command_rows(episode_index: np.ndarray, label_rows: np.ndarray, count: int, period_frames: float) -> np.ndarray:
@@ -574,7 +591,8 @@ def _checkpoint_meta(cfg: TrainConfig, policy: PilotPolicy, stats: dict, data: P
             "contract": {"policy_type": cfg.policy, "rate_hz": data.fps, "history": cfg.frames, "channel_map": "AETR",
                          "state_names": list(STATE_NAMES), "setpoint_names": list(SETPOINT_NAMES),
                          "action_names": list(ACTION_NAMES), "source_dataset": data.repo_id,
-                         "command_history": cfg.command_history, "command_period_s": cfg.command_period_s}}  # fmt: skip
+                         "command_history": cfg.command_history, "command_period_s": cfg.command_period_s,
+                         **({"attitude_names": list(ATTITUDE_NAMES)} if cfg.attitude else {})}}  # fmt: skip
 
 
 def _camera_frames(data: PolicyData, cfg: TrainConfig, rows: _Rows, progress: bool) -> tuple[np.ndarray, dict]:
@@ -613,7 +631,7 @@ def _train_epoch(model: nn.Module, policy: PilotPolicy, opt, loss_fn: nn.Module,
     for b in batches:
         mine = torch.from_numpy(b[dist.rank * local_batch:(dist.rank + 1) * local_batch]).to(dist.device)
         w = t.train_windows[mine]
-        pred = model(*t.inputs(w, None if t.train_past is None else t.train_past[mine]), normalized=True)
+        pred = model(**t.inputs(w, None if t.train_past is None else t.train_past[mine]), normalized=True)
         loss = loss_fn(pred, policy.action_norm(t.action[t.train_targets[mine]]))
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -636,7 +654,7 @@ def _validation_loss(policy: PilotPolicy, t: _Tensors, loss_fn: nn.Module) -> fl
     with torch.no_grad():
         for i in range(0, n, 4096):
             w = t.val_windows[i:i + 4096]
-            pred = policy.forward_normalized(*t.inputs(w, None if t.val_past is None else t.val_past[i:i + 4096]))
+            pred = policy.forward_normalized(**t.inputs(w, None if t.val_past is None else t.val_past[i:i + 4096]))
             tgt = policy.action_norm(t.action[t.val_targets[i:i + 4096]])
             total += float(loss_fn(pred, tgt)) * len(w)
     policy.train()
