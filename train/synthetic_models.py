@@ -335,6 +335,24 @@ def past_command_probe_model(path: str | Path | None = None, contract: PolicyCon
     return _save(g.model(g.inputs(contract), y, contract, "past command probe"), path)
 
 
+def attitude_probe_model(path: str | Path | None = None, contract: PolicyContract | None = None):
+    """sticks = (roll, pitch, roll rate of the oldest attitude frame, x of the oldest state
+    frame): shows which attitude the runtime feeds, and that its frames are the state's (a cnn
+    contract with attitude_names; the image is declared, not read)."""
+    from deploy.contract import ATTITUDE_NAMES
+
+    contract = contract or contract_for("cnn", image=ImageSpec(height=8, width=8), attitude_names=ATTITUDE_NAMES)
+    if not contract.attitude_names:
+        raise ValueError("attitude_probe_model needs a contract with attitude_names")
+    g = _Graph()
+    att = g.op("Gather", ["attitude", g.const(0, "i", np.int64)], axis=1)  # [B, 4]: the oldest frame
+    first3 = g.op("Slice", [att, g.const([0], "s", np.int64), g.const([3], "e", np.int64), g.const([1], "ax", np.int64)])
+    x = g.op("Gather", ["state", g.const(0, "i", np.int64)], axis=2)  # [B, H]
+    x_old = g.op("Gather", [x, g.const([0], "i", np.int64)], axis=1)  # [B, 1]
+    y = g.op("Concat", [first3, x_old], axis=1)
+    return _save(g.model(g.inputs(contract), y, contract, "attitude probe"), path)
+
+
 def model_without_contract(path: str | Path | None = None):
     """A valid policy-shaped ONNX model with no contract in its metadata."""
     m = mlp_model(None, contract_for("mlp"))

@@ -211,3 +211,72 @@ def test_command_history_in_the_contract_and_the_model(tmp_path):
     pol = OnnxPolicy(tmp_path / "ok.onnx", state=state)
     pol.engage(Sticks(), POSE)
     assert np.isfinite(_tick(pol, state, 0)).all()
+
+
+# --- the attitude (contract.attitude_names): roll, pitch and their rates from the shared Pose ---
+
+
+def test_the_attitude_is_fed_from_the_pose_in_the_states_history_frames(tmp_path):
+    from deploy.contract import ATTITUDE_NAMES
+    from deploy.runtime import PolicyInputError
+    from pilot.highlevel.shared import Attitude
+
+    c = syn.contract_for("cnn", image=ImageSpec(height=8, width=8), history=3, rate_hz=50.0,
+                         attitude_names=ATTITUDE_NAMES)
+    syn.attitude_probe_model(tmp_path / "probe.onnx", contract=c)
+    state = high_level_state()
+    pol = OnnxPolicy(tmp_path / "probe.onnx", state=state)
+    assert pol.info.inputs["attitude"][1:] == [3, 4]
+    for k in range(30):  # 100 Hz ticks, 50 Hz history: the oldest slot is 2 frames = 0.04 s back
+        t = k * 0.01
+        pose = Pose((k / 1000.0, 1.0, 0.0), attitude=Attitude(roll=k / 100.0, pitch=-k / 200.0, roll_rate=k / 50.0))
+        state.write("image", np.random.default_rng(k).integers(0, 256, (8, 8, 3), dtype=np.uint8), t=t)
+        state.write("pose", pose, t=t)
+        roll, pitch, roll_rate, x_old = pol.infer(pose, SP, 0.01)
+        j = max(k - 4, 0)  # the oldest slot's tick
+        assert x_old == pytest.approx(j / 1000.0, abs=1e-6)  # the state's frame ...
+        assert (roll, pitch, roll_rate) == pytest.approx((j / 100.0, -j / 200.0, j / 50.0), abs=1e-6)  # ... is its
+    # a pose without its attitude (a source that gives no orientation) is an input error, and
+    # under the guard a breach: the PID flies
+    with pytest.raises(PolicyInputError, match="attitude"):
+        pol.infer(POSE, SP, 0.01)
+    ctrl = _guarded(tmp_path / "probe.onnx", state)
+    state.write("pose", POSE, t=1.0)
+    state.write("image", np.zeros((8, 8, 3), np.uint8), t=1.0)
+    ctrl.compute(POSE, SP, 0.01)
+    assert ctrl.rung == Rung.PID
+
+
+def test_attitude_names_in_the_contract_and_the_model(tmp_path):
+    from deploy.contract import ATTITUDE_NAMES, CONTRACT_KEY, attitude_vector
+    from deploy.runtime import PolicyLoadError
+    from pilot.highlevel.shared import Attitude
+    import onnx
+
+    c = syn.contract_for("cnn", image=ImageSpec(height=8, width=8), attitude_names=ATTITUDE_NAMES)
+    assert PolicyContract.from_json(c.to_json()).attitude_names == ATTITUDE_NAMES
+    # without it the JSON is what builds before the field wrote (they read it)
+    plain = syn.contract_for("cnn", image=ImageSpec(height=8, width=8))
+    assert "attitude" not in plain.to_json() and PolicyContract.from_json(plain.to_json()).attitude_names == ()
+    with pytest.raises(ContractError, match="only an image policy reads the attitude"):
+        syn.contract_for("mlp", attitude_names=ATTITUDE_NAMES)
+    with pytest.raises(ContractError, match="attitude features"):  # another order than the drone's
+        dataclasses.replace(c, attitude_names=ATTITUDE_NAMES[::-1]).check_compatible()
+    np.testing.assert_allclose(attitude_vector(Pose((0.0, 1.0, 0.0), attitude=Attitude(0.1, -0.2, 0.3, -0.4))),
+                               [0.1, -0.2, 0.3, -0.4], rtol=1e-6)
+    # a contract that asks for the attitude on a graph without that input does not load
+    syn.cnn_model(tmp_path / "m.onnx", contract=plain)
+    m = onnx.load(str(tmp_path / "m.onnx"))
+    for p in m.metadata_props:
+        if p.key == CONTRACT_KEY:
+            p.value = c.to_json()
+    onnx.save(m, str(tmp_path / "bad.onnx"))
+    with pytest.raises(PolicyLoadError, match="attitude"):
+        OnnxPolicy(tmp_path / "bad.onnx")
+    syn.cnn_model(tmp_path / "ok.onnx", contract=c)  # the synthetic cnn with the input loads and flies
+    state = high_level_state()
+    pol = OnnxPolicy(tmp_path / "ok.onnx", state=state)
+    pose = Pose((0.0, 1.0, 0.0), attitude=Attitude())
+    state.write("image", np.zeros((8, 8, 3), np.uint8), t=0.0)
+    state.write("pose", pose, t=0.0)
+    assert np.isfinite(pol.infer(pose, SP, 0.01)).all()

@@ -171,3 +171,17 @@ def test_attitude_against_hand_built_rotations(yaw, pitch, roll, w):
     b = f.t265_attitude_from_quaternion(_quat_of_matrix(_skew_exp(w, dt) @ r), w)
     assert roll_rate == pytest.approx(f.wrap_angle(b[0] - a[0]) / (2 * dt), abs=2e-4)
     assert pitch_rate == pytest.approx((b[1] - a[1]) / (2 * dt), abs=2e-4)
+
+
+def test_pose_from_t265_fills_the_attitude_from_the_same_quaternion():
+    from pilot.highlevel.pose import pose_from_t265
+    from pilot.highlevel.shared import Attitude
+
+    r = _ry(0.7) @ _rx(-0.2) @ _rz(0.15)
+    q, w = _quat_of_matrix(r), (0.1, -0.4, 0.25)
+    pose = pose_from_t265((1.0, 2.0, 3.0), q, (0.5, 0.0, -0.5), w)
+    assert type(pose.attitude) is Attitude
+    assert (pose.attitude.roll, pose.attitude.pitch) == (pytest.approx(0.15), pytest.approx(-0.2))
+    assert (pose.attitude.roll, pose.attitude.pitch, pose.attitude.roll_rate, pose.attitude.pitch_rate) == \
+        f.t265_attitude_from_quaternion(q, w)
+    assert pose.yaw == pytest.approx(0.7) and pose.yaw_rate == -0.4  # as before: the y component

@@ -267,3 +267,19 @@ def test_sticks_to_channels_is_normalized_to_us_per_stick():
             ch = s.to_channels_us(cmap)
             assert [ch[cmap.roll], ch[cmap.pitch], ch[cmap.throttle], ch[cmap.yaw]] == \
                    [normalized_to_us(v) for v in values]
+
+
+def test_attitude_is_checked_and_optional_in_a_pose():
+    import dataclasses
+
+    from pilot.highlevel.shared import Attitude, Pose
+
+    assert Pose((0.0, 1.0, 0.0)).attitude is None  # a source without orientation
+    a = Attitude(0.1, -0.2, 0.3, -0.4)
+    assert Pose((0.0, 1.0, 0.0), attitude=a).attitude == a
+    with pytest.raises(ValueError, match="must be finite"):
+        Attitude(0.1, float("nan"))
+    with pytest.raises(ValueError, match="attitude must be an Attitude or None"):
+        Pose((0.0, 1.0, 0.0), attitude=(0.1, 0.2, 0.0, 0.0))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.roll = 1.0

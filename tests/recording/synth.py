@@ -11,7 +11,7 @@ from pilot.midlevel.switch import EventKind, SwitchEvent
 from pilot.rc import sbus
 from pilot.rc.frame import RcFrame
 from pilot.recorder import Recorder
-from pilot.highlevel.shared import Pose, Setpoint, Sticks
+from pilot.highlevel.shared import Attitude, Pose, Setpoint, Sticks
 
 
 def rc_record(t: float, sticks: Sticks, wire: str = "rx", armed: bool = True, cyber: bool = False,
@@ -31,11 +31,14 @@ def sticks_at(t: float) -> Sticks:
 
 def write_flight(path, duration_s: float = 3.0, *, gap: tuple[float, float] | None = None, armed_until: float | None = None,
                  duplicate_every: int = 0, swap_every: int = 0, skip_topics: tuple[str, ...] = (),
-                 engage: tuple[float, float] | None = None, close: bool = True, **rec_kw) -> Recorder:
+                 engage: tuple[float, float] | None = None, close: bool = True, attitude: bool = False,
+                 **rec_kw) -> Recorder:
     """A flight: pose 200 Hz, RC frames 7 ms (rx + fc), setpoint 20 Hz. gap: (t0, t1) with no
     samples at all (a clock jump); armed_until: disarm there; duplicate_every: every n-th
     pose sample written twice; swap_every: every n-th pair of pose samples written out of
-    order; engage: (t_on, t_off) the cyber pilot flies (fc frames CYBER, takeover at t_off)."""
+    order; engage: (t_on, t_off) the cyber pilot flies (fc frames CYBER, takeover at t_off);
+    attitude: the poses carry roll = 0.02 t, pitch = 0.01 - 0.03 t (rad) and those rates (rad/s),
+    as the recorder logs them since it logs the attitude (False: a recording made before)."""
     rec = Recorder(path, {"mission": "hover", "task": "fly the hover mission", "controller": "pid"}, **rec_kw)
     todo = []  # (t, order, action): written in time order, as a live recorder gets them
     for k in range(int(duration_s / 0.005) + 1):
@@ -43,7 +46,8 @@ def write_flight(path, duration_s: float = 3.0, *, gap: tuple[float, float] | No
         if gap and gap[0] < t < gap[1]:
             continue
         if "/pose/state" not in skip_topics:
-            pose = Pose((0.1 * t, 1.0 + 0.01 * t, -0.05 * t), (0.1, 0.01, -0.05), yaw=3.0 + 0.5 * t, yaw_rate=0.5)
+            pose = Pose((0.1 * t, 1.0 + 0.01 * t, -0.05 * t), (0.1, 0.01, -0.05), yaw=3.0 + 0.5 * t, yaw_rate=0.5,
+                        attitude=Attitude(0.02 * t, 0.01 - 0.03 * t, 0.02, -0.03) if attitude else None)
             if swap_every and k % swap_every == 1:
                 nxt = Pose((0.1 * (t + 0.005), 1.0, 0.0))
                 todo.append((t, 0, lambda t=t, p=nxt: rec.log_pose(t + 0.005, p)))  # the next sample first
@@ -90,8 +94,9 @@ def write_every_topic(path, duration_s: float = 1.0, **rec_kw) -> set[str]:
         task = rec.task(state)
         for k in range(int(duration_s * 200) + 1):
             t = k / 200
-            pose = Pose((0.1 * t, 1.0, -0.05 * t), (0.1, 0.0, -0.05), yaw=0.2 * t, yaw_rate=0.2)
-            state.write_many({"pose": pose, "truth": pose, "inertial": Inertial(
+            truth = Pose((0.1 * t, 1.0, -0.05 * t), (0.1, 0.0, -0.05), yaw=0.2 * t, yaw_rate=0.2)  # no attitude
+            pose = Pose(truth.position, truth.velocity, truth.yaw, truth.yaw_rate, Attitude(0.01 * t, -0.02, 0.01, 0.0))
+            state.write_many({"pose": pose, "truth": truth, "inertial": Inertial(
                 (0.0, 0.01, 0.0), (0.0, 0.0, 9.81), *((1.0 + t, t) if k % 2 else ()))}, t)  # fmt: skip
             if k % 2 == 0:
                 s = sticks_at(t)

@@ -130,6 +130,16 @@ def test_convert_options(recordings, tmp_path, capsys):
     assert rc == 2 and "--no-video" in err
     rc, err, _ = convert(capsys, tmp_path / "size", "s", plain, "--no-video", "--image-size", "48x64")
     assert rc == 2 and "--image-size sizes the FPV video feature; --no-video writes none" in err
+    # --attitude requires observation.attitude's source in every recording (these were made without it);
+    # --no-attitude leaves it out of flights that have it
+    rc, err, _ = convert(capsys, tmp_path / "att", "a", plain, "--no-video", "--attitude")
+    assert rc == 2 and "no attitude in /pose/state (attitude was required)" in err
+    tilted = tmp_path / "tilted.mcap"
+    write_flight(tilted, 2.0, attitude=True)
+    _, _, info = convert(capsys, tmp_path / "tilt", "t", str(tilted), "--no-video")
+    assert "observation.attitude" in info["features"]  # the default: written when the recordings have it
+    _, _, info = convert(capsys, tmp_path / "noatt", "n", str(tilted), "--no-video", "--no-attitude")
+    assert "observation.attitude" not in info["features"]  # --no-attitude
 
 
 def test_convert_image_size_sizes_the_video(tmp_path, capsys):

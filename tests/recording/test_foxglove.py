@@ -168,7 +168,8 @@ def test_messages_of_every_topic_fit_their_schema(tmp_path):
     # unknown values are left out (never null), and only where the schema allows it
     assert absent == {"/inertial": {"baro_altitude", "t_sample"}, "/gnss": {"lat_deg", "lon_deg", "alt_m"},
                       "/rc/rx": {"channels_us", "seq"}, "/authority": {"engaged"},
-                      "/crsf/telemetry": {"decoded"}, "/policy/shadow": {"would_be", "diff", "infer_s"}}
+                      "/crsf/telemetry": {"decoded"}, "/policy/shadow": {"would_be", "diff", "infer_s"},
+                      "/truth/state": {"roll", "pitch", "roll_rate", "pitch_rate"}}  # the sim's truth has no attitude
 
 
 def _node_tools() -> tuple[str | None, str]:

@@ -208,3 +208,41 @@ def test_frame_transform_puts_t265_in_a_z_up_world(tmp_path):
     tf = read_recording(tmp_path / "tf.mcap").topic("/tf")
     assert [t for t, _ in tf] == [0, 1_000_000_000, 2_000_000_000]
     assert tf[0][1]["child_frame_id"] == "t265" and tf[0][1]["parent_frame_id"] == "world"
+
+
+def test_pose_carries_the_t265s_full_orientation_and_the_state_its_attitude():
+    """/pose's quaternion is the T265's own (up to sign) for tilted attitudes, built here from
+    rotation matrices by hand; /pose/state carries roll, pitch and their rates; a pose without
+    an attitude (the sim's truth, older sources) gives the yaw-only quaternion and no fields."""
+    import math
+
+    from pilot.highlevel.pose import pose_from_t265
+    from pilot.recorder import messages as m
+
+    def rot(axis, a):
+        c, s = math.cos(a), math.sin(a)
+        i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
+        r = np.eye(3)
+        r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+        return r
+
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        yaw, pitch, roll = rng.uniform(-3, 3), rng.uniform(-1.2, 1.2), rng.uniform(-3, 3)
+        r = rot("y", yaw) @ rot("x", pitch) @ rot("z", roll)
+        # the quaternion of r (w >= 0; r is never a half-turn here with probability 1)
+        w = math.sqrt(max(0.0, 1 + np.trace(r))) / 2
+        q = (w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w))
+        if w < 0.1:
+            continue  # numerically poor branch of this textbook formula: skip rather than trust
+        pose = pose_from_t265((0.1, 1.0, -0.2), q, (0.0, 0.0, 0.0), (0.3, -0.2, 0.1))
+        o = m.orientation(pose)
+        got = np.array([o["w"], o["x"], o["y"], o["z"]])
+        assert abs(abs(float(got @ np.array(q))) - 1.0) < 1e-9  # the same rotation
+        st = m.pose_state(0, pose)
+        assert (st["roll"], st["pitch"]) == (pytest.approx(roll), pytest.approx(pitch))
+        assert {"roll_rate", "pitch_rate"} <= set(st)
+    flat = Pose((0.0, 1.0, 0.0), yaw=0.4)
+    o = m.orientation(flat)
+    assert (o["x"], o["z"]) == (0.0, 0.0) and o["y"] == pytest.approx(math.sin(0.2))
+    assert not {"roll", "pitch", "roll_rate", "pitch_rate"} & set(m.pose_state(0, flat))

@@ -55,6 +55,7 @@ def test_train_options_reach_the_checkpoint(dataset_dir, tmp_path, capsys):
     (("--hidden", "a,b"), "--hidden takes comma-separated layer widths"),
     (("--policy", "history", "--command-history", "2"), "are for --policy cnn"),
     (("--command-period", "0.2",), "are for --policy cnn"),
+    (("--policy", "history", "--attitude"), "--attitude is for --policy cnn"),
 ])
 def test_train_refuses(argv, words, dataset_dir, tmp_path, capsys):
     rc, o = run(capsys, "train", "--dataset", str(dataset_dir), "--out", str(tmp_path), *argv)

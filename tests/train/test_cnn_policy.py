@@ -214,3 +214,103 @@ def test_past_commands_are_an_input_from_the_cli_to_the_onnx_and_carry_what_the_
         again = policy(torch.from_numpy(s), torch.from_numpy(sp), torch.from_numpy(img),
                        torch.from_numpy(other.astype(np.float32))).numpy()  # fmt: skip
     assert np.array_equal(pred, again)
+
+
+@pytest.fixture(scope="module")
+def tilt_dataset(tmp_path_factory):
+    """4 episodes x 150 frames at 50 fps with observation.attitude: the roll stick answers the
+    tilt (roll and pitch, their rates), which no image shows."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("tilt") / "ds"
+    ds = LeRobotDataset.create("test/cnn_tilt", 50, dataset_features(with_video=True, image_shape=(H, W, 3),
+                                                                      attitude=True), root=root, use_videos=True)
+    rng = np.random.default_rng(2)
+    try:
+        for e in range(4):
+            for k in range(150):
+                att = np.array([0.05 * np.sin(0.07 * k + e), 0.04 * np.cos(0.05 * k + 2 * e), 0.0, 0.0], np.float32)
+                att[2:] = rng.normal(0, 0.1, 2)
+                roll = float(np.clip(8.0 * att[0] - 5.0 * att[1] + 0.5 * att[2], -1, 1))
+                frame = {"observation.state": np.zeros(8, np.float32), "observation.setpoint": np.zeros(8, np.float32),
+                         "action": np.array([roll, 0.0, -0.1, 0.0], np.float32), "control_source": np.array([0]),
+                         "takeover": np.array([0]), "task": "cnn", "observation.attitude": att,
+                         IMAGE_KEY: rng.integers(40, 200, (H, W, 3), dtype=np.uint8)}  # fmt: skip
+                ds.add_frame(frame)
+            ds.save_episode()
+    finally:
+        ds.finalize()
+    return root
+
+
+def test_the_attitude_is_an_input_from_the_cli_to_the_onnx_and_the_drone(tilt_dataset, battery_dataset, tmp_path,
+                                                                          capsys):
+    from deploy.contract import ATTITUDE_NAMES
+    from deploy.runtime import OnnxPolicy, PolicyInputError
+    from pilot.cli import main
+    from pilot.highlevel.shared import Attitude, Pose, SharedState, Setpoint, Sticks
+    from train.data import load_dataset, shifted_rows
+    from train.export import compare_with_torch, onnx_session, read_contract
+    from train.trainer import load_checkpoint
+    from train.vision_data import load_frames
+
+    ck = tmp_path / "ck"
+    rc = main(["train", "--dataset", str(tilt_dataset), "--policy", "cnn", "--out", str(ck), "--epochs", "25",
+               "--batch-size", "64", "--lr", "0.002", "--hidden", "32", "--patience", "0", "--val-fraction", "0.25",
+               "--threads", "1", "--attitude", "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    policy, meta = load_checkpoint(ck, expect_type="cnn")
+    assert meta["policy_config"]["attitude"] is True
+    assert meta["contract"]["attitude_names"] == list(ATTITUDE_NAMES)
+    assert {"attitude_norm.mean", "attitude_norm.std"} <= set(policy.state_dict())  # normalization in the model
+    data = load_dataset(tilt_dataset)
+    assert data.attitude is not None and data.attitude.shape == (len(data), 4)
+    val = np.flatnonzero(np.isin(data.episode_index, meta["dataset"]["val_episodes"]))
+    frames, _ = load_frames(data, cache_dir=tmp_path / "cache")
+    img = (np.asarray(frames[val]).transpose(0, 3, 1, 2) / 255.0).astype(np.float32)
+    s, sp, att = data.state[val][:, None], data.setpoint[val][:, None], data.attitude[val][:, None]
+    with torch.no_grad():
+        pred = policy(torch.from_numpy(s), torch.from_numpy(sp), torch.from_numpy(img),
+                      attitude=torch.from_numpy(att)).numpy()
+    # the held-out episode's roll stick comes from the tilt alone (the images are noise); each
+    # state row learned the action the delay estimate paired it with
+    rows, labels = shifted_rows(data.episode_index, val, meta["action_delay"]["frames"])
+    assert np.corrcoef(pred[np.searchsorted(val, rows), 0], data.action[labels, 0])[0, 1] > 0.8
+    assert main(["export", str(ck), str(tmp_path / "p.onnx")]) == 0
+    assert read_contract(tmp_path / "p.onnx").attitude_names == ATTITUDE_NAMES
+    assert [i.name for i in onnx_session(tmp_path / "p.onnx").get_inputs()] == ["state", "setpoint", "image", "attitude"]
+    assert compare_with_torch(ck, tmp_path / "p.onnx", s, sp, img, attitude=att) < 1e-5
+    # on board: the runtime feeds the shared Pose's attitude, in ATTITUDE_NAMES order
+    state = SharedState({"pose": Pose, "image": np.ndarray})
+    onboard = OnnxPolicy(tmp_path / "p.onnx", state)
+    i = 5
+    pose = Pose((0.0, 1.0, 0.0), attitude=Attitude(*(float(v) for v in data.attitude[val[i]])))
+    state.write("image", frames[val[i]], 0.0)
+    state.write("pose", pose, 0.0)
+    onboard.engage(Sticks())
+    got = onboard.infer(pose, Setpoint((0.0, 1.0, 0.0)), 0.01)
+    np.testing.assert_allclose(got, pred[i], atol=1e-5)
+    with pytest.raises(PolicyInputError, match="attitude"):  # a pose source without orientation
+        onboard.infer(Pose((0.0, 1.0, 0.0)), Setpoint((0.0, 1.0, 0.0)), 0.01)
+    # a dataset without the feature (recorded before the recorder logged it) is refused, named
+    capsys.readouterr()
+    rc = main(["train", "--dataset", str(battery_dataset), "--policy", "cnn", "--out", str(tmp_path / "no"),
+               "--epochs", "1", "--attitude", "--no-progress"])
+    assert rc == 1 and "observation.attitude" in capsys.readouterr().err
+
+
+def test_attitude_shapes_and_older_checkpoints():
+    torch.manual_seed(0)
+    p = build_policy("cnn", history=2, hidden=(16,), image_size=(H, W), attitude=True).eval()
+    state, sp, img = torch.zeros(3, 2, 8), torch.zeros(3, 2, 8), torch.rand(3, 3, H, W)
+    a = p(state, sp, img, attitude=torch.zeros(3, 2, 4))
+    assert not torch.allclose(a, p(state, sp, img, attitude=torch.full((3, 2, 4), 0.3)))  # it is read
+    with pytest.raises(ValueError, match=r"attitude \[B, 2, 4\]"):
+        p(state, sp, img)
+    with pytest.raises(ValueError, match=r"attitude \[B, 2, 4\]"):
+        p(state, sp, img, attitude=torch.zeros(3, 1, 4))
+    q = build_policy("cnn", **p.config())
+    q.load_state_dict(p.state_dict())  # config round trip
+    # a policy without it keeps the checkpoint layout and config of the older ones
+    old = build_policy("cnn", history=1, hidden=(16,), image_size=(H, W))
+    assert "attitude" not in old.config() and not any(k.startswith("attitude") for k in old.state_dict())

@@ -181,3 +181,45 @@ def test_a_shard_job_pickles_for_the_workers():
 
     job = ShardJob((("a.mcap",), ("b.mcap", "c.mcap")), "/tmp/x", ConvertConfig(workers=2), "local/x")
     assert pickle.loads(pickle.dumps(job)) == job
+
+
+def test_the_attitude_is_its_own_feature_where_the_recordings_have_it(tmp_path):
+    """observation.attitude: interpolated from /pose/state (roll = 0.02 t, pitch = 0.01 - 0.03 t
+    in the synthetic flights), read back by lerobot's own loader; observation.state is the same
+    with or without it; recordings made before it was logged convert without it; mixed ones are
+    refused, in one process and in shards."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from deploy.contract import ATTITUDE_NAMES
+    from tests.recording.synth import write_flight
+    from train.convert import ConversionError
+    from train.data import load_dataset
+    from train.features import ATTITUDE_KEY
+
+    new, old = tmp_path / "new.mcap", tmp_path / "old.mcap"
+    write_flight(new, 3.0, attitude=True)
+    write_flight(old, 3.0)
+    cfg = ConvertConfig(video=False)
+    quiet = {"progress": lambda m: None}
+    t0 = convert([str(new)], tmp_path / "with", cfg, **quiet).spans[0][1]  # s: the episode's first frame
+    info = json.loads((tmp_path / "with" / "meta" / "info.json").read_text())
+    assert info["features"][ATTITUDE_KEY]["names"] == list(ATTITUDE_NAMES)
+    ds = LeRobotDataset("local/with", root=tmp_path / "with")
+    for i in (0, 37, len(ds) - 1):
+        row = ds[i]
+        t = float(row["timestamp"]) + t0
+        np.testing.assert_allclose(row[ATTITUDE_KEY].numpy(), [0.02 * t, 0.01 - 0.03 * t, 0.02, -0.03], atol=1e-5)
+    data = load_dataset(tmp_path / "with")
+    assert data.attitude.shape == (len(data), 4)
+    convert([str(new)], tmp_path / "without", ConvertConfig(video=False, attitude=False), **quiet)
+    plain = load_dataset(tmp_path / "without")
+    assert plain.attitude is None and np.array_equal(plain.state, data.state)  # the state's layout is untouched
+    convert([str(old)], tmp_path / "old", cfg, **quiet)  # recorded before the attitude was logged
+    assert load_dataset(tmp_path / "old").attitude is None
+    with pytest.raises(ConversionError, match="no attitude"):
+        convert([str(old)], tmp_path / "req", ConvertConfig(video=False, attitude=True), **quiet)
+    with pytest.raises(ConversionError, match="no attitude in /pose/state .*other recordings have it"):
+        convert([str(new), str(old)], tmp_path / "mixed", cfg, **quiet)
+    with pytest.raises(ConversionError, match="others not"):  # each shard alone is consistent
+        convert([str(new), str(old)], tmp_path / "mixed2", ConvertConfig(video=False, workers=2), **quiet)
+
