@@ -114,12 +114,13 @@ def t265_attitude_from_quaternion(q, angular_velocity) -> tuple[float, float, fl
     s = -r12
     pitch = math.asin(1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
     roll = math.atan2(r10, r11)
-    # the angular velocity in the heading frame: (cos, sin) of yaw from the same column
-    n = math.hypot(r02, r22)
-    c, sn = (r22 / n, r02 / n) if n > 0.0 else (1.0, 0.0)
-    pitch_rate = c * wx - sn * wz
-    roll_rate = (sn * wx + c * wz) / n if n > 0.0 else 0.0  # n = cos(pitch)
-    return roll, pitch, float(roll_rate), float(pitch_rate)
+    # the angular velocity in the heading frame: (cos, sin) of yaw from the same column, whose
+    # length is cos(pitch) (the pose task runs this at 200 Hz: plain float arithmetic)
+    n = math.sqrt(r02 * r02 + r22 * r22)
+    if n == 0.0:  # pitch +-90 deg: yaw and roll are one axis, their rates undefined
+        return roll, pitch, 0.0, 0.0
+    c, sn = r22 / n, r02 / n
+    return roll, pitch, (sn * wx + c * wz) / n, c * wx - sn * wz
 
 
 def heading_axes(psi: float) -> tuple[np.ndarray, np.ndarray]:

@@ -276,7 +276,9 @@ class Attitude:
     pitch_rate: float = 0.0
 
     def __init__(self, roll: float = 0.0, pitch: float = 0.0, roll_rate: float = 0.0, pitch_rate: float = 0.0) -> None:
-        if not (isfinite(roll) and isfinite(pitch) and isfinite(roll_rate) and isfinite(pitch_rate)):
+        # one test for the common case (a finite sum: all finite, unless a huge one overflowed)
+        if not isfinite(roll + pitch + roll_rate + pitch_rate) and not (
+                isfinite(roll) and isfinite(pitch) and isfinite(roll_rate) and isfinite(pitch_rate)):
             raise ValueError(f"Attitude roll {roll}, pitch {pitch}, roll_rate {roll_rate} and pitch_rate "
                              f"{pitch_rate} must be finite")
         d = self.__dict__

@@ -120,3 +120,37 @@ def test_compiled_runner_sensor_readings_equal_scheduler():
     assert a.imu.latest == b.imu.latest
     assert a.barometer.latest == b.barometer.latest
     assert a.physics.data.qvel.tobytes() == b.physics.data.qvel.tobytes()
+
+
+def test_t265_attitude_is_the_bodys_tilt_in_the_t265_axes():
+    """The sim's T265 quaternion and angular velocity give the high level's Attitude in the T265
+    axes: pitch + = nose up, roll + = right side up, i.e. minus the body's FLU (ZYX) pitch and
+    roll from MuJoCo's own state, and their rates from the body rates by the ZYX kinematics."""
+    from pilot.highlevel.pose import pose_from_t265
+    from sim.frames import euler_from_quat, quat_mul
+    from sim.sensors import T265Config
+
+    quiet = T265Config(position_noise_m=0.0, velocity_noise_m_s=0.0, orientation_noise_rad=0.0, latency_s=0.0)
+    sim = Simulator(SimConfig(t265=quiet), seed=0)
+    assert sim.arm(throttle=-0.1)
+    d = sim.physics.data
+    yaw, roll_w, pitch_w = 0.4, 0.12, -0.08  # FLU: roll right side down +, pitch nose down +
+    q = quat_mul(quat_mul(yaw_quat(yaw), (math.cos(pitch_w / 2), 0.0, math.sin(pitch_w / 2), 0.0)),
+                 (math.cos(roll_w / 2), math.sin(roll_w / 2), 0.0, 0.0))  # ZYX: yaw, then pitch, then roll
+    d.qpos[3:7] = q
+    d.qvel[3:6] = (0.3, -0.2, 0.1)  # body rates p, q, r (rad/s, FLU)
+    import mujoco
+
+    mujoco.mj_forward(sim.physics.model, d)  # sensordata of the state set above
+    sim.t265.step(sim.time)  # a sample of it, without latency
+    s = sim.t265.latest
+    pose = pose_from_t265(s.position, s.quaternion, s.velocity, s.angular_velocity)
+    r, p, y = euler_from_quat(*q)
+    assert (r, p) == (pytest.approx(roll_w), pytest.approx(pitch_w))  # the independent reading of q
+    assert pose.attitude.roll == pytest.approx(-roll_w, abs=1e-9)  # right side down = right side not up
+    assert pose.attitude.pitch == pytest.approx(-pitch_w, abs=1e-9)  # FLU nose down = T265 nose up negated
+    bp, bq, br = 0.3, -0.2, 0.1
+    roll_dot = bp + math.tan(pitch_w) * (bq * math.sin(roll_w) + br * math.cos(roll_w))
+    pitch_dot = bq * math.cos(roll_w) - br * math.sin(roll_w)
+    assert pose.attitude.roll_rate == pytest.approx(-roll_dot, abs=1e-9)
+    assert pose.attitude.pitch_rate == pytest.approx(-pitch_dot, abs=1e-9)
