@@ -37,8 +37,9 @@ class MarkerFix:
 
 def marker_fix(marker: Marker, pose: Pose, mount: CameraMount = QUAD330_FPV_MOUNT) -> MarkerFix:
     """Where a detected marker is, in the T265 frame. The drone's roll and pitch are taken as
-    zero (Pose holds yaw only): at hover tilts of a few degrees the error is about
-    tilt(rad) x distance, e.g. 2 deg at 2 m = 7 cm; re-aiming as the drone approaches removes it."""
+    zero (the yaw alone is used, even where the pose has its attitude: the paper's pipeline as
+    measured): at hover tilts of a few degrees the error is about tilt(rad) x distance, e.g.
+    2 deg at 2 m = 7 cm; re-aiming as the drone approaches removes it."""
     if not math.isfinite(marker.distance_m):
         raise VisionError(f"marker {marker.id} has no pose (its size is unknown to the detector)")
     r = mount.rotation_body_from_optical()
