@@ -13,9 +13,10 @@ Who knows what:
   to the true goal (a function of where the drone is, not of time, so the sticks it shows are
   a function of what the drone sees);
 - the image policy (train.policies.CnnPolicy) gets the FPV image, the on-board inertial
-  signals (T265 velocity in the heading frame, yaw rate) and, with command_history, its own
-  past commands (the throttle that holds the drone up on this battery), never the goal: the
-  setpoint input of its graph is not read;
+  signals (T265 velocity in the heading frame, yaw rate), with attitude the T265's roll and
+  pitch and their rates (the camera is fixed to the body: the marker's place in the image moves
+  with the tilt) and, with command_history, its own past commands (the throttle that holds the
+  drone up on this battery), never the goal: the setpoint input of its graph is not read;
 - the paper's pipeline (the baseline) gets the FPV image at 320 x 240 through the vision
   thread (ArUco detection, pilot.highlevel.vision.task) -> the marker mission
   (pilot.highlevel.vision.approach.MarkerApproachMission, re-aimed at each detection) -> PID.

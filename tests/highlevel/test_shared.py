@@ -239,8 +239,10 @@ def test_records_with_their_own_init_stay_frozen_dataclasses():
     import dataclasses
     import pickle
 
+    from pilot.highlevel.shared import Attitude
+
     for rec in (Pose((1.0, 2.0, 3.0), yaw_rate=0.5), Setpoint((1.0, 2.0, 3.0), 0.1, acceleration=(0.0, 1.0, 0.0)),
-                Sticks(pitch=0.5)):
+                Sticks(pitch=0.5), Pose((1.0, 2.0, 3.0), attitude=Attitude(0.1, -0.2, 0.3, 0.0))):
         with pytest.raises(dataclasses.FrozenInstanceError):
             rec.yaw = 0.2  # type: ignore[misc]
         cls = type(rec)
@@ -251,6 +253,7 @@ def test_records_with_their_own_init_stay_frozen_dataclasses():
                {f.name: getattr(cls(**({"position": (0.0, 0.0, 0.0)} if cls is not Sticks else {})), f.name)
                 for f in dataclasses.fields(cls) if f.name != "position"}
     huge = (1e308, 1e308, 0.0)
+    assert Attitude(1e308, 1e308).roll == 1e308  # a finite attitude whose sum overflows is kept
     assert Pose(huge).position is huge and Setpoint((0.0, 0.0, 0.0), velocity=huge).velocity is huge
     with pytest.raises(ValueError, match="Pose yaw"):
         Pose((0.0, 0.0, 0.0), yaw=float("nan"))
