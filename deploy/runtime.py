@@ -23,10 +23,11 @@ the ring with the human's sticks (the hover throttle the human was holding), and
 without that seed is a PolicyInputError. A contract with attitude_names also gets "attitude":
 the pose's roll, pitch and their rates (pilot.highlevel.shared.Attitude, deploy.contract
 attitude_vector), the same history frames as the state; a pose without an attitude (a source
-that gives no orientation) is a PolicyInputError (a breach under the guard: the PID flies). An image that cannot be trusted is an `ImageInputError`
-(the guard's breach: the PID flies): none yet, older than max_image_age_s behind the newest
-pose (stale: the camera stopped), or new frames with unchanged pixels for longer than
-max_frozen_s (frozen: a driver re-sending its last buffer). onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
+that gives no orientation) is a PolicyInputError (a breach under the guard: the PID flies).
+An image that cannot be trusted is an `ImageInputError` (the guard's breach: the PID flies):
+none yet, older than max_image_age_s behind the newest pose (stale: the camera stopped), or
+new frames with unchanged pixels for longer than max_frozen_s (frozen: a driver re-sending
+its last buffer). onnxruntime runs on one intra-op and one inter-op thread, sequentially, so
 a 100 Hz control thread owns one core and nothing spins. `infer` returns the raw action (may
 be non-finite: the guard, deploy.guard, decides); `compute` is the plain Controller call.
 """

@@ -218,7 +218,9 @@ def dataset_stats(data: PolicyData, rows: np.ndarray, label_rows: np.ndarray | N
     label_rows = rows if label_rows is None else label_rows
     with torch.no_grad():
         feats = observation_features(torch.from_numpy(data.state[rows]), torch.from_numpy(data.setpoint[rows])).numpy()
-    extra = {} if data.attitude is None else {ATTITUDE_KEY: {**_stats(data.attitude[rows]), "names": list(ATTITUDE_NAMES)}}
+    extra = {}
+    if data.attitude is not None:
+        extra[ATTITUDE_KEY] = {**_stats(data.attitude[rows]), "names": list(ATTITUDE_NAMES)}
     return {**extra, "observation.state": {**_stats(data.state[rows]), "names": list(STATE_NAMES)},
             "observation.setpoint": {**_stats(data.setpoint[rows]), "names": list(SETPOINT_NAMES)},
             "action": {**_stats(data.action[label_rows]), "names": list(ACTION_NAMES)},
