@@ -298,12 +298,13 @@ def _fly_one(model: str, folder: Path, cfg: ImproveConfig, r: int, k: int) -> di
 # --- data ---------------------------------------------------------------------------------------
 
 
-def _convert(recordings: list[Path], root: Path, **robot_type) -> dict:
-    """The recordings as a dataset with the intervention features, no video; robot_type=...:
-    the base's (lerobot aggregates only datasets of one robot type; None is one)."""
+def _convert(recordings: list[Path], root: Path, **like_base) -> dict:
+    """The recordings as a dataset with the intervention features, no video; like_base:
+    robot_type=... and attitude=..., the base's (lerobot aggregates only datasets of one robot
+    type and the same features; robot type None is one)."""
     from train.convert import ConvertConfig, convert
 
-    cfg = ConvertConfig(video=False, interventions=True, **robot_type)
+    cfg = ConvertConfig(video=False, interventions=True, **like_base)
     rep = convert([str(p) for p in recordings], root, cfg, repo_id=f"local/{root.name}", overwrite=True,
                   progress=lambda msg: None)
     return {"episodes": rep.episodes, "frames": rep.frames, "frames_by_source": rep.frames_by_source,
@@ -417,6 +418,7 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
     evaluated the same way (reused_round0)."""
     from sim.parallel import process_map
     from train.aggregate import aggregate, open_dataset, with_intervention_features
+    from train.features import ATTITUDE_KEY
     from train.export import export_onnx
 
     out = Path(out)
@@ -441,7 +443,9 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         if not (Path(base) / "meta" / "info.json").is_file():
             raise ImproveError(f"{base}: not a LeRobot dataset (no meta/info.json)")
         with_intervention_features(base, data_dir / "base", expert=False)
-    robot_type = open_dataset(data_dir / "base").meta.robot_type
+    base_meta = open_dataset(data_dir / "base").meta
+    robot_type = base_meta.robot_type
+    attitude = ATTITUDE_KEY in base_meta.features  # a base made before the attitude was logged has none
     base_minutes = _human_minutes_of(data_dir / "base")
     report["base_human_minutes"] = base_minutes
 
@@ -488,7 +492,7 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         else:
             flights, files = [], [Path(p) for p in given]
         lap("fly")
-        conv = _convert(files, rd / "dataset", robot_type=robot_type)
+        conv = _convert(files, rd / "dataset", robot_type=robot_type, attitude=attitude)
         rounds_data.append(rd / "dataset")
         aggregate(rounds_data, rd / "aggregate")
         d, w = training_data(rd / "aggregate", cfg)

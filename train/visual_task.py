@@ -478,6 +478,7 @@ def dagger_round(task: MarkerHoldTask, policy: str, base: str | Path, out_dir: s
     from sim.parallel import process_map
     from train.convert import ConvertConfig, convert
     from train.dataset_tools import merge
+    from train.features import ATTITUDE_KEY
 
     out = Path(out_dir)
     flights = out / "flights"
@@ -486,9 +487,11 @@ def dagger_round(task: MarkerHoldTask, policy: str, base: str | Path, out_dir: s
     res = process_map(partial(_student_one, task, flights, seed, str(policy), progress), list(range(episodes)), workers)
     fly_s = time.perf_counter() - t0
     t1 = time.perf_counter()
+    # the base's features (lerobot merges equal ones only): the attitude where the base has it
+    attitude = ATTITUDE_KEY in json.loads((Path(base) / "meta" / "info.json").read_text())["features"]
     rep = convert([r["file"] for r in res], out / "flights_dataset",
-                  ConvertConfig(image_size=image_size, interventions=True, workers=workers), repo_id="local/flights_dataset",
-                  progress=lambda msg: None)  # fmt: skip
+                  ConvertConfig(image_size=image_size, interventions=True, workers=workers, attitude=attitude),
+                  repo_id="local/flights_dataset", progress=lambda msg: None)  # fmt: skip
     merge([base, out / "flights_dataset"], out / "dataset")
     return {"dataset": str(out / "dataset"), "flights": len(res), "flight_success_rate": sum(r["success"] for r in res) / len(res),
             "crashed": sum(r["crashed"] for r in res), "frames": rep.frames, "fly_s": fly_s,

@@ -175,9 +175,10 @@ def test_aggregation_keeps_episodes_indices_and_stats(converted, dataset_dir, tm
     root, rep, c_round = converted
     base = with_intervention_features(dataset_dir, tmp_path / "base")
     c_src = read_columns(dataset_dir, ["action", "episode_index", "observation.state"])
-    # lerobot aggregates only datasets with the same robot type: convert the round with the base's
+    # lerobot aggregates only datasets with the same robot type and features: convert the round
+    # with the base's (its robot type, and no attitude: the base was written without one)
     again = convert([rep.spans[0][0]], tmp_path / "round", ConvertConfig(video=False, interventions=True,
-                    robot_type=None), progress=lambda m: None)  # fmt: skip
+                    robot_type=None, attitude=False), progress=lambda m: None)  # fmt: skip
     agg = aggregate([base, tmp_path / "round"], tmp_path / "agg")
     c = read_columns(agg, [*ALL_COLUMNS, "observation.state"])
     n_base, n_round = len(c_src["action"]), again.frames
