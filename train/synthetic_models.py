@@ -96,6 +96,9 @@ class _Graph:
                                                 ["batch", 3, contract.image.height, contract.image.width]))
         if contract.command_history:
             vis.append(h.make_tensor_value_info("past_action", TP.FLOAT, ["batch", contract.command_history, N_ACTION]))
+        if contract.attitude_names:
+            vis.append(h.make_tensor_value_info("attitude", TP.FLOAT,
+                                                ["batch", contract.history, len(contract.attitude_names)]))
         return vis
 
     def flat_obs(self, contract: PolicyContract, mean=None, std=None) -> str:
@@ -288,8 +291,11 @@ def cnn_model(path: str | Path | None = None, contract: PolicyContract | None = 
     parts = [feat, obs]
     if contract.command_history:  # its own past commands, flattened
         parts.append(g.op("Flatten", ["past_action"], axis=1))
+    if contract.attitude_names:  # roll, pitch and their rates, flattened
+        parts.append(g.op("Flatten", ["attitude"], axis=1))
     z = g.op("Concat", parts, axis=1)
-    n_in = c_in + contract.history * (N_STATE + N_SETPOINT) + contract.command_history * N_ACTION
+    n_in = c_in + contract.history * (N_STATE + N_SETPOINT + len(contract.attitude_names)) \
+        + contract.command_history * N_ACTION
     w1 = (rng.normal(size=(n_in, hidden)) / np.sqrt(n_in)).astype(np.float32)
     w2 = (rng.normal(size=(hidden, N_ACTION)) / np.sqrt(hidden)).astype(np.float32)
     z = g.op("Tanh", [g.op("Gemm", [z, g.const(w1, "w"), g.const(np.zeros(hidden), "b")])])
@@ -327,6 +333,24 @@ def past_command_probe_model(path: str | Path | None = None, contract: PolicyCon
     zero = g.op("Mul", [oldest, g.const(0.0)])
     y = g.op("Concat", [oldest, newest, x_new, zero], axis=1)
     return _save(g.model(g.inputs(contract), y, contract, "past command probe"), path)
+
+
+def attitude_probe_model(path: str | Path | None = None, contract: PolicyContract | None = None):
+    """sticks = (roll, pitch, roll rate of the oldest attitude frame, x of the oldest state
+    frame): shows which attitude the runtime feeds, and that its frames are the state's (a cnn
+    contract with attitude_names; the image is declared, not read)."""
+    from deploy.contract import ATTITUDE_NAMES
+
+    contract = contract or contract_for("cnn", image=ImageSpec(height=8, width=8), attitude_names=ATTITUDE_NAMES)
+    if not contract.attitude_names:
+        raise ValueError("attitude_probe_model needs a contract with attitude_names")
+    g = _Graph()
+    att = g.op("Gather", ["attitude", g.const(0, "i", np.int64)], axis=1)  # [B, 4]: the oldest frame
+    first3 = g.op("Slice", [att, g.const([0], "s", np.int64), g.const([3], "e", np.int64), g.const([1], "ax", np.int64)])
+    x = g.op("Gather", ["state", g.const(0, "i", np.int64)], axis=2)  # [B, H]
+    x_old = g.op("Gather", [x, g.const([0], "i", np.int64)], axis=1)  # [B, 1]
+    y = g.op("Concat", [first3, x_old], axis=1)
+    return _save(g.model(g.inputs(contract), y, contract, "attitude probe"), path)
 
 
 def model_without_contract(path: str | Path | None = None):

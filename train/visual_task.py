@@ -13,9 +13,10 @@ Who knows what:
   to the true goal (a function of where the drone is, not of time, so the sticks it shows are
   a function of what the drone sees);
 - the image policy (train.policies.CnnPolicy) gets the FPV image, the on-board inertial
-  signals (T265 velocity in the heading frame, yaw rate) and, with command_history, its own
-  past commands (the throttle that holds the drone up on this battery), never the goal: the
-  setpoint input of its graph is not read;
+  signals (T265 velocity in the heading frame, yaw rate), with attitude the T265's roll and
+  pitch and their rates (the camera is fixed to the body: the marker's place in the image moves
+  with the tilt) and, with command_history, its own past commands (the throttle that holds the
+  drone up on this battery), never the goal: the setpoint input of its graph is not read;
 - the paper's pipeline (the baseline) gets the FPV image at 320 x 240 through the vision
   thread (ArUco detection, pilot.highlevel.vision.task) -> the marker mission
   (pilot.highlevel.vision.approach.MarkerApproachMission, re-aimed at each detection) -> PID.
@@ -477,6 +478,7 @@ def dagger_round(task: MarkerHoldTask, policy: str, base: str | Path, out_dir: s
     from sim.parallel import process_map
     from train.convert import ConvertConfig, convert
     from train.dataset_tools import merge
+    from train.features import ATTITUDE_KEY
 
     out = Path(out_dir)
     flights = out / "flights"
@@ -485,9 +487,11 @@ def dagger_round(task: MarkerHoldTask, policy: str, base: str | Path, out_dir: s
     res = process_map(partial(_student_one, task, flights, seed, str(policy), progress), list(range(episodes)), workers)
     fly_s = time.perf_counter() - t0
     t1 = time.perf_counter()
+    # the base's features (lerobot merges equal ones only): the attitude where the base has it
+    attitude = ATTITUDE_KEY in json.loads((Path(base) / "meta" / "info.json").read_text())["features"]
     rep = convert([r["file"] for r in res], out / "flights_dataset",
-                  ConvertConfig(image_size=image_size, interventions=True, workers=workers), repo_id="local/flights_dataset",
-                  progress=lambda msg: None)  # fmt: skip
+                  ConvertConfig(image_size=image_size, interventions=True, workers=workers, attitude=attitude),
+                  repo_id="local/flights_dataset", progress=lambda msg: None)  # fmt: skip
     merge([base, out / "flights_dataset"], out / "dataset")
     return {"dataset": str(out / "dataset"), "flights": len(res), "flight_success_rate": sum(r["success"] for r in res) / len(res),
             "crashed": sum(r["crashed"] for r in res), "frames": rep.frames, "fly_s": fly_s,
