@@ -10,7 +10,8 @@ inter-op thread, with the same guard: only the inference differs. They run in al
 blocks of 500 ticks, so they share whatever else the machine is doing.
 
 Image tick (issue 17's goal: p99 <= 2 ms under SCHED_FIFO): the cnn policy the project trains
-(train.policies.CnnPolicy, 48 x 64 RGB, exported by train.export.write_onnx with its ImageSpec)
+(train.policies.CnnPolicy, 48 x 64 RGB, its 4 past commands and the T265 attitude as the
+visual task's recipe has them, exported by train.export.write_onnx with its ImageSpec)
 with a new camera frame on every tick: the frame (96 x 128 RGB, the recordings' camera) is
 written to the shared "image", then prepare resizes it to the contract's size (INTER_AREA),
 checks it is neither stale nor frozen and scales it to CHW 0..1, then inference, then the
@@ -134,18 +135,19 @@ def cnn_policy_model(out: Path):
 
     import torch
 
-    from deploy.contract import ImageSpec
+    from deploy.contract import ATTITUDE_NAMES, ImageSpec
     from train import synthetic_models as syn
     from train.export import write_onnx
     from train.policies import DEFAULT_IMAGE_SIZE, build_policy
 
     torch.manual_seed(0)
-    # the visual task's recipe (README): its own 4 past commands 0.5 s apart as an input too
+    # the visual task's recipe (README): its own 4 past commands 0.5 s apart and the T265's
+    # attitude as inputs too
     m = build_policy("cnn", history=1, hidden=(128,), image_size=DEFAULT_IMAGE_SIZE, command_history=4,
-                     command_period_s=0.5).eval()
+                     command_period_s=0.5, attitude=True).eval()
     c = dataclasses.replace(syn.contract_for("cnn", source_dataset="bench (random weights)"),
                             image=ImageSpec(height=DEFAULT_IMAGE_SIZE[0], width=DEFAULT_IMAGE_SIZE[1]),
-                            command_history=4, command_period_s=0.5)
+                            command_history=4, command_period_s=0.5, attitude_names=ATTITUDE_NAMES)
     p = write_onnx(m, c, out / "cnn_policy.onnx")
     return m, p, c
 
@@ -160,7 +162,7 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
 
     from deploy.guard import Guard
     from deploy.runtime import OnnxPolicy
-    from pilot.highlevel.shared import Pose, Setpoint, Sticks, high_level_state
+    from pilot.highlevel.shared import Attitude, Pose, Setpoint, Sticks, high_level_state
 
     state = high_level_state()
     pol = OnnxPolicy(path, state=state)
@@ -188,8 +190,11 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
         feeds.append(torch.from_numpy(pol._image_in))
     if pol._past_in is not None:
         feeds.append(torch.from_numpy(pol._past_in))
+    if pol._attitude_in is not None:  # (the module's argument after past_action)
+        feeds.append(torch.from_numpy(pol._attitude_in))
     poses = [Pose(tuple(rng.normal(0, 0.05, 3) + (0, 1, 0)), tuple(rng.normal(0, 0.1, 3)), float(rng.normal(0, 0.05)),
-                  float(rng.normal(0, 0.05))) for _ in range(256)]  # fmt: skip
+                  float(rng.normal(0, 0.05)), Attitude(*rng.normal(0, 0.05, 4).tolist()))
+             for _ in range(256)]  # fmt: skip
     sp = Setpoint((0.0, 1.0, 0.0))
     dt = 0.01
 
@@ -201,7 +206,7 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
         a = pol.session.run(pol._outputs, pol._feeds)[0][0]
         inf = time.perf_counter() - t0
         if pol._commands is not None:  # kept for the next ticks' past commands, as OnnxPolicy.run does
-            pol._commands.push(pol._clock, a)
+            pol._commands.push_action(pol._clock, a)
         return g_ort.check(a, inf, pose, sp, dt)
 
     def torch_tick(pose, new_frame=True):
@@ -227,7 +232,7 @@ def time_ticks(module, path: Path, ticks: int, seed: int = 0, gap_s: float = 0.0
         with torch.inference_mode():
             b = module(*feeds).numpy()[0]
         if pol._commands is not None:
-            pol._commands.push(pol._clock, a)
+            pol._commands.push_action(pol._clock, a)
         max_diff = max(max_diff, float(np.max(np.abs(np.clip(a, -1.0, 1.0) - np.clip(b, -1.0, 1.0)))))
     # blocks of BLOCK ticks, alternating backends: each runs in its own steady state (on board
     # only one runs), both share the machine's noise over the run
@@ -363,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     main_pass = "fifo" if rt is not None else "normal"
     how = f"SCHED_FIFO {rt}" if rt is not None else "normal priority"
     for name, label in (("mlp", "MLP 256x256"), ("history", "history MLP, 10 frames"), ("cnn", "CNN 96x128 RGB"),
-                        ("cnn_policy", "cnn policy 48x64, new 96x128 frame per tick")):
+                        ("cnn_policy", "cnn policy 48x64 + past commands + attitude, new 96x128 frame per tick")):
         r = timing[name][main_pass]
         speed = r["torch_p99_us"] / r["ort_p99_us"]
         p99_goal = name not in ("cnn", "cnn_policy")
