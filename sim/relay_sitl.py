@@ -178,7 +178,9 @@ class FcPortSim(threading.Thread):
 class MidLevelProcess(subprocess.Popen):
     """`cyberpilot midlevel` as a child process. It binds its command port itself (port 0: any
     free one) and names it in its --json ready line: a port picked beforehand and handed over
-    can be taken in between, which made start-up fail now and then on a busy machine."""
+    can be taken in between, which made start-up fail now and then on a busy machine. Its
+    stdout (a pipe) then carries only the "stopped" line, unless `extra` asks for --stats: a
+    caller that does must read them, or the pipe fills and the relay blocks."""
 
     def __init__(self, rx_path: str, fc_path: str, extra: list[str] | None = None):
         cmd = [sys.executable, "-m", "pilot.cli", "midlevel", "--rx", rx_path, "--fc", fc_path, "--json",
