@@ -181,6 +181,19 @@ def test_without_the_seed_the_tick_is_refused_and_under_the_guard_the_pid_flies(
     assert ctrl.rung == Rung.POLICY and ctrl.last_policy_action[1] == pytest.approx(-0.2)  # the seed
 
 
+def _with_contract(src, contract: PolicyContract, dst) -> None:
+    """Copy the ONNX model src to dst with `contract` in its metadata instead of its own."""
+    import onnx
+
+    from deploy.contract import CONTRACT_KEY
+
+    m = onnx.load(str(src))
+    for p in m.metadata_props:
+        if p.key == CONTRACT_KEY:
+            p.value = contract.to_json()
+    onnx.save(m, str(dst))
+
+
 def test_command_history_in_the_contract_and_the_model(tmp_path):
     from deploy.runtime import PolicyLoadError
 
@@ -196,14 +209,7 @@ def test_command_history_in_the_contract_and_the_model(tmp_path):
         dataclasses.replace(c, command_period_s=0.0)
     # a contract that asks for past commands on a graph without that input does not load
     syn.cnn_model(tmp_path / "m.onnx", contract=dataclasses.replace(c, command_history=0))
-    from deploy.contract import CONTRACT_KEY
-    import onnx
-
-    m = onnx.load(str(tmp_path / "m.onnx"))
-    for p in m.metadata_props:
-        if p.key == CONTRACT_KEY:
-            p.value = c.to_json()
-    onnx.save(m, str(tmp_path / "bad.onnx"))
+    _with_contract(tmp_path / "m.onnx", c, tmp_path / "bad.onnx")
     with pytest.raises(PolicyLoadError, match="past_action"):
         OnnxPolicy(tmp_path / "bad.onnx")
     syn.cnn_model(tmp_path / "ok.onnx", contract=c)  # the synthetic cnn with the input loads and flies
@@ -248,10 +254,9 @@ def test_the_attitude_is_fed_from_the_pose_in_the_states_history_frames(tmp_path
 
 
 def test_attitude_names_in_the_contract_and_the_model(tmp_path):
-    from deploy.contract import ATTITUDE_NAMES, CONTRACT_KEY, attitude_vector
+    from deploy.contract import ATTITUDE_NAMES, attitude_vector
     from deploy.runtime import PolicyLoadError
     from pilot.highlevel.shared import Attitude
-    import onnx
 
     c = syn.contract_for("cnn", image=ImageSpec(height=8, width=8), attitude_names=ATTITUDE_NAMES)
     assert PolicyContract.from_json(c.to_json()).attitude_names == ATTITUDE_NAMES
@@ -266,11 +271,7 @@ def test_attitude_names_in_the_contract_and_the_model(tmp_path):
                                [0.1, -0.2, 0.3, -0.4], rtol=1e-6)
     # a contract that asks for the attitude on a graph without that input does not load
     syn.cnn_model(tmp_path / "m.onnx", contract=plain)
-    m = onnx.load(str(tmp_path / "m.onnx"))
-    for p in m.metadata_props:
-        if p.key == CONTRACT_KEY:
-            p.value = c.to_json()
-    onnx.save(m, str(tmp_path / "bad.onnx"))
+    _with_contract(tmp_path / "m.onnx", c, tmp_path / "bad.onnx")
     with pytest.raises(PolicyLoadError, match="attitude"):
         OnnxPolicy(tmp_path / "bad.onnx")
     syn.cnn_model(tmp_path / "ok.onnx", contract=c)  # the synthetic cnn with the input loads and flies
