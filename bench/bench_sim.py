@@ -211,6 +211,52 @@ def whole_stack(seconds: float | None) -> tuple[float, float, float]:
     return t_end / wall, sum(task.rate_hz for task in stack.tasks if task is not mid) + mid_steps, mid_steps
 
 
+def task_costs(seconds: float | None) -> tuple[list[tuple[str, str, float, float]], float, float]:
+    """Where the whole stack's time goes: the same flight as whole_stack with each task's step
+    timed (perf_counter around every call). Returns ([(task, side, steps per sim s, wall us per
+    step)], the instrumented flight's wall ms per sim s, the timer's own cost in us per step,
+    measured on an empty step: included in every task's figure). side: "on board" for the code
+    that flies on the drone (pilot's tasks, and the mid-level task around pilot's MidLevel core),
+    "sim" for the rest. (pose and inertial read the sim's sensor models through
+    sim.sensor_sources, whose first read of a new sample converts it: that share is the sim's.)"""
+    from sim.stack import SimStack, StackConfig
+
+    stack = SimStack(StackConfig(mission="circle", duration_s=seconds))
+    clock = time.perf_counter
+    spent: list[tuple[str, str, list]] = []
+    for task in stack.tasks:  # before the first run: the runner takes each step when it is built
+        on_board = type(task).__module__.startswith("pilot.") or task is stack.midlevel_task
+        acc = [0.0, 0]
+        spent.append((task.name, "on board" if on_board else "sim", acc))
+
+        def timed(now: float, _step=task.step, _acc=acc) -> None:
+            t0 = clock()
+            _step(now)
+            _acc[0] += clock() - t0
+            _acc[1] += 1
+
+        task.step = timed
+    t_end = stack.default_duration() if seconds is None else seconds
+    before = [(a[0], a[1]) for _, _, a in spent]  # (arming stepped the mid-level)
+    t = clock()
+    stack.run()
+    wall = clock() - t
+    stack.close()
+    acc = [0.0, 0]
+
+    def empty(now: float) -> None:
+        pass
+
+    for _ in range(20000):  # the same wrapper around a step that does nothing
+        t0 = clock()
+        empty(0.0)
+        acc[0] += clock() - t0
+        acc[1] += 1
+    rows = [(name, side, (a[1] - n0) / t_end, 1e6 * (a[0] - w0) / max(1, a[1] - n0))
+            for (name, side, a), (w0, n0) in zip(spent, before)]
+    return rows, 1e3 * wall / t_end, 1e6 * acc[0] / acc[1]
+
+
 class _Idle:
     """A task that does nothing: the dispatch floor's stand-in for a real one."""
 
@@ -236,6 +282,26 @@ def dispatch_floor(seconds: float) -> tuple[float, float]:
     for k in range(1, int(seconds) + 1):  # in 1 s slices, as SimStack.run
         runner.run_until(float(k))
     return int(seconds) / (time.perf_counter() - t), sum(task.rate_hz for task in runner.tasks)
+
+
+def _cost_rows(costs: list[tuple[str, str, float, float]], total_ms: float, timer_us: float) -> list[Row]:
+    """task_costs as rows, the costliest first: wall ms per sim s of each task (its share of the
+    instrumented flight in the notes), then the on-board and sim sums."""
+    costs = sorted(costs, key=lambda c: -c[2] * c[3])
+    rows = []
+    sums = {"on board": 0.0, "sim": 0.0}
+    for name, side, per_s, us in costs:
+        ms = per_s * us * 1e-3
+        sums[side] += ms
+        rows.append(Row(f"where the whole stack's time goes: {name} ({side})", ms, "ms per sim s",
+                        higher_is_better=False,
+                        notes=f"{per_s:.0f} steps per sim s x {us:.2f} us; {100 * ms / total_ms:.1f}% of the timed flight"))
+    for side, ms in sums.items():
+        rows.append(Row(f"where the whole stack's time goes: every {side} task", ms, "ms per sim s",
+                        higher_is_better=False,
+                        notes=f"{100 * ms / total_ms:.1f}% of the timed flight ({total_ms:.2f} ms per sim s, every "
+                              f"step timed; the timer itself {timer_us:.2f} us per step, in each figure)"))
+    return rows
 
 
 def main() -> None:
@@ -285,6 +351,8 @@ def main() -> None:
         floor_rtf, floor_steps = dispatch_floor(30 * k)
         floors.append(floor_rtf)
     stack, floor = statistics.median(stacks), statistics.median(floors)
+    costs, costs_ms, timer_us = task_costs(10.0 if args.quick else None)
+    cost_rows = _cost_rows(costs, costs_ms, timer_us)
     rows = [
         Row("bare mj_step, same model", bare, "x real time",
             notes=f"no FC, sensors or SBUS: the floor of our cost; {spread(bares)} (the shared CPU's speed drifts)"),
@@ -303,6 +371,7 @@ def main() -> None:
             baseline=stack, baseline_name="the whole stack (measured)",
             notes=f"every task polled at its rate ({floor_steps:.0f} steps per sim s) through the same runner: "
                   f"{1e6 / (floor * floor_steps):.3f} us per step; {spread(floors)}"),
+        *cost_rows,
         Row("Hover-v0 env steps/s (50 Hz control, gym.make wrappers), no camera", sps, "steps/s"),
         Row("Hover-v0 env real-time factor, no camera", rtf, "x real time", baseline=bare,
             baseline_name="bare mj_step (measured)", goal=">= 0.6x bare mj_step", goal_met=rtf >= 0.6 * bare,
