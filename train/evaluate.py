@@ -200,16 +200,19 @@ def fly_controller_episode(make_controller, cfg: EvalConfig, seed: int) -> Episo
     return _episode_metrics(log, seed, window, cfg.bound_m, lost + _guard_events(ctrl))
 
 
-def fly_demonstrator_episode(cfg: EvalConfig, seed: int) -> Episode:
+def fly_demonstrator_episode(cfg: EvalConfig, seed: int, human=None) -> Episode:
     """One episode (seed) of cfg.mission flown by the synthetic human itself (channel 8 low,
     the planner from the first pose), the pilot practised on cfg.profile's drone
-    (sim.human.human_model_for)."""
+    (sim.human.human_model_for). human: another sim.human.HumanPilot in its place (the same
+    flight and metrics otherwise: scripts/teacher_ceiling.py)."""
     from sim.human import SyntheticHuman, human_model_for
     from sim.stack import SimStack, StackConfig
 
+    if human is None:
+        human = SyntheticHuman(cfg.demonstrator_skill, human_model_for(cfg.profile))
     stack = SimStack(StackConfig(mission=cfg.mission, seed=seed, randomize=True, engage_at_s=None,
                                  plan_from_start=True, duration_s=cfg.duration_s, sim=_sim_config(cfg)),
-                     human=SyntheticHuman(cfg.demonstrator_skill, human_model_for(cfg.profile)))  # fmt: skip
+                     human=human)  # fmt: skip
     log = stack.run()
     stack.close()
     return _episode_metrics(log, seed, log.t >= cfg.skip_s, cfg.bound_m, 0)

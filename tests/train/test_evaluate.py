@@ -162,3 +162,18 @@ def test_integral_trim_moves_the_setpoint_horizontally_and_keeps_its_feed_forwar
     assert seen[-1].position[0] == pytest.approx(0.5 + 1.0 * 0.5 * 0.1)  # 0.1 s at 0.5 m
     assert seen[-1].position[1:] == (1.0, 0.0)
     assert (seen[-1].yaw, seen[-1].velocity, seen[-1].yaw_rate) == (0.1, (0.2, 0.0, 0.0), 0.3)
+
+
+def test_demonstrator_episode_flies_the_human_it_is_given():
+    """fly_demonstrator_episode(human=...) flies that pilot on the demonstrator's flight: the same
+    seed and start, and the synthetic human's default when none is given."""
+    from sim.human import ExpertHuman
+    from train.evaluate import EvalConfig, fly_demonstrator_episode
+
+    cfg = EvalConfig(mission="circle", duration_s=8.0, profile="clean", episodes=1)
+    default = fly_demonstrator_episode(cfg, 3)
+    again = fly_demonstrator_episode(cfg, 3, human=None)
+    expert = fly_demonstrator_episode(cfg, 3, human=ExpertHuman())
+    assert again.rmse_3d_cm == default.rmse_3d_cm  # the default is the synthetic human, bit for bit
+    assert expert.rmse_3d_cm < 0.5 * default.rmse_3d_cm  # the PID expert, no delay: far closer
+    assert expert.success and expert.window_s == default.window_s
