@@ -37,6 +37,7 @@ from train.features import (
     VIDEO_BACKEND,
     intervention_features,  # fmt: skip
 )
+from train.quiet import library_output_hidden
 
 
 def open_dataset(root: str | os.PathLike, repo_id: str | None = None):
@@ -78,9 +79,10 @@ def with_intervention_features(src: str | os.PathLike, out: str | os.PathLike, e
     spec = intervention_features()
     add = {k: (values[k], {**spec[k], "shape": list(spec[k]["shape"])}) for k in spec}
     remove = [IMAGE_KEY] if IMAGE_KEY in ds.meta.features else None
-    new = modify_features(ds, add_features=add, remove_features=remove, output_dir=Path(out),
-                          repo_id=repo_id or f"local/{Path(out).name}")
-    recompute_stats(new)
+    with library_output_hidden():  # lerobot's tqdm bars
+        new = modify_features(ds, add_features=add, remove_features=remove, output_dir=Path(out),
+                              repo_id=repo_id or f"local/{Path(out).name}")
+        recompute_stats(new)
     return Path(out)
 
 
@@ -91,6 +93,7 @@ def aggregate(roots: list[str | os.PathLike], out: str | os.PathLike, repo_id: s
 
     if not roots:
         raise ValueError("aggregate: no datasets given")
-    merged = merge_datasets([open_dataset(r) for r in roots], repo_id or f"local/{Path(out).name}", Path(out))
-    recompute_stats(merged)
+    with library_output_hidden():  # lerobot's tqdm bars
+        merged = merge_datasets([open_dataset(r) for r in roots], repo_id or f"local/{Path(out).name}", Path(out))
+        recompute_stats(merged)
     return Path(out)

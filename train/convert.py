@@ -49,8 +49,6 @@ are dropped/sorted and counted per stream; missing channels are errors naming th
 
 from __future__ import annotations
 
-import contextlib
-import io
 import itertools
 import json
 import math
@@ -69,6 +67,7 @@ from pilot.recorder import Recording, RecordingError, read_recording
 from train.features import (ATTITUDE_KEY, CONTROL_SOURCES, DEFAULT_FPS, IMAGE_KEY, REPO_ID_FILE, VIDEO_BACKEND,
                             dataset_features)
 from train.errors import TrainError
+from train.quiet import library_output_hidden
 
 ARM_ON_US = 1500.0  # the arm switch counts as on above this (us)
 # the recording's topics the dataset is made of (the others are for Foxglove and analysis)
@@ -853,7 +852,7 @@ def _convert_in_shards(flights: list[tuple[str, ...]], root: Path, cfg: ConvertC
         _same_attitude(full)
         if full:
             _quiet_libraries()
-            with contextlib.redirect_stderr(io.StringIO()):  # lerobot's aggregate draws its own tqdm bar
+            with library_output_hidden():  # lerobot's aggregate draws its own tqdm bar
                 merge(full, root, repo_id)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

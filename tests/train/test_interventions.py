@@ -167,19 +167,23 @@ def test_intervention_columns_follow_the_authority_stream(supervised, converted)
     assert (c[EXPERT_ACTION_KNOWN] > 0.5).all() and np.isfinite(c[EXPERT_ACTION]).all()
 
 
-def test_aggregation_keeps_episodes_indices_and_stats(converted, dataset_dir, tmp_path):
+def test_aggregation_keeps_episodes_indices_and_stats(converted, dataset_dir, tmp_path, capsys):
     from train.aggregate import aggregate, read_columns, with_intervention_features
     from train.convert import ConvertConfig, convert
     from train.data import load_dataset
 
     root, rep, c_round = converted
+    capsys.readouterr()
     base = with_intervention_features(dataset_dir, tmp_path / "base")
+    assert capsys.readouterr().err == ""  # lerobot's progress bars stay out of ours
     c_src = read_columns(dataset_dir, ["action", "episode_index", "observation.state"])
     # lerobot aggregates only datasets with the same robot type and features: convert the round
     # with the base's (its robot type, and no attitude: the base was written without one)
     again = convert([rep.spans[0][0]], tmp_path / "round", ConvertConfig(video=False, interventions=True,
                     robot_type=None, attitude=False), progress=lambda m: None)  # fmt: skip
+    capsys.readouterr()
     agg = aggregate([base, tmp_path / "round"], tmp_path / "agg")
+    assert capsys.readouterr().err == ""
     c = read_columns(agg, [*ALL_COLUMNS, "observation.state"])
     n_base, n_round = len(c_src["action"]), again.frames
     ep = c["episode_index"].reshape(-1)
