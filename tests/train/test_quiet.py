@@ -13,8 +13,7 @@ def test_what_a_library_writes_is_dropped_when_it_succeeds(capsys):
 
 
 def test_what_a_library_wrote_is_replayed_when_it_fails(capsys):
-    with pytest.raises(OSError, match="disk full"):
-        with library_output_hidden():
-            print("Copying videos: 40%", file=sys.stderr)
-            raise OSError("disk full")
+    with pytest.raises(OSError, match="disk full"), library_output_hidden():
+        print("Copying videos: 40%", file=sys.stderr)
+        raise OSError("disk full")
     assert capsys.readouterr().err == "Copying videos: 40%\n"
