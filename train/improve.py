@@ -367,13 +367,19 @@ def _eval_row(row: dict) -> dict:
     return {k: row[k] for k in EVAL_KEYS}
 
 
-def evaluate_policy(model: str | Path, cfg: ImproveConfig, references: tuple[str, ...] = ()) -> dict:
+EPISODE_KEYS = ("seed", "success", "crashed", "rmse_3d_cm", "max_error_3d_cm", "fallbacks")
+
+
+def evaluate_policy(model: str | Path, cfg: ImproveConfig, references: tuple[str, ...] = (),
+                    per_episode: bool = False) -> dict:
     """A round's policy (ONNX with its contract's trim, under its guard with the PID as
     fallback: as it flies on the drone) on the mission suite (train.suite.fly_suite): every
     mission of cfg.missions from cfg.eval_episodes randomized starts, seeds eval_seed.., the
     same seeds every round. references: rows of REFERENCE_ROWS (the PID expert, the
     demonstrator) flown on the same seeds too (the goals' yardsticks; round 0). Returns {"missions": {name: figures}, "overall":
-    figures over every episode, "references": {row: {name: figures}}} (figures: EVAL_KEYS)."""
+    figures over every episode, "references": {row: {name: figures}}} (figures: EVAL_KEYS);
+    per_episode adds "episodes": {row ("policy" and each reference): {name: [EPISODE_KEYS of
+    each episode, seed order]}} (which seeds failed, and pooling with other seeds)."""
     from train.evaluate import make_policy_factory, summarize
     from train.suite import DEMONSTRATOR, PID_EXPERT, fly_suite
 
@@ -385,6 +391,9 @@ def evaluate_policy(model: str | Path, cfg: ImproveConfig, references: tuple[str
     out = {"missions": {m: _eval_row(summ[m]["policy"]) for m in summ},
            "overall": _eval_row(summarize([e for by_row in rep.episodes.values() for e in by_row["policy"]]))}
     out["references"] = {row: {m: _eval_row(summ[m][row]) for m in summ} for row in references}
+    if per_episode:
+        out["episodes"] = {row: {m: [{k: getattr(e, k) for k in EPISODE_KEYS} for e in by_row[row]]
+                                 for m, by_row in rep.episodes.items()} for row in rows}
     return out
 
 
