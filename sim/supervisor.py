@@ -12,7 +12,12 @@ mission's setpoint, sim.human.HumanView):
 
 - the first hand-over (channel 8 high, kind "engage") comes at `engage_at_s` or later, once
   the drone is steady (the hand-back rule below: error, speed and tilt under the hand-back
-  bounds for `handback_hold_s`), and at `engage_by_s` at the latest. Why: the takeovers of the first
+  bounds for `handback_hold_s`), and from `engage_by_s` on at the first tick the error and the
+  speed are under those bounds (the hold waived: the synthetic pilot's vertical swing rarely
+  holds still for it). Not at any error: a hand-over at 16-40 cm off, or at 11 cm and
+  swinging through the setpoint, was taken back within 0.3-0.6 s with the PID expert itself
+  in the seat (10 of 72 supervised flights of a 24-flight round, README #16), so it measured
+  the pilot, not the policy. Why steady: the takeovers of the first
   rounds clustered 0-10 s after a hand-over at a fixed 2 s, where the policy inherited the
   human's post-arm sag (0.5-0.6 m below the setpoint at 0.8 s, climbing back at 1 m/s at
   1.2 s) and, with the mission planned from the first pose, a circle already under way: a
@@ -57,8 +62,8 @@ ENGAGE, TAKEOVER, HANDBACK = "engage", "takeover", "handback"
 @dataclass(frozen=True)
 class SupervisorConfig:
     # s: the first hand-over to the cyber pilot (channel 8 high): not before engage_at_s, then
-    # once steady (the hand-back rule), at engage_by_s at the latest (None: at engage_at_s,
-    # steady or not)
+    # once steady (the hand-back rule), from engage_by_s on once the error and speed are under
+    # the hand-back bounds, held or not (None: at engage_at_s, steady or not)
     engage_at_s: float = 2.0
     engage_by_s: float | None = 6.0
     # m: 3-D |true position - setpoint| above which the supervisor takes over. The bounds are
@@ -193,9 +198,9 @@ class Supervisor:
                     self._switch(now, True, ENGAGE, f"first hand-over, steady: error < "
                                  f"{100 * c.handback_error_m:.0f} cm and speed < {c.handback_speed_m_s:g} m/s for "
                                  f"{c.handback_hold_s:g} s", self._recovered_since)
-                elif now >= c.engage_by_s - 1e-9:
-                    self._switch(now, True, ENGAGE, f"first hand-over at the latest ({c.engage_by_s:g} s), "
-                                 f"error {100 * self.error_m:.0f} cm", now)
+                elif now >= c.engage_by_s - 1e-9 and self._recovered_since is not None:
+                    self._switch(now, True, ENGAGE, f"first hand-over after {c.engage_by_s:g} s, unheld: error "
+                                 f"{100 * self.error_m:.0f} cm, speed {self.speed_error_m_s:.2f} m/s", now)
             elif c.engage_by_s is not None:
                 self._steady(now)  # the steady stretch may begin before engage_at_s
             return self.high

@@ -50,7 +50,8 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--engage-at", type=float, default=s.engage_at_s,
                    help="s: the earliest first hand-over to the policy (then once steady; the mission starts there)")
     p.add_argument("--engage-by", type=float, default=s.engage_by_s,
-                   help="s: the first hand-over at the latest, steady or not (negative: at --engage-at, unconditional)")
+                   help="s: from then the first hand-over comes once the error and speed are under the hand-back bounds, held "
+                        "or not (negative: at --engage-at, unconditional)")
     p.add_argument("--takeover-error", type=float, default=s.takeover_error_m,
                    help="m: the supervisor takes over above this 3-D error")
     p.add_argument("--handback-error", type=float, default=s.handback_error_m,

@@ -1,5 +1,5 @@
 """The synthetic supervisor's rule (sim.supervisor), on scripted views at 100 Hz: when it first
-hands over (once steady, at the latest by engage_by_s), when it takes over (the condition, then
+hands over (once steady; after engage_by_s once inside the hand-back bounds), when it takes over (the condition, then
 its reaction time), when it hands back (recovered for the hold time), and that a flight on the
 setpoint draws no takeover; the mission that starts at the first hand-over. The same rule through the whole stack:
 tests/train/test_interventions.py."""
@@ -138,12 +138,22 @@ def test_it_hands_back_only_a_drone_that_holds_still():
     assert "speed < 0.3 m/s" in sup.events[2].reason
 
 
-def test_the_first_hand_over_comes_by_engage_by_s_at_the_latest():
-    cfg = SupervisorConfig(engage_at_s=2.0, engage_by_s=5.0, takeover_error_m=0.3, handback_error_m=0.1)
+def test_after_engage_by_s_the_first_hand_over_waives_only_the_hold():
+    """From engage_by_s the hand-over comes at the first tick under the hand-back bounds, held
+    or not; never while the drone is off by more (a drone it would take back at once)."""
+    cfg = SupervisorConfig(engage_at_s=2.0, engage_by_s=5.0, takeover_error_m=0.3, handback_error_m=0.1,
+                           handback_hold_s=0.5)
     sup = Supervisor(StillHuman(), cfg)
-    run(sup, lambda t: 0.15, 6.0)  # never steady, never bad enough to take over
-    assert [e.kind for e in sup.events] == [ENGAGE] and sup.events[0].t == pytest.approx(5.0)
-    assert "at the latest" in sup.events[0].reason
+    # inside the bound only for 0.2 s at a time (never held 0.5 s): at 5 s it waits for the next dip
+    ch8 = dict(run(sup, lambda t: 0.05 if 0.3 < (t % 1.0) < 0.5 else 0.15, 8.0))
+    assert [e.kind for e in sup.events] == [ENGAGE] and sup.events[0].t == pytest.approx(5.31, abs=0.011)
+    assert "after 5 s, unheld: error 5 cm" in sup.events[0].reason and not ch8[5.29] and ch8[5.32]
+    sup = Supervisor(StillHuman(), cfg)
+    run(sup, lambda t: 0.05, 8.0, velocity_at=lambda t: (0.0, 0.5 if t < 5.5 else 0.0, 0.0))  # swinging through
+    assert sup.events[0].t == pytest.approx(5.5)
+    sup = Supervisor(StillHuman(), cfg)
+    run(sup, lambda t: 0.15, 8.0)  # never within the bound: never handed over
+    assert sup.events == [] and sup.summary()["cyber_s"] == 0.0
     sup = Supervisor(StillHuman(), SupervisorConfig(engage_at_s=2.0, engage_by_s=None, takeover_error_m=0.3,
                                                     handback_error_m=0.1))
     run(sup, lambda t: 0.15, 6.0)  # None: at engage_at_s, steady or not

@@ -243,7 +243,8 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert report["references"]["pid_expert"]["hover_gusts"]["success_rate"] == 1.0
     f = r1["flights"][0]
     assert f["seed"] == 5 + 1000 and f["sim_s"] == pytest.approx(4.0) and f["mission"] == "hover_gusts"  # --seed, --duration
-    assert 1.0 - 1e-9 <= f["events"][0]["t"] <= 1.5 + 1e-9  # --engage-at, --engage-by
+    e0 = f["events"][0]  # --engage-at, --engage-by (after it: once inside the hand-back bounds)
+    assert e0["t"] >= 1.0 - 1e-9 and (e0["t"] <= 1.5 + 1e-9 or "after 1.5 s, unheld" in e0["reason"])
     take = next(e for e in f["events"] if e["kind"] == "takeover")
     assert take["t"] - take["noticed_t"] == pytest.approx(0.2) and "> 15 cm" in take["reason"]  # --reaction, --takeover-error
     assert r1["per_mission"]["hover_gusts"]["flights"] == 1 and r1["per_mission"]["hover_gusts"]["takeovers"] >= 1
