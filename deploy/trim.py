@@ -6,10 +6,7 @@ demonstrator's integrator absorbed, and settles with an altitude offset (and the
 sags over a flight). `IntegralTrim` adds ki * integral(y_d - y) dt to the throttle, seeded
 at engage from the human's throttle, as the PID expert's vertical integrator does: from its
 mean over the last `seed_window_s` while the human flew (`HumanThrottleTask` feeds it on
-board), else from the throttle at that instant. The seed cancels only the policy's hover
-guess, not its feedback: with `seed_net_of_feedback` the policy's first throttle counts less
-the PID expert's proportional terms on the vertical error at that instant (the feedback the
-policy was cloned from), as the PID's own engage subtracts its P term.
+board), else from the throttle at that instant.
 
 It is part of the pilot that was validated: `train.export` writes its gains into the
 model's contract (`PolicyContract.trim`) and `deploy.cyber_pilot.build_cyber_pilot` wraps
@@ -29,23 +26,7 @@ from pilot.highlevel.shared import Pose, Setpoint, SharedState, Sticks
 
 # The gains train.export puts in a contract (the ones the evaluation flies by default)
 DEFAULT_TRIM: dict[str, Any] = {"throttle_ki": 0.25, "throttle_limit": 0.4, "setpoint_ki": (0.0, 0.0),
-                                "setpoint_limit_m": 0.3, "seed_from_human": True, "seed_window_s": 1.0,
-                                "seed_net_of_feedback": True}
-# a contract written before a field existed flies as it was validated: without it
-_ABSENT_TRIM: dict[str, Any] = {"seed_net_of_feedback": False}
-
-
-def vertical_feedback(pose: Pose, setpoint: Setpoint) -> float:
-    """stick: the PID expert's (pilot.highlevel.control.CascadePid, default gains) throttle
-    feedback at this state with its integrator empty: vertical velocity kp x (the position
-    loop's limited velocity setpoint - the velocity), T265 y up."""
-    from pilot.highlevel.control import CascadeConfig  # noqa: PLC0415
-
-    c = CascadeConfig()
-    vv = c.velocity_vertical
-    v_sp = c.position_kp_vertical * (setpoint.position[1] - pose.position[1]) + setpoint.velocity[1]
-    v_sp = min(c.max_speed_vertical_m_s, max(-c.max_speed_vertical_m_s, v_sp))
-    return min(vv.output_max, max(vv.output_min, vv.kp * (v_sp - pose.velocity[1])))
+                                "setpoint_limit_m": 0.3, "seed_from_human": True, "seed_window_s": 1.0}
 
 
 def trim_from_contract(controller, trim: Mapping[str, Any] | None):
@@ -58,7 +39,7 @@ def trim_from_contract(controller, trim: Mapping[str, Any] | None):
         from deploy.contract import ContractError  # noqa: PLC0415
 
         raise ContractError(f"contract trim has unknown fields {sorted(unknown)} (known: {sorted(known)})")
-    kw = {**DEFAULT_TRIM, **_ABSENT_TRIM, **trim}
+    kw = {**DEFAULT_TRIM, **trim}
     kw["setpoint_ki"] = tuple(kw["setpoint_ki"])
     return IntegralTrim(controller, **kw)
 
@@ -73,16 +54,11 @@ class IntegralTrim:
     Both integrals are clamped (throttle_limit stick, setpoint_limit_m m) and reset on engage;
     with seed_from_human the throttle integral starts so that the first throttle equals the
     human's at engage (bumpless, as the PID seeds its integrator: the human's throttle is the
-    best guess of today's hover thrust). seed_net_of_feedback: the seed matches the human's
-    throttle to the policy's first throttle less vertical_feedback() at that state, so what
-    the policy asks for to stop a climb or a sag it is handed keeps flying instead of being
-    cancelled into a bias (bumpless only in hover; a hand-over 10 cm high and climbing at
-    0.5 m/s, a supervised flight's, had the trim at its 0.4 stick limit against the policy's
-    descent, README #16). throttle_ki: stick / (m s); setpoint_ki: 1/s per axis (x, z)."""
+    best guess of today's hover thrust). throttle_ki: stick / (m s); setpoint_ki: 1/s per axis (x, z)."""
 
     def __init__(self, controller, throttle_ki: float = 0.25, throttle_limit: float = 0.4,
                  setpoint_ki: tuple[float, float] = (0.0, 0.0), setpoint_limit_m: float = 0.3,
-                 seed_from_human: bool = True, seed_window_s: float = 1.0, seed_net_of_feedback: bool = False):
+                 seed_from_human: bool = True, seed_window_s: float = 1.0):
         if not (math.isfinite(throttle_ki) and throttle_ki >= 0 and throttle_limit > 0):
             raise ValueError(f"IntegralTrim throttle_ki must be >= 0 stick/(m s) and throttle_limit > 0, "
                              f"got {throttle_ki!r}, {throttle_limit!r}")
@@ -97,7 +73,6 @@ class IntegralTrim:
         self.setpoint_limit_m = float(setpoint_limit_m)
         self.seed_from_human = seed_from_human
         self.seed_window_s = float(seed_window_s)
-        self.seed_net_of_feedback = bool(seed_net_of_feedback)
         self._human: deque[tuple[float, float]] = deque()  # (s, stick): the human's throttle, the last window
         self.throttle_trim = 0.0  # stick
         self.shift = np.zeros(3)  # m, T265 frame
@@ -152,27 +127,23 @@ class IntegralTrim:
             setpoint = dataclasses.replace(setpoint, position=tuple(np.asarray(setpoint.position) + self.shift))
         return setpoint
 
-    def _seed(self, throttle: float, pose: Pose, setpoint: Setpoint) -> None:
+    def _seed(self, throttle: float) -> None:
         if self._seed_throttle is not None and math.isfinite(throttle):
             lim = self.throttle_limit
-            if self.seed_net_of_feedback:
-                throttle -= vertical_feedback(pose, setpoint)
             self.throttle_trim = min(lim, max(-lim, self._seed_throttle - throttle))
             self._seed_throttle = None
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
-        moved = self._moved(pose, setpoint, dt)
-        s = self.inner.compute(pose, moved, dt)
-        self._seed(s.throttle, pose, moved)
+        s = self.inner.compute(pose, self._moved(pose, setpoint, dt), dt)
+        self._seed(s.throttle)
         return Sticks(roll=s.roll, pitch=s.pitch, throttle=s.throttle + self.throttle_trim, yaw=s.yaw)
 
     def infer(self, pose: Pose, setpoint: Setpoint, dt: float) -> np.ndarray:
         """The raw-action call (deploy.guard.GuardedController uses it): the inner policy's
         action (4,) with the trim added to the throttle; non-finite values pass through for
         the guard to judge."""
-        moved = self._moved(pose, setpoint, dt)
-        a = np.array(self.inner.infer(pose, moved, dt), dtype=np.float32)
-        self._seed(float(a[2]), pose, moved)
+        a = np.array(self.inner.infer(pose, self._moved(pose, setpoint, dt), dt), dtype=np.float32)
+        self._seed(float(a[2]))
         a[2] += self.throttle_trim
         return a
 

@@ -135,9 +135,7 @@ def test_the_drone_seeds_the_trim_from_the_humans_mean_throttle(tmp_path):
     from sim.stack import SimStack, StackConfig
 
     path = tmp_path / "trim.onnx"
-    # (the seed itself, without the expert's feedback at that state: the next tests add it)
-    synthetic.linear_pilot_model(path, contract=synthetic.contract_for(
-        "mlp", trim=dict(DEFAULT_TRIM, seed_net_of_feedback=False)))
+    synthetic.linear_pilot_model(path, contract=synthetic.contract_for("mlp", trim=dict(DEFAULT_TRIM)))
     state = high_level_state(threaded=False)
     # the policy flies whenever loaded (no aux switch), on the sim clock's modelled latency
     cfg = CyberPilotConfig(aux_channel=None, inference=InferenceTiming(clock="modelled"))
@@ -172,55 +170,3 @@ def test_the_drone_seeds_the_trim_from_the_humans_mean_throttle(tmp_path):
     first = next(r[4] for r in rows if r[1])
     assert first == pytest.approx(np.mean(window), abs=1e-6)  # (float32 action)
     assert abs(first - human[t_last]) > 0.01  # the instant's throttle was another (the pilot oscillates)
-
-
-class _ClonedP:
-    """An inner policy that flies a hover guess plus the PID expert's throttle feedback (what a
-    policy cloned from the expert does)."""
-
-    def __init__(self, hover: float):
-        self.hover = hover
-
-    def reset(self, pose=None):
-        pass
-
-    def engage(self, human_sticks, pose=None):
-        pass
-
-    def compute(self, pose, setpoint, dt):
-        from deploy.trim import vertical_feedback
-        from pilot.highlevel.shared import Sticks
-
-        return Sticks(throttle=self.hover + vertical_feedback(pose, setpoint))
-
-
-def test_the_seed_keeps_the_policys_feedback_at_a_moving_hand_over():
-    """Handed over 10 cm high and climbing at 0.5 m/s, the policy asks for a descent. The old
-    seed matched its first throttle to the human's hover and so cancelled that descent into a
-    0.4 stick bias; net of the expert's feedback the trim only moves its hover guess (-0.35) to
-    the human's (-0.2), and the descent flies. In hover the two seeds are the same."""
-    from deploy.trim import vertical_feedback
-    from pilot.highlevel.shared import Pose, Setpoint, Sticks
-
-    pose, sp = Pose((0.0, 1.1, 0.0), (0.0, 0.5, 0.0)), Setpoint((0.0, 1.0, 0.0))
-    fb = vertical_feedback(pose, sp)
-    assert fb == pytest.approx(0.8 * (2.5 * -0.1 - 0.5))  # kp_v (kp_p (sp - y) - vy) = -0.6 stick
-
-    def first(net: bool, pose, sp) -> tuple[float, float]:
-        trim = IntegralTrim(_ClonedP(-0.35), seed_net_of_feedback=net)
-        trim.engage(Sticks(throttle=-0.2), pose)
-        return trim.compute(pose, sp, 0.01).throttle, trim.throttle_trim
-
-    thr, bias = first(False, pose, sp)
-    assert bias == pytest.approx(0.4) and thr == pytest.approx(-0.35 + fb + 0.4)  # 0.4 of the descent cancelled
-    thr, bias = first(True, pose, sp)
-    assert bias == pytest.approx(0.15, abs=1e-3) and thr == pytest.approx(-0.2 + fb, abs=1e-3)
-    still = Pose((0.0, 1.0, 0.0))
-    assert first(True, still, sp) == pytest.approx(first(False, still, sp))
-
-
-def test_a_contract_without_the_net_seed_flies_the_old_seed():
-    """Models exported before seed_net_of_feedback existed fly as they were validated."""
-    old = {k: v for k, v in DEFAULT_TRIM.items() if k != "seed_net_of_feedback"}
-    assert trim_from_contract(_Fixed(0.0), old).seed_net_of_feedback is False
-    assert trim_from_contract(_Fixed(0.0), DEFAULT_TRIM).seed_net_of_feedback is True
