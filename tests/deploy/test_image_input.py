@@ -194,9 +194,21 @@ def _with_contract(src, contract: PolicyContract, dst) -> None:
     onnx.save(m, str(dst))
 
 
-def test_command_history_in_the_contract_and_the_model(tmp_path):
+def _refused_without_the_input(tmp_path, without: PolicyContract, contract: PolicyContract, says: str,
+                               state) -> OnnxPolicy:
+    """A synthetic cnn built for `without` but carrying `contract` is refused (PolicyLoadError
+    matching `says`); one built for `contract` loads: returned, reading `state`."""
     from deploy.runtime import PolicyLoadError
 
+    syn.cnn_model(tmp_path / "m.onnx", contract=without)
+    _with_contract(tmp_path / "m.onnx", contract, tmp_path / "bad.onnx")
+    with pytest.raises(PolicyLoadError, match=says):
+        OnnxPolicy(tmp_path / "bad.onnx")
+    syn.cnn_model(tmp_path / "ok.onnx", contract=contract)
+    return OnnxPolicy(tmp_path / "ok.onnx", state=state)
+
+
+def test_command_history_in_the_contract_and_the_model(tmp_path):
     c = syn.contract_for("cnn", image=ImageSpec(height=8, width=8), command_history=2, command_period_s=0.25)
     back = PolicyContract.from_json(c.to_json())
     assert (back.command_history, back.command_period_s) == (2, 0.25)
@@ -207,14 +219,10 @@ def test_command_history_in_the_contract_and_the_model(tmp_path):
         dataclasses.replace(c, command_history=-1)
     with pytest.raises(ContractError, match="command_period_s must be a positive"):
         dataclasses.replace(c, command_period_s=0.0)
-    # a contract that asks for past commands on a graph without that input does not load
-    syn.cnn_model(tmp_path / "m.onnx", contract=dataclasses.replace(c, command_history=0))
-    _with_contract(tmp_path / "m.onnx", c, tmp_path / "bad.onnx")
-    with pytest.raises(PolicyLoadError, match="past_action"):
-        OnnxPolicy(tmp_path / "bad.onnx")
-    syn.cnn_model(tmp_path / "ok.onnx", contract=c)  # the synthetic cnn with the input loads and flies
+    # a contract that asks for past commands on a graph without that input does not load;
+    # the synthetic cnn with the input loads and flies
     state = high_level_state()
-    pol = OnnxPolicy(tmp_path / "ok.onnx", state=state)
+    pol = _refused_without_the_input(tmp_path, dataclasses.replace(c, command_history=0), c, "past_action", state)
     pol.engage(Sticks(), POSE)
     assert np.isfinite(_tick(pol, state, 0)).all()
 
@@ -255,7 +263,6 @@ def test_the_attitude_is_fed_from_the_pose_in_the_states_history_frames(tmp_path
 
 def test_attitude_names_in_the_contract_and_the_model(tmp_path):
     from deploy.contract import ATTITUDE_NAMES, attitude_vector
-    from deploy.runtime import PolicyLoadError
     from pilot.highlevel.shared import Attitude
 
     c = syn.contract_for("cnn", image=ImageSpec(height=8, width=8), attitude_names=ATTITUDE_NAMES)
@@ -269,14 +276,10 @@ def test_attitude_names_in_the_contract_and_the_model(tmp_path):
         dataclasses.replace(c, attitude_names=ATTITUDE_NAMES[::-1]).check_compatible()
     np.testing.assert_allclose(attitude_vector(Pose((0.0, 1.0, 0.0), attitude=Attitude(0.1, -0.2, 0.3, -0.4))),
                                [0.1, -0.2, 0.3, -0.4], rtol=1e-6)
-    # a contract that asks for the attitude on a graph without that input does not load
-    syn.cnn_model(tmp_path / "m.onnx", contract=plain)
-    _with_contract(tmp_path / "m.onnx", c, tmp_path / "bad.onnx")
-    with pytest.raises(PolicyLoadError, match="attitude"):
-        OnnxPolicy(tmp_path / "bad.onnx")
-    syn.cnn_model(tmp_path / "ok.onnx", contract=c)  # the synthetic cnn with the input loads and flies
+    # a contract that asks for the attitude on a graph without that input does not load;
+    # the synthetic cnn with the input loads and flies
     state = high_level_state()
-    pol = OnnxPolicy(tmp_path / "ok.onnx", state=state)
+    pol = _refused_without_the_input(tmp_path, plain, c, "attitude", state)
     pose = Pose((0.0, 1.0, 0.0), attitude=Attitude())
     state.write("image", np.zeros((8, 8, 3), np.uint8), t=0.0)
     state.write("pose", pose, t=0.0)

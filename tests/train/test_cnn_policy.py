@@ -146,29 +146,39 @@ def test_training_learns_what_only_the_image_shows_and_exports_it(video_dataset,
     assert np.corrcoef(pred[:, 0], data.action[rows, 0])[0, 1] > 0.8
 
 
-@pytest.fixture(scope="module")
-def battery_dataset(tmp_path_factory):
-    """5 episodes x 150 frames at 50 fps: each episode's throttle sits at its own level (a
-    battery's charge) that no image shows; its own earlier throttle does."""
+def _cnn_dataset(root, repo_id: str, episodes: int, seed: int, frame_of, attitude: bool = False):
+    """A LeRobot video dataset of `episodes` x 150 frames at 50 fps, H x W random images:
+    frame_of(episode, k, rng) -> (action (4,), other features of the frame), drawn before
+    the frame's image."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    root = tmp_path_factory.mktemp("bat") / "ds"
-    ds = LeRobotDataset.create("test/cnn_battery", 50, dataset_features(with_video=True, image_shape=(H, W, 3)),
-                               root=root, use_videos=True)  # fmt: skip
-    rng = np.random.default_rng(1)
+    ds = LeRobotDataset.create(repo_id, 50, dataset_features(with_video=True, image_shape=(H, W, 3),
+                                                             attitude=attitude), root=root, use_videos=True)
+    rng = np.random.default_rng(seed)
     try:
-        for e, level in enumerate((-0.3, 0.2, -0.05, 0.35, 0.05)):
+        for e in range(episodes):
             for k in range(150):
-                thr = level + 0.03 * np.sin(0.1 * k)
+                action, other = frame_of(e, k, rng)
                 frame = {"observation.state": np.zeros(8, np.float32), "observation.setpoint": np.zeros(8, np.float32),
-                         "action": np.array([0.0, 0.0, thr, 0.0], np.float32), "control_source": np.array([0]),
-                         "takeover": np.array([0]), "task": "cnn",
-                         IMAGE_KEY: rng.integers(40, 200, (H, W, 3), dtype=np.uint8)}  # fmt: skip
+                         "action": action, "control_source": np.array([0]), "takeover": np.array([0]),
+                         "task": "cnn", **other, IMAGE_KEY: rng.integers(40, 200, (H, W, 3), dtype=np.uint8)}
                 ds.add_frame(frame)
             ds.save_episode()
     finally:
         ds.finalize()
     return root
+
+
+@pytest.fixture(scope="module")
+def battery_dataset(tmp_path_factory):
+    """5 episodes x 150 frames at 50 fps: each episode's throttle sits at its own level (a
+    battery's charge) that no image shows; its own earlier throttle does."""
+    levels = (-0.3, 0.2, -0.05, 0.35, 0.05)
+
+    def frame_of(e, k, rng):
+        return np.array([0.0, 0.0, levels[e] + 0.03 * np.sin(0.1 * k), 0.0], np.float32), {}
+
+    return _cnn_dataset(tmp_path_factory.mktemp("bat") / "ds", "test/cnn_battery", len(levels), 1, frame_of)
 
 
 def test_past_commands_are_an_input_from_the_cli_to_the_onnx_and_carry_what_the_image_cannot(battery_dataset,
@@ -220,27 +230,14 @@ def test_past_commands_are_an_input_from_the_cli_to_the_onnx_and_carry_what_the_
 def tilt_dataset(tmp_path_factory):
     """4 episodes x 150 frames at 50 fps with observation.attitude: the roll stick answers the
     tilt (roll and pitch, their rates), which no image shows."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    root = tmp_path_factory.mktemp("tilt") / "ds"
-    ds = LeRobotDataset.create("test/cnn_tilt", 50, dataset_features(with_video=True, image_shape=(H, W, 3),
-                                                                      attitude=True), root=root, use_videos=True)
-    rng = np.random.default_rng(2)
-    try:
-        for e in range(4):
-            for k in range(150):
-                att = np.array([0.05 * np.sin(0.07 * k + e), 0.04 * np.cos(0.05 * k + 2 * e), 0.0, 0.0], np.float32)
-                att[2:] = rng.normal(0, 0.1, 2)
-                roll = float(np.clip(8.0 * att[0] - 5.0 * att[1] + 0.5 * att[2], -1, 1))
-                frame = {"observation.state": np.zeros(8, np.float32), "observation.setpoint": np.zeros(8, np.float32),
-                         "action": np.array([roll, 0.0, -0.1, 0.0], np.float32), "control_source": np.array([0]),
-                         "takeover": np.array([0]), "task": "cnn", "observation.attitude": att,
-                         IMAGE_KEY: rng.integers(40, 200, (H, W, 3), dtype=np.uint8)}  # fmt: skip
-                ds.add_frame(frame)
-            ds.save_episode()
-    finally:
-        ds.finalize()
-    return root
+    def frame_of(e, k, rng):
+        att = np.array([0.05 * np.sin(0.07 * k + e), 0.04 * np.cos(0.05 * k + 2 * e), 0.0, 0.0], np.float32)
+        att[2:] = rng.normal(0, 0.1, 2)
+        roll = float(np.clip(8.0 * att[0] - 5.0 * att[1] + 0.5 * att[2], -1, 1))
+        return np.array([roll, 0.0, -0.1, 0.0], np.float32), {"observation.attitude": att}
+
+    return _cnn_dataset(tmp_path_factory.mktemp("tilt") / "ds", "test/cnn_tilt", 4, 2, frame_of, attitude=True)
 
 
 def test_the_attitude_is_an_input_from_the_cli_to_the_onnx_and_the_drone(tilt_dataset, battery_dataset, tmp_path,
