@@ -69,6 +69,10 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--select-episodes", type=int, default=d.select.episodes,
                    help="held-out flights per suite mission and candidate checkpoint (0: pick the lowest "
                         "validation loss)")
+    p.add_argument("--probe-flights", type=int, default=d.probe_flights,
+                   help="held-out supervised flights every round's policy flies on the same seeds: the paired "
+                        "intervention rate (0: none; the rate is then the collection flights')")
+    p.add_argument("--probe-seed", type=int, default=d.probe_seed, help="held-out flight k flies probe-seed + k")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="evaluation seeds per suite mission")
     p.add_argument("--eval-seed", type=int, default=d.eval_seed)
     p.add_argument("--references", nargs="*", choices=REFERENCE_ROWS, default=list(d.references), metavar="ROW",
@@ -140,6 +144,7 @@ def _cmd_improve(args) -> int:
                                 **({"leak_tau_s": args.label_leak_tau} if args.label_leak_tau is not None else {})),
                             intervention_weight=args.intervention_weight, human_weight=args.human_weight, train=tc,
                             select=sel, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
+                            probe_flights=args.probe_flights, probe_seed=args.probe_seed,
                             references=tuple(args.references),
                             profile=args.profile, duration_s=args.duration, workers=args.workers,
                             **({"dart_demos": args.dart_demos} if args.dart_demos is not None else {}))

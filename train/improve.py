@@ -20,7 +20,10 @@ Round r = 1..N:
    held-out seeds (train.select) -> round_r/policy;
 5. evaluate the pick on the mission suite (evaluate_policy: train.suite.fly_suite, every
    mission of cfg.missions, the same seeds every round; round 0 also flies the PID expert and
-   the demonstrator on them, the goals' yardsticks) and export it as the next round's ONNX.
+   the demonstrator on them, the goals' yardsticks) and export it as the next round's ONNX;
+6. probe: the pick flies cfg.probe_flights held-out supervised flights, the same seeds for
+   every round's policy, round 0's too (probe_interventions -> round_r/probe/): the paired
+   intervention rate, which the goal "the rate falls from round to round" is checked on.
 
 Weights (labels="human", HG-DAgger): a frame the cyber pilot flew weighs 0 (its action is
 the policy's own, no label); a frame of an intervention (complementary_info.is_intervention)
@@ -104,6 +107,11 @@ class ImproveConfig:
     dart_demos: int = 10
     # processes flying side by side (None: one per core)
     workers: int | None = 1
+    # held-out supervised flights that every round's policy (round 0's too) flies on the same
+    # seeds, probe_seed + k, the missions in turn: the intervention rate measured paired, not
+    # trained on (0: none; the rate is then the collection flights', of the round before's policy)
+    probe_flights: int = 24
+    probe_seed: int = 30_000
 
     def __post_init__(self) -> None:
         from sim.suite import suite_missions
@@ -119,6 +127,8 @@ class ImproveConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"ImproveConfig.{name} must be an integer >= 1, got {v!r}")
+        if not (isinstance(self.probe_flights, int) and self.probe_flights >= 0):
+            raise ValueError(f"ImproveConfig.probe_flights must be an integer >= 0, got {self.probe_flights!r}")
         for name in ("intervention_weight", "human_weight"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
@@ -305,6 +315,45 @@ def _fly_one(model: str, folder: Path, cfg: ImproveConfig, r: int, k: int) -> di
     return s
 
 
+def _probe_one(model: str, folder: Path, cfg: ImproveConfig, k: int) -> dict:
+    seed, mission = cfg.probe_seed + k, _flight_mission(cfg, k)
+    return fly_supervised(folder / f"{k:03d}_{mission}.mcap", model, mission, seed, cfg, metadata={"probe": True})
+
+
+PROBE_FLIGHT_KEYS = ("mission", "seed", "crashed", "takeovers", "handbacks", "human_s", "cyber_s", "file")
+
+
+def probe_interventions(model: str | Path, folder: Path, cfg: ImproveConfig) -> dict | None:
+    """The intervention rate of one policy measured paired: cfg.probe_flights supervised flights
+    (fly_supervised, recorded to `folder`, never trained on) on the same held-out seeds
+    probe_seed + k and missions (in turn) for every round's policy, so that two rounds' rates
+    differ by the policy alone. The collection flights cannot show that: round r's are flown by
+    round r - 1's policy on seeds of their own, and 1-3 takeovers per mission decide them (README
+    #16). Returns None when cfg.probe_flights is 0, else {intervention_rate (the human's share of
+    the time after the first hand-over), human_minutes, takeovers, takeovers_per_cyber_min,
+    crashes, per_mission (per_mission_flights), flights}."""
+    from sim.parallel import process_map
+
+    if cfg.probe_flights == 0:
+        return None
+    flights = process_map(partial(_probe_one, str(model), Path(folder), cfg), list(range(cfg.probe_flights)),
+                          cfg.workers)
+    human, cyber = sum(f["human_s"] for f in flights), sum(f["cyber_s"] for f in flights)
+    takeovers = sum(f["takeovers"] for f in flights)
+    return {"seeds": [cfg.probe_seed, cfg.probe_seed + cfg.probe_flights - 1],
+            "intervention_rate": human / (human + cyber) if human + cyber > 0 else 0.0,
+            "human_minutes": human / 60.0, "takeovers": takeovers,
+            "takeovers_per_cyber_min": takeovers / (cyber / 60.0) if cyber > 0 else math.nan,
+            "crashes": sum(int(f["crashed"]) for f in flights), "per_mission": per_mission_flights(flights),
+            "flights": [{k: f[k] for k in PROBE_FLIGHT_KEYS} for f in flights]}
+
+
+def _say_probe(r: int, probe: dict | None) -> None:
+    if probe is not None:
+        _say(f"round {r}: paired intervention rate {probe['intervention_rate']:.3f} ({probe['takeovers']} "
+             f"takeover(s) in {len(probe['flights'])} held-out flights)")
+
+
 # --- data ---------------------------------------------------------------------------------------
 
 
@@ -486,9 +535,11 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
              f"{', '.join(cfg.references) or 'no reference row'} on the same seeds")
         ev = evaluate_policy(model, cfg, references=cfg.references)
     report["references"] = ev.pop("references")
+    probe = probe_interventions(model, out / "round_0" / "probe", cfg)
     report["rounds"].append({"round": 0, "policy": str(model), "train": info0, "eval": ev, "flights": [],
                              "intervention_rate": math.nan, "human_minutes": 0.0, "human_minutes_total": 0.0,
-                             "per_mission": {}})
+                             "per_mission": {}, "probe": probe})
+    _say_probe(0, probe)
     _say(f"round 0: success {ev['overall']['success_rate']:.2f}, RMSE {ev['overall']['rmse_3d_cm']:.2f} cm")
     _write(out, report)
     rounds_data = [data_dir / "base"]
@@ -524,6 +575,8 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         lap("train_select_export")
         ev = evaluate_policy(model, cfg)
         lap("evaluate")
+        probe = probe_interventions(model, rd / "probe", cfg)
+        lap("probe")
         report["rounds"].append({"round": r, "policy": str(model), "flown_by": report["rounds"][-1]["policy"],
                                  "convert": conv, "train": info, "eval": ev, "flights": flights,
                                  "intervention_rate": rate, "human_minutes": minutes,
@@ -531,9 +584,11 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
                                  "added_human_fraction": human_total / base_minutes if base_minutes > 0 else math.nan,
                                  "human_frames_minutes": human_frames_min,
                                  "aggregate_frames": len(d), "weighted_frames": int(np.sum(w > 0)),
-                                 "per_mission": per_mission_flights(flights), "stage_s": stage_s})
+                                 "per_mission": per_mission_flights(flights), "stage_s": stage_s,
+                                 "probe": probe})
         _say(f"round {r}: intervention rate {rate:.3f}, human {minutes:.2f} min; retrained: success "
              f"{ev['overall']['success_rate']:.2f}, RMSE {ev['overall']['rmse_3d_cm']:.2f} cm")
+        _say_probe(r, probe)
         _write(out, report)
     _write(out, report)
     return report
@@ -650,7 +705,11 @@ def goals(report: dict) -> dict:
         out["missions"][m] = {"success_rate": e["success_rate"], "rmse_3d_cm": e["rmse_3d_cm"], "reference": ref_row,
                               "reference_rmse_3d_cm": ref, "rmse_ratio": ratio,
                               "met": bool(e["success_rate"] >= GOAL_SUCCESS and ratio <= factor)}
-    rates = [r["intervention_rate"] for r in report["rounds"][1:]]
+    probes = [r.get("probe") for r in report["rounds"]]
+    if all(probes):  # paired: every round's policy (round 0's too) on the same held-out flights
+        rates, out["intervention_rates_of"] = [p["intervention_rate"] for p in probes], "probe"
+    else:  # the collection flights: round r's are round r - 1's policy's, on seeds of their own
+        rates, out["intervention_rates_of"] = [r["intervention_rate"] for r in report["rounds"][1:]], "flights"
     out["intervention_rates"] = rates
     out["intervention_rate_falling"] = bool(len(rates) >= 2 and all(b < a for a, b in itertools.pairwise(rates)))
     return out
@@ -669,19 +728,25 @@ def markdown(report: dict) -> str:
     title = (f"# Intervention rounds ({c['labels']} labels) on the suite: {c['flights']} supervised flights per "
              f"round over {', '.join(missions)}; evaluation {c['eval_episodes']} seeds per mission from "
              f"{c['eval_seed']}, profile {c['profile']}")
-    head = ("| round | mission | success | crash | fallbacks | RMSE 3-D cm | max 3-D cm | intervention rate | "
-            "human min (after hand-over) | added human min (total) | added / base | checkpoint picked |")
-    lines = [title, "", base, "", head, "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    head = ("| round | mission | success | crash | fallbacks | RMSE 3-D cm | max 3-D cm | paired rate (takeovers) | "
+            "collection rate | human min (after hand-over) | added human min (total) | added / base | "
+            "checkpoint picked |")
+    lines = [title, "", base, "", head, "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+
+    def paired(p: dict | None) -> str:
+        return "-" if not p else f"{_f(p['intervention_rate'], 3)} ({p['takeovers']})"
+
     for r in report["rounds"]:
-        e, t, pm = r["eval"], r["train"], r.get("per_mission", {})
+        e, t, pm, probe = r["eval"], r["train"], r.get("per_mission", {}), r.get("probe")
         for m in missions:
             x, f = e["missions"][m], pm.get(m, {})
             lines.append(f"| {r['round']} | {m} | {_f(x['success_rate'])} | {_f(x['crash_rate'])} | "
                          f"{x['fallback_events']} | {_f(x['rmse_3d_cm'])} | {_f(x['max_error_3d_cm'])} | "
+                         f"{paired((probe or {}).get('per_mission', {}).get(m))} | "
                          f"{_f(f.get('intervention_rate'), 3)} | {_f(f.get('human_minutes'))} | | | |")
         o = e["overall"]
         lines.append(f"| {r['round']} | **overall** | {_f(o['success_rate'])} | {_f(o['crash_rate'])} | "
-                     f"{o['fallback_events']} | {_f(o['rmse_3d_cm'])} | {_f(o['max_error_3d_cm'])} | "
+                     f"{o['fallback_events']} | {_f(o['rmse_3d_cm'])} | {_f(o['max_error_3d_cm'])} | {paired(probe)} | "
                      f"{_f(r['intervention_rate'], 3)} | {_f(r['human_minutes'])} | {_f(r['human_minutes_total'])} | "
                      f"{_f(r.get('added_human_fraction'), 3)} | {t.get('picked_name', t.get('why', '-'))} |")
     refs = report.get("references", {})
@@ -698,12 +763,19 @@ def markdown(report: dict) -> str:
         for m, x in g["missions"].items():
             lines.append(f"| {m} | {_f(x['success_rate'])} | {_f(x['rmse_3d_cm'])} | "
                          f"{_f(x['reference_rmse_3d_cm'])} | {_f(x['rmse_ratio'])} | {'yes' if x['met'] else 'no'} |")
-        lines += ["", "Intervention rate by round: " + ", ".join(_f(v, 3) for v in g["intervention_rates"]) +
-                  f" ({'falling' if g['intervention_rate_falling'] else 'not falling'})."]
-    note = ("The intervention rate of round r is that of the flights of round r - 1's policy (the share of the "
-            "supervised time after the first hand-over in which the human flew); success and RMSE are of the policy "
-            "retrained after round r's flights, on the same suite seeds every round. Each flight's mission starts "
-            "at its first hand-over, in hover (sim.supervisor). Human minutes: flown after the first hand-over.")
+        which = ("the paired rate, rounds 0 on" if g["intervention_rates_of"] == "probe" else
+                 "the collection rate, rounds 1 on")
+        lines += ["", f"Intervention rate by round ({which}): " + ", ".join(_f(v, 3) for v in g["intervention_rates"])
+                  + f" ({'falling' if g['intervention_rate_falling'] else 'not falling'})."]
+    probe0 = report["rounds"][0].get("probe")
+    note = ("Intervention rate: the share of the supervised time after the first hand-over in which the human flew. "
+            "The paired rate is round r's own policy's on held-out supervised flights, the same seeds every round"
+            + (f" ({len(probe0['flights'])} flights, seeds {probe0['seeds'][0]}-{probe0['seeds'][1]}; not trained on, "
+               "not counted as added human flying)" if probe0 else "") +
+            "; the collection rate is that of round r's training flights, flown by round r - 1's policy. Success and "
+            "RMSE are of the policy retrained after round r's flights, on the same suite seeds every round. Each "
+            "flight's mission starts at its first hand-over, in hover (sim.supervisor). Human minutes: flown after "
+            "the first hand-over.")
     lines += ["", note, ""]
     timed = [r for r in report["rounds"] if r.get("stage_s")]
     if timed:
@@ -714,7 +786,8 @@ def markdown(report: dict) -> str:
 
 def plot_rounds(report: dict, path: Path) -> Path:
     """Per round: success and RMSE per mission (and overall), the intervention rate per mission
-    (and overall), the human's added minutes."""
+    (and overall, of the collection flights and, paired, of the held-out ones), the human's
+    added minutes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -731,7 +804,10 @@ def plot_rounds(report: dict, path: Path) -> Path:
         ax[2].plot(x, [nan(r.get("per_mission", {}).get(m, {}).get("intervention_rate")) for r in rs], "o-", label=m)
     ax[0].plot(x, [r["eval"]["overall"]["success_rate"] for r in rs], "ks--", label="overall")
     ax[1].plot(x, [r["eval"]["overall"]["rmse_3d_cm"] for r in rs], "ks--", label="overall")
-    ax[2].plot(x, [nan(r["intervention_rate"]) for r in rs], "ks--", label="overall")
+    ax[2].plot(x, [nan(r["intervention_rate"]) for r in rs], "ks--", label="overall (collection)")
+    if all(r.get("probe") for r in rs):
+        ax[2].plot(x, [r["probe"]["intervention_rate"] for r in rs], "r^-", lw=2, label="overall (paired, held out)")
+        ax[2].legend(fontsize=7)
     ax[3].plot(x, [r["human_minutes_total"] for r in rs], "ko-")
     for a, (name, unit) in zip(ax, [("success", "fraction"), ("RMSE 3-D", "cm"), ("intervention rate", "fraction"),
                                     ("human flying (added)", "min")]):

@@ -229,7 +229,7 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
                      "--handback-error", "0.12", "--handback-speed", "0.4", "--reaction", "0.2", "--intervention-weight", "4",
                      "--human-weight", "2", "--epochs", "2", "--keep-every", "1", "--select-episodes", "1",
                      "--eval-episodes", "1", "--eval-seed", "3", "--references", "pid_expert", "--profile", "clean",
-                     "--skill", "0.9", "--json")
+                     "--skill", "0.9", "--probe-flights", "1", "--probe-seed", "41", "--json")
     o = capsys.readouterr()
     assert rc == 0, o.err
     report = json.loads(o.out)
@@ -256,6 +256,21 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert rec.config["supervisor"]["handback_speed_m_s"] == 0.4  # --handback-speed
     assert rec.config["profile"] == "clean"
     assert r1["intervention_rate"] > 0.3 and r1["human_minutes"] > 0  # the roll policy is taken over
+    # --probe-flights, --probe-seed: round 0's policy and round 1's on the same held-out flight, recorded apart
+    p0, p1 = r0["probe"], r1["probe"]
+    assert [(x["seed"], x["mission"]) for x in p0["flights"]] == [(x["seed"], x["mission"]) for x in p1["flights"]]
+    assert p0["flights"][0]["seed"] == 41 and p0["seeds"] == [41, 41]
+    assert (out / "round_0" / "probe").is_dir() and p1["flights"][0]["file"].startswith(str(out / "round_1" / "probe"))
+    assert read_recording(p0["flights"][0]["file"]).config["probe"] is True
+    assert p0["takeovers"] >= 1 and p0["intervention_rate"] > 0.3  # the roll policy is taken over there too
+    assert p0["per_mission"]["hover_gusts"]["takeovers"] == p0["takeovers"]
+    from train.improve import goals
+
+    g = goals(report)  # the falling-rate goal is checked on the paired rates, round 0's included
+    assert g["intervention_rates_of"] == "probe"
+    assert g["intervention_rates"] == [p0["intervention_rate"], p1["intervention_rate"]]
+    assert g["intervention_rate_falling"] == (p1["intervention_rate"] < p0["intervention_rate"])
+    assert "paired rate (takeovers)" in md and f"{p0['intervention_rate']:.3f} ({p0['takeovers']})" in md
     from train.aggregate import read_columns
     from train.trainer import read_checkpoint_config
 
@@ -304,10 +319,12 @@ def test_improve_expert_labels_rule_reaches_the_label_task(dataset_dir, tmp_path
     rc, _ = _improve("--out", str(out), "--dataset", str(dataset_dir), "--policy", str(hover), "--labels", "expert",
                      "--label-integrals", "leaky", "--label-leak-tau", "0.7", "--rounds", "1", "--flights", "1",
                      "--suite-missions", "hover_gusts", "--duration", "3", "--engage-at", "1.0", "--engage-by", "1.5",
-                     "--epochs", "1", "--select-episodes", "0", "--eval-episodes", "1", "--references", "--json")
+                     "--epochs", "1", "--select-episodes", "0", "--eval-episodes", "1", "--probe-flights", "0",
+                     "--references", "--json")
     o = capsys.readouterr()
     assert rc == 0, o.err
     report = json.loads(o.out)
+    assert report["rounds"][0]["probe"] is None and report["rounds"][1]["probe"] is None  # --probe-flights 0
     assert report["config"]["expert_labels"]["integrals"] == "leaky"
     assert report["config"]["expert_labels"]["leak_tau_s"] == 0.7
     rec = read_recording(report["rounds"][1]["flights"][0]["file"])
