@@ -8,6 +8,14 @@ at engage from the human's throttle, as the PID expert's vertical integrator doe
 mean over the last `seed_window_s` while the human flew (`HumanThrottleTask` feeds it on
 board), else from the throttle at that instant.
 
+Where the policy also ran in shadow over that window (`CyberPilotConfig.shadow_when_not_flying`),
+the seed is the difference of the two means, human's minus policy's: the hover thrust the
+policy lacks, with the policy's first correction left to fly. The bumpless seed (first throttle
+= the human's) cancels that correction: handed a drone in its vertical swing, the policy asks
+for the stop and the seed turns it into a bias that the slow integral takes seconds to undo
+(the throttle flew 0.40-0.45 stick above the expert's label for 0.8 s, and a takeover followed;
+README #16).
+
 It is part of the pilot that was validated: `train.export` writes its gains into the
 model's contract (`PolicyContract.trim`) and `deploy.cyber_pilot.build_cyber_pilot` wraps
 the ONNX policy in it on board, so the drone flies what the sim evaluated. Pure numpy.
@@ -74,6 +82,8 @@ class IntegralTrim:
         self.seed_from_human = seed_from_human
         self.seed_window_s = float(seed_window_s)
         self._human: deque[tuple[float, float]] = deque()  # (s, stick): the human's throttle, the last window
+        self._own: deque[tuple[float, float]] = deque()  # (s, stick): the policy's own throttle in shadow, the same
+        self.last_own_throttle: float | None = None  # stick: the policy's throttle of its latest call, before the trim
         self.throttle_trim = 0.0  # stick
         self.shift = np.zeros(3)  # m, T265 frame
         self._seed_throttle: float | None = None  # the human's throttle at engage, until the first tick
@@ -102,6 +112,18 @@ class IntegralTrim:
         while h[0][0] < t - self.seed_window_s:
             h.popleft()
 
+    def observe_own(self, t: float, throttle: float) -> None:
+        """The policy's own throttle (its action before the trim) at t (s), run in shadow while
+        the human flies: with the human's, the engage's seed is the difference of the means."""
+        if self.seed_window_s <= 0 or not math.isfinite(throttle):
+            return
+        o = self._own
+        if o and t < o[-1][0]:
+            o.clear()
+        o.append((float(t), float(throttle)))
+        while o[0][0] < t - self.seed_window_s:
+            o.popleft()
+
     def human_throttle_seed(self, human_sticks: Sticks) -> float:
         """The throttle the trim is seeded to at engage: the human's mean over the window
         (observe_human), or, with none observed, human_sticks' own."""
@@ -109,12 +131,24 @@ class IntegralTrim:
             return human_sticks.throttle
         return sum(v for _, v in self._human) / len(self._human)
 
+    def offset_seed(self) -> float | None:
+        """stick: the trim at engage when the policy ran in shadow over the window: the human's
+        mean throttle minus the policy's (None: either window empty; the bumpless seed then)."""
+        if not (self._human and self._own):
+            return None
+        return (sum(v for _, v in self._human) / len(self._human)) - (sum(v for _, v in self._own) / len(self._own))
+
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
-        seed = self.human_throttle_seed(human_sticks)
+        seed, offset = self.human_throttle_seed(human_sticks), self.offset_seed()
         self._clear()
-        self._human.clear()  # the next engage's window starts after this one
+        self._human.clear()  # the next engage's windows start after this one
+        self._own.clear()
         if self.seed_from_human:
-            self._seed_throttle = seed
+            if offset is not None:
+                lim = self.throttle_limit
+                self.throttle_trim = min(lim, max(-lim, offset))
+            else:
+                self._seed_throttle = seed
         self.inner.engage(human_sticks, pose)
 
     def _moved(self, pose: Pose, setpoint: Setpoint, dt: float) -> Setpoint:
@@ -135,6 +169,7 @@ class IntegralTrim:
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
         s = self.inner.compute(pose, self._moved(pose, setpoint, dt), dt)
+        self.last_own_throttle = s.throttle
         self._seed(s.throttle)
         return Sticks(roll=s.roll, pitch=s.pitch, throttle=s.throttle + self.throttle_trim, yaw=s.yaw)
 
@@ -143,6 +178,7 @@ class IntegralTrim:
         action (4,) with the trim added to the throttle; non-finite values pass through for
         the guard to judge."""
         a = np.array(self.inner.infer(pose, self._moved(pose, setpoint, dt), dt), dtype=np.float32)
+        self.last_own_throttle = float(a[2])
         self._seed(float(a[2]))
         a[2] += self.throttle_trim
         return a
@@ -151,8 +187,9 @@ class IntegralTrim:
 class HumanThrottleTask:
     """At the control rate, after the control task: the human's throttle (shared
     "human_sticks", the mid-level's reading of the transmitter) into trim.observe_human while
-    the human has the sticks (shared "engaged" not true). It only reads; it changes nothing
-    that flies until the next engage's seed."""
+    the human has the sticks (shared "engaged" not true), and the policy's own throttle of that
+    tick's shadow run, if it ran, into trim.observe_own. It only reads; it changes nothing that
+    flies until the next engage's seed."""
 
     name = "human_throttle"
 
@@ -163,7 +200,12 @@ class HumanThrottleTask:
     def step(self, now: float) -> None:
         snap = self.state.snapshot("engaged", "human_sticks")
         engaged, human = snap["engaged"], snap["human_sticks"]
-        if human is None or (engaged is not None and engaged.value) or human is self._last:
+        own, self.trim.last_own_throttle = self.trim.last_own_throttle, None  # each shadow call is observed once
+        if human is None or (engaged is not None and engaged.value):
+            return
+        if own is not None:
+            self.trim.observe_own(now, own)
+        if human is self._last:
             return
         self._last = human
         self.trim.observe_human(human.t, human.value.throttle)

@@ -170,3 +170,101 @@ def test_the_drone_seeds_the_trim_from_the_humans_mean_throttle(tmp_path):
     first = next(r[4] for r in rows if r[1])
     assert first == pytest.approx(np.mean(window), abs=1e-6)  # (float32 action)
     assert abs(first - human[t_last]) > 0.01  # the instant's throttle was another (the pilot oscillates)
+
+
+def test_with_the_policy_in_shadow_the_seed_is_the_offset_of_the_means():
+    """Over the last second the human hovered at -0.2 (oscillating) and the policy, in shadow,
+    asked for -0.3 on average: the trim starts at their difference, +0.1, so the policy's first
+    correction flies (-0.15 asked -> -0.05), where the bumpless seed would cancel it into a
+    bias (first throttle -0.2, the human's mean). Clamped to throttle_limit; with the human's
+    window alone, or a 0 s window, bumpless as before."""
+    import numpy as np
+
+    def fed(window_s: float = 1.0, own: float | None = -0.3, limit: float = 0.4) -> IntegralTrim:
+        trim = IntegralTrim(_Fixed(-0.15), seed_window_s=window_s, throttle_limit=limit)
+        for k in range(301):  # 3 s at 100 Hz
+            t = 0.01 * k
+            trim.observe_human(t, -0.2 + 0.1 * np.cos(2 * np.pi * (t - 3.0)))
+            if own is not None:
+                trim.observe_own(t, own + 0.05 * np.sin(2 * np.pi * t))
+        return trim
+
+    assert fed().offset_seed() == pytest.approx(0.1, abs=2e-3)
+    assert _first_throttle(fed(), -0.1) == pytest.approx(-0.05, abs=3e-3)
+    assert _first_throttle(fed(own=None), -0.1) == pytest.approx(-0.2, abs=2e-3)  # bumpless: the human's mean
+    assert _first_throttle(fed(window_s=0.0), -0.1) == pytest.approx(-0.1, abs=1e-9)  # the instant's
+    assert _first_throttle(fed(own=-0.9, limit=0.4), -0.1) == pytest.approx(-0.15 + 0.4, abs=1e-9)
+    trim = fed()
+    _first_throttle(trim, -0.1)
+    assert trim.offset_seed() is None  # an engage empties both windows
+    trim.observe_own(1.0, float("nan"))
+    assert not trim._own  # a non-finite action is no sample
+
+
+def test_the_human_throttle_task_observes_the_policys_shadow_throttle_only_while_the_human_flies():
+    from deploy.trim import HumanThrottleTask
+    from pilot.highlevel.shared import Pose, Setpoint, Sticks
+
+    state = high_level_state(threaded=False)
+    inner = _Fixed(-0.3)
+    trim = IntegralTrim(inner)
+    task = HumanThrottleTask(state, trim)
+    here = Pose((0.0, 1.0, 0.0))
+    state.write("engaged", False, 0.0)
+    for k in range(50):  # 0.5 s: the shadow run computes once a tick, the task sees it once
+        state.write("human_sticks", Sticks(throttle=-0.2), 0.01 * k)
+        trim.compute(here, Setpoint((0.0, 1.0, 0.0)), 0.01)
+        task.step(0.01 * k)
+        task.step(0.01 * k + 0.005)  # no new shadow call: nothing more observed
+    assert len(trim._own) == 50 and trim.offset_seed() == pytest.approx(0.1)
+    state.write("engaged", True, 0.5)
+    inner.throttle = 0.9
+    for k in range(50, 60):  # the policy flies: its own throttle is no shadow sample
+        trim.compute(here, Setpoint((0.0, 1.0, 0.0)), 0.01)
+        task.step(0.01 * k)
+    assert len(trim._own) == 50 and trim.offset_seed() == pytest.approx(0.1)
+
+
+def test_the_drone_seeds_the_trim_from_the_offset_when_the_policy_ran_in_shadow(tmp_path):
+    """On the sim stack, through build_cyber_pilot with shadow_when_not_flying (the policy runs
+    in shadow while the human flies): at the hand-over the trim starts at the human's mean
+    throttle minus the policy's over the last second, measured from the policy's own shadow
+    actions, and the first throttle is not the bumpless one (the human's mean)."""
+    import numpy as np
+
+    from deploy.cyber_pilot import CyberPilotConfig
+    from deploy.watchdog import InferenceTiming
+    from sim.human import SyntheticHuman
+    from sim.stack import SimStack, StackConfig
+
+    path = tmp_path / "trim.onnx"
+    synthetic.linear_pilot_model(path, contract=synthetic.contract_for("mlp", trim=dict(DEFAULT_TRIM)))
+    state = high_level_state(threaded=False)
+    cfg = CyberPilotConfig(aux_channel=None, inference=InferenceTiming(clock="modelled"), shadow_when_not_flying=True)
+    shadow: list = []
+    cp = build_cyber_pilot(str(path), CascadePid(), state, cfg, on_shadow=shadow.append)
+    trim = cp.policy
+    engages: list = []
+    engage = trim.engage
+
+    def watched_engage(human_sticks, pose=None):
+        engages.append({"offset": trim.offset_seed(), "human": [v for _, v in trim._human],
+                        "own": [v for _, v in trim._own], "shadow_n": len(shadow)})
+        engage(human_sticks, pose)
+        engages[-1]["trim"] = trim.throttle_trim
+
+    trim.engage = watched_engage
+    stack = SimStack(StackConfig(mission="hover", seed=4, engage_at_s=3.0, duration_s=3.5),
+                     controller=cp.controller, human=SyntheticHuman(0.5), state=state)
+    try:
+        for t in cp.tasks:
+            stack.add_task(t)
+        stack.run()
+    finally:
+        stack.close()
+    hand_over = next(e for e in engages if e["offset"] is not None)  # the shadow's own restarts come first
+    assert len(hand_over["human"]) >= 90 and len(hand_over["own"]) >= 90  # about 1 s at 100 Hz each
+    assert hand_over["shadow_n"] >= 250  # the policy ran in shadow from the first pose to the hand-over
+    want = np.mean(hand_over["human"]) - np.mean(hand_over["own"])
+    assert hand_over["trim"] == pytest.approx(want, abs=1e-9)
+    assert abs(want - (np.mean(hand_over["human"]) - hand_over["own"][-1])) > 1e-4  # not the instant's bumpless seed
