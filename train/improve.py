@@ -23,7 +23,9 @@ Round r = 1..N:
    the demonstrator on them, the goals' yardsticks) and export it as the next round's ONNX;
 6. probe: the pick flies cfg.probe_flights held-out supervised flights, the same seeds for
    every round's policy, round 0's too (probe_interventions -> round_r/probe/): the paired
-   intervention rate, which the goal "the rate falls from round to round" is checked on.
+   intervention rate, which the goal "the rate falls from round to round" is checked on; the
+   PID expert flies them once too (probe_pid_expert/, report "probe_floor"): the rate the
+   supervisor draws from a perfect policy.
 
 Weights (labels="human", HG-DAgger): a frame the cyber pilot flew weighs 0 (its action is
 the policy's own, no label); a frame of an intervention (complementary_info.is_intervention)
@@ -315,7 +317,7 @@ def _fly_one(model: str, folder: Path, cfg: ImproveConfig, r: int, k: int) -> di
     return s
 
 
-def _probe_one(model: str, folder: Path, cfg: ImproveConfig, k: int) -> dict:
+def _probe_one(model: str | None, folder: Path, cfg: ImproveConfig, k: int) -> dict:
     seed, mission = cfg.probe_seed + k, _flight_mission(cfg, k)
     return fly_supervised(folder / f"{k:03d}_{mission}.mcap", model, mission, seed, cfg, metadata={"probe": True})
 
@@ -323,20 +325,22 @@ def _probe_one(model: str, folder: Path, cfg: ImproveConfig, k: int) -> dict:
 PROBE_FLIGHT_KEYS = ("mission", "seed", "crashed", "takeovers", "handbacks", "human_s", "cyber_s", "file")
 
 
-def probe_interventions(model: str | Path, folder: Path, cfg: ImproveConfig) -> dict | None:
+def probe_interventions(model: str | Path | None, folder: Path, cfg: ImproveConfig) -> dict | None:
     """The intervention rate of one policy measured paired: cfg.probe_flights supervised flights
     (fly_supervised, recorded to `folder`, never trained on) on the same held-out seeds
     probe_seed + k and missions (in turn) for every round's policy, so that two rounds' rates
     differ by the policy alone. The collection flights cannot show that: round r's are flown by
     round r - 1's policy on seeds of their own, and 1-3 takeovers per mission decide them (README
-    #16). Returns None when cfg.probe_flights is 0, else {intervention_rate (the human's share of
+    #16). model None: the PID expert in the seat, the floor the supervisor alone draws. Returns
+    None when cfg.probe_flights is 0, else {intervention_rate (the human's share of
     the time after the first hand-over), human_minutes, takeovers, takeovers_per_cyber_min,
     crashes, per_mission (per_mission_flights), flights}."""
     from sim.parallel import process_map
 
     if cfg.probe_flights == 0:
         return None
-    flights = process_map(partial(_probe_one, str(model), Path(folder), cfg), list(range(cfg.probe_flights)),
+    model = None if model is None else str(model)  # None: the PID expert in the seat (the supervisor's floor)
+    flights = process_map(partial(_probe_one, model, Path(folder), cfg), list(range(cfg.probe_flights)),
                           cfg.workers)
     human, cyber = sum(f["human_s"] for f in flights), sum(f["cyber_s"] for f in flights)
     takeovers = sum(f["takeovers"] for f in flights)
@@ -536,6 +540,11 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
         ev = evaluate_policy(model, cfg, references=cfg.references)
     report["references"] = ev.pop("references")
     probe = probe_interventions(model, out / "round_0" / "probe", cfg)
+    # the PID expert in the seat on the same held-out flights: the rate the supervisor draws alone
+    report["probe_floor"] = probe_interventions(None, out / "probe_pid_expert", cfg)
+    if report["probe_floor"] is not None:
+        _say(f"the PID expert on the held-out flights: rate {report['probe_floor']['intervention_rate']:.3f} "
+             f"({report['probe_floor']['takeovers']} takeover(s)), the supervisor's floor")
     report["rounds"].append({"round": 0, "policy": str(model), "train": info0, "eval": ev, "flights": [],
                              "intervention_rate": math.nan, "human_minutes": 0.0, "human_minutes_total": 0.0,
                              "per_mission": {}, "probe": probe})
@@ -765,8 +774,11 @@ def markdown(report: dict) -> str:
                          f"{_f(x['reference_rmse_3d_cm'])} | {_f(x['rmse_ratio'])} | {'yes' if x['met'] else 'no'} |")
         which = ("the paired rate, rounds 0 on" if g["intervention_rates_of"] == "probe" else
                  "the collection rate, rounds 1 on")
+        floor = report.get("probe_floor")
         lines += ["", f"Intervention rate by round ({which}): " + ", ".join(_f(v, 3) for v in g["intervention_rates"])
-                  + f" ({'falling' if g['intervention_rate_falling'] else 'not falling'})."]
+                  + f" ({'falling' if g['intervention_rate_falling'] else 'not falling'})" +
+                  (f"; the PID expert in the seat on the same held-out flights: {_f(floor['intervention_rate'], 3)} "
+                   f"({floor['takeovers']} takeover(s)), the supervisor's floor." if floor else ".")]
     probe0 = report["rounds"][0].get("probe")
     note = ("Intervention rate: the share of the supervised time after the first hand-over in which the human flew. "
             "The paired rate is round r's own policy's on held-out supervised flights, the same seeds every round"

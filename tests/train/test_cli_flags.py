@@ -264,6 +264,9 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert read_recording(p0["flights"][0]["file"]).config["probe"] is True
     assert p0["takeovers"] >= 1 and p0["intervention_rate"] > 0.3  # the roll policy is taken over there too
     assert p0["per_mission"]["hover_gusts"]["takeovers"] == p0["takeovers"]
+    floor = report["probe_floor"]  # the PID expert in the seat on the same held-out flight: no takeover
+    assert floor["flights"][0]["seed"] == 41 and floor["takeovers"] == 0 and floor["intervention_rate"] == 0.0
+    assert read_recording(floor["flights"][0]["file"]).config["controller"] == "pid"
     from train.improve import goals
 
     g = goals(report)  # the falling-rate goal is checked on the paired rates, round 0's included
