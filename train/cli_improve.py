@@ -23,7 +23,7 @@ import sys
 def configure_improve(p: argparse.ArgumentParser) -> None:
     """The `improve` parser (train/commands.py declares the command)."""
     from sim.supervisor import SupervisorConfig
-    from train.improve import LABELS, REFERENCE_ROWS, ImproveConfig
+    from train.improve import LABELS, REFERENCE_ROWS, SCHEDULES, ImproveConfig
     from train.relabel import INTEGRALS
 
     d, s = ImproveConfig(), SupervisorConfig()
@@ -73,6 +73,9 @@ def configure_improve(p: argparse.ArgumentParser) -> None:
                    help="held-out supervised flights every round's policy flies on the same seeds: the paired "
                         "intervention rate (0: none; the rate is then the collection flights')")
     p.add_argument("--probe-seed", type=int, default=d.probe_seed, help="held-out flight k flies probe-seed + k")
+    p.add_argument("--schedule", choices=SCHEDULES, default=d.schedule,
+                   help="the missions of a round's flights: turns (in turn), by_rate (one each, the rest where the "
+                        "flying policy's paired rate per mission is highest)")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="evaluation seeds per suite mission")
     p.add_argument("--eval-seed", type=int, default=d.eval_seed)
     p.add_argument("--references", nargs="*", choices=REFERENCE_ROWS, default=list(d.references), metavar="ROW",
@@ -144,7 +147,7 @@ def _cmd_improve(args) -> int:
                                 **({"leak_tau_s": args.label_leak_tau} if args.label_leak_tau is not None else {})),
                             intervention_weight=args.intervention_weight, human_weight=args.human_weight, train=tc,
                             select=sel, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
-                            probe_flights=args.probe_flights, probe_seed=args.probe_seed,
+                            probe_flights=args.probe_flights, probe_seed=args.probe_seed, schedule=args.schedule,
                             references=tuple(args.references),
                             profile=args.profile, duration_s=args.duration, workers=args.workers,
                             **({"dart_demos": args.dart_demos} if args.dart_demos is not None else {}))

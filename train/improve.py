@@ -7,7 +7,8 @@ from a privileged expert's labels on the states the policy visits (DAgger, Ross 
 Round r = 1..N:
 1. fly: the current policy (ONNX, under its guard: deploy.cyber_pilot with
    shadow_when_not_flying, so its would-be sticks are recorded while the human flies too)
-   flies `flights` missions, the suite's (cfg.missions) in turn, with the synthetic supervisor
+   flies `flights` missions, the suite's (cfg.missions) in turn or, with schedule="by_rate",
+   where its paired rate is highest (flight_schedule), with the synthetic supervisor
    on channel 8 (sim.supervisor: hands over once the drone is steady, the mission starting at
    that hand-over in hover as in the evaluation; takes over by its rule after a reaction delay,
    hands back once recovered), each an MCAP file in round_r/recordings/; or, from real
@@ -66,6 +67,7 @@ from train.select import SelectConfig
 from train.trainer import TrainConfig
 
 LABELS = ("human", "expert")
+SCHEDULES = ("turns", "by_rate")
 REFERENCE_ROWS = ("pid_expert", "demonstrator")
 
 
@@ -114,6 +116,10 @@ class ImproveConfig:
     # trained on (0: none; the rate is then the collection flights', of the round before's policy)
     probe_flights: int = 24
     probe_seed: int = 30_000
+    # which mission each supervised flight flies: "turns" (flight k: missions[k mod n]) or
+    # "by_rate" (flight_schedule: one flight per mission, the rest where the flying policy's
+    # paired rate per mission is highest; needs probe_flights > 0, else turns)
+    schedule: str = "turns"
 
     def __post_init__(self) -> None:
         from sim.suite import suite_missions
@@ -135,6 +141,8 @@ class ImproveConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"ImproveConfig.{name} must be an integer >= 0, got {v!r}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"ImproveConfig.schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.labels not in LABELS:
             raise ValueError(f"ImproveConfig.labels must be one of {LABELS}, got {self.labels!r}")
         if not 0.0 <= self.skill <= 1.0:
@@ -306,8 +314,40 @@ def _flight_mission(cfg: ImproveConfig, k: int) -> str:
     return names[k % len(names)]
 
 
-def _fly_one(model: str, folder: Path, cfg: ImproveConfig, r: int, k: int) -> dict:
-    seed, mission = cfg.seed + 1000 * r + k, _flight_mission(cfg, k)
+def flight_schedule(cfg: ImproveConfig, probe: dict | None) -> list[str]:
+    """The mission of each of a round's cfg.flights supervised flights. "turns", or no paired
+    rates: the missions in turn. "by_rate": one flight per mission (while flights last), the
+    rest shared out in proportion to the flying policy's paired rate per mission (its probe's
+    per_mission; largest remainders first, ties in the suite's order), so that the data goes
+    where the takeovers are; with every rate 0, in turn."""
+    names = cfg.mission_names()
+    turns = [names[k % len(names)] for k in range(cfg.flights)]
+    if cfg.schedule == "turns" or not probe:
+        return turns
+    rate = {m: float(probe["per_mission"].get(m, {}).get("intervention_rate", 0.0)) for m in names}
+    base = min(1, cfg.flights // len(names))
+    count = {m: base for m in names}
+    left = cfg.flights - base * len(names)
+    total = sum(rate.values())
+    if total <= 0:
+        return turns
+    share = {m: left * rate[m] / total for m in names}
+    for m in names:
+        count[m] += int(math.floor(share[m]))
+    rest = cfg.flights - sum(count.values())
+    for m in sorted(names, key=lambda m: (-(share[m] - math.floor(share[m])), names.index(m)))[:rest]:
+        count[m] += 1
+    out: list[str] = []
+    while len(out) < cfg.flights:  # interleaved, so a partial round still covers the missions
+        for m in names:
+            if count[m] > 0:
+                out.append(m)
+                count[m] -= 1
+    return out
+
+
+def _fly_one(model: str, folder: Path, cfg: ImproveConfig, r: int, plan: list[str], k: int) -> dict:
+    seed, mission = cfg.seed + 1000 * r + k, plan[k]
     s = fly_supervised(folder / f"{k:03d}_{mission}.mcap", model, mission, seed, cfg,
                        expert_labels=cfg.labels == "expert", metadata={"round": r})
     engaged = s["events"][0]["t"] if s["events"] else math.nan
@@ -564,9 +604,11 @@ def improve(cfg: ImproveConfig, out: str | Path, policy: str | Path | None = Non
 
         given = recordings[r - 1] if recordings and r - 1 < len(recordings) and recordings[r - 1] else None
         if given is None:
-            _say(f"round {r}: flying {cfg.flights} supervised flights with {model}")
-            flights = process_map(partial(_fly_one, str(model), rd / "recordings", cfg, r), list(range(cfg.flights)),
-                                  cfg.workers)
+            plan = flight_schedule(cfg, report["rounds"][-1].get("probe"))
+            _say(f"round {r}: flying {cfg.flights} supervised flights with {model} ("
+                 + ", ".join(f"{m} x{plan.count(m)}" for m in cfg.mission_names() if plan.count(m)) + ")")
+            flights = process_map(partial(_fly_one, str(model), rd / "recordings", cfg, r, plan),
+                                  list(range(cfg.flights)), cfg.workers)
             files = [Path(f["file"]) for f in flights]
         else:
             flights, files = [], [Path(p) for p in given]

@@ -270,3 +270,28 @@ def test_the_pick_is_by_flying_not_by_validation_loss():
     c[2]["rmse_3d_cm"] = 7.0
     best, why = pick(c)
     assert best["name"] == "last" and "then lowest validation loss" in why  # the tie broken by the loss
+
+
+def test_the_flight_schedule_puts_the_flights_where_the_takeovers_are():
+    """by_rate: one flight per mission, the rest in proportion to the flying policy's paired
+    rate per mission; turns, no probe, or no takeover anywhere: the missions in turn."""
+    from collections import Counter
+    from dataclasses import replace
+
+    from train.improve import flight_schedule
+
+    cfg = ImproveConfig(flights=12, schedule="by_rate")
+    names = cfg.mission_names()
+    turns = [names[k % 6] for k in range(12)]
+    probe = {"per_mission": {"circle_1": {"intervention_rate": 0.2}, "hover_gusts": {"intervention_rate": 0.1},
+                             "circle": {"intervention_rate": 0.0}}}
+    plan = flight_schedule(cfg, probe)
+    assert len(plan) == 12 and plan[:6] == list(names)  # every mission first, interleaved
+    assert Counter(plan) == {**{m: 1 for m in names}, "circle_1": 1 + 4, "hover_gusts": 1 + 2}  # the 6 more: 2 : 1
+    assert flight_schedule(replace(cfg, schedule="turns"), probe) == turns
+    assert flight_schedule(cfg, None) == turns
+    assert flight_schedule(cfg, {"per_mission": {}}) == turns
+    few = flight_schedule(replace(cfg, flights=3), probe)  # fewer flights than missions: all by rate
+    assert Counter(few) == {"circle_1": 2, "hover_gusts": 1}
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        ImproveConfig(schedule="random")
