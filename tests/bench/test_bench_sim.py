@@ -20,7 +20,9 @@ def test_task_costs_times_every_task_of_the_stack_at_its_rate():
             assert 1000 / 7 <= per_s < rate_hz
         else:
             assert abs(per_s - rate_hz) <= 1.0, name
-        assert us > timer_us > 0
+        # each step costs something; the timer's own cost (timed apart, at another moment) is
+        # not compared: under load a 0.2 us step came in below a 0.27 us timer reading
+        assert us > 0 and timer_us > 0
     # the tasks' time is the flight's time, less the runner's own (one C call per step)
     spent_ms = sum(per_s * us for _, _, per_s, us in costs) * 1e-3
     assert 0.8 * total_ms < spent_ms <= total_ms

@@ -48,12 +48,14 @@ def test_a_hung_model_hands_over_to_the_pid_on_the_same_tick(models):
 
 
 def test_a_sometimes_slow_model_is_dropped_on_its_slow_tick_and_flies_again_after_a_ch8_cycle(models):
-    c = GuardedController(OnnxPolicy(models["sometimes_slow"]), CascadePid(), GuardConfig(deadline_s=0.004))
+    # 10 ms: the fast branch (a constant) keeps it on a loaded 2-core machine, where 4 ms was
+    # missed once; the slow branch (~1 GFLOP of MatMul, 20+ ms) never does
+    c = GuardedController(OnnxPolicy(models["sometimes_slow"]), CascadePid(), GuardConfig(deadline_s=0.010))
     c.engage(HUMAN, HOVER)
     fast = [c.compute(HOVER, SP, 0.01) for _ in range(5)]
     assert c.rung == Rung.POLICY and all(isinstance(s, Sticks) for s in fast)
-    s = c.compute(RIGHT, SP, 0.01)  # the slow branch: ~20 ms against a 4 ms deadline
-    assert c.rung == Rung.PID and isinstance(s, Sticks) and "deadline 4.00 ms" in c.events[-1].reason
+    s = c.compute(RIGHT, SP, 0.01)  # the slow branch
+    assert c.rung == Rung.PID and isinstance(s, Sticks) and "deadline 10.00 ms" in c.events[-1].reason
     _wait_idle(c.watchdog)
     c.disengaged()
     c.note_ch8_low()
