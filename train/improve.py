@@ -118,8 +118,9 @@ class ImproveConfig:
     probe_seed: int = 30_000
     # which mission each supervised flight flies: "turns" (flight k: missions[k mod n]) or
     # "by_rate" (flight_schedule: one flight per mission, the rest where the flying policy's
-    # paired rate per mission is highest; needs probe_flights > 0, else turns)
-    schedule: str = "turns"
+    # paired rate per mission is highest; needs probe_flights > 0, else turns). by_rate: from the
+    # pure-cloning start its rounds met the goals after round 2, turns' did not (README #16)
+    schedule: str = "by_rate"
 
     def __post_init__(self) -> None:
         from sim.suite import suite_missions

@@ -229,7 +229,7 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
                      "--handback-error", "0.12", "--handback-speed", "0.4", "--reaction", "0.2", "--intervention-weight", "4",
                      "--human-weight", "2", "--epochs", "2", "--keep-every", "1", "--select-episodes", "1",
                      "--eval-episodes", "1", "--eval-seed", "3", "--references", "pid_expert", "--profile", "clean",
-                     "--skill", "0.9", "--probe-flights", "1", "--probe-seed", "41", "--schedule", "by_rate",
+                     "--skill", "0.9", "--probe-flights", "1", "--probe-seed", "41", "--schedule", "turns",
                      "--json")
     o = capsys.readouterr()
     assert rc == 0, o.err
@@ -295,7 +295,7 @@ def test_improve_end_to_end_on_tiny_data_and_its_options(dataset_dir, tmp_path, 
     assert (out / "round_1" / "policy.onnx").is_file() and r1["eval"]["overall"]["episodes"] == 1
     ev = json.loads((out / "report.json").read_text())["config"]
     assert ev["eval_seed"] == 3 and ev["labels"] == "human"  # --eval-seed
-    assert ev["schedule"] == "by_rate"  # --schedule (one mission: its one flight either way)
+    assert ev["schedule"] == "turns"  # --schedule (one mission: its one flight either way)
     # --reuse-round0: round 0 is taken only from a run that evaluated the same model the same way
     from train.improve import ImproveError, reused_round0
 
