@@ -7,7 +7,8 @@ retrain with weighted interventions -> pick by flying -> evaluate), train.improv
     cyberpilot improve --dataset D --policy P --recordings r1/*.mcap --out runs/real   # a round from real flights
 
 Every round is evaluated on the mission suite (train.suite.fly_suite; all six missions or
---suite-missions), the same seeds each round; the supervised flights take the missions in turn.
+--suite-missions), the same seeds each round; the supervised flights go where the paired rate is
+highest (--schedule by_rate, the default) or take the missions in turn (--schedule turns).
 Prints the per-round table per mission (Markdown, or the report with --json); the run folder holds
 report.json, report.md, rounds.png and each round's recordings, datasets and checkpoints.
 Exit status 0 done, 1 the loop failed (the message says why), 2 an option that does not apply.
