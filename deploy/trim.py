@@ -52,6 +52,10 @@ def trim_from_contract(controller, trim: Mapping[str, Any] | None):
     return IntegralTrim(controller, **kw)
 
 
+def _mean(window: deque[tuple[float, float]]) -> float:
+    return sum(v for _, v in window) / len(window)
+
+
 class IntegralTrim:
     """Controller wrapper adding the integral action a behaviour-cloned policy lacks.
 
@@ -62,7 +66,8 @@ class IntegralTrim:
     Both integrals are clamped (throttle_limit stick, setpoint_limit_m m) and reset on engage;
     with seed_from_human the throttle integral starts so that the first throttle equals the
     human's at engage (bumpless, as the PID seeds its integrator: the human's throttle is the
-    best guess of today's hover thrust). throttle_ki: stick / (m s); setpoint_ki: 1/s per axis (x, z)."""
+    best guess of today's hover thrust), or, where the policy ran in shadow over the seed
+    window, at the human's mean throttle minus the policy's (offset_seed: module doc). throttle_ki: stick / (m s); setpoint_ki: 1/s per axis (x, z)."""
 
     def __init__(self, controller, throttle_ki: float = 0.25, throttle_limit: float = 0.4,
                  setpoint_ki: tuple[float, float] = (0.0, 0.0), setpoint_limit_m: float = 0.3,
@@ -103,40 +108,34 @@ class IntegralTrim:
     def observe_human(self, t: float, throttle: float) -> None:
         """The human's throttle stick at t (s) while the human flies: the engage's seed is
         their mean over the last seed_window_s (older samples are dropped)."""
-        if self.seed_window_s <= 0 or not math.isfinite(throttle):
-            return
-        h = self._human
-        if h and t < h[-1][0]:
-            h.clear()  # time went back: another flight
-        h.append((float(t), float(throttle)))
-        while h[0][0] < t - self.seed_window_s:
-            h.popleft()
+        self._push(self._human, t, throttle)
 
     def observe_own(self, t: float, throttle: float) -> None:
         """The policy's own throttle (its action before the trim) at t (s), run in shadow while
         the human flies: with the human's, the engage's seed is the difference of the means."""
+        self._push(self._own, t, throttle)
+
+    def _push(self, window: deque[tuple[float, float]], t: float, throttle: float) -> None:
+        """(t, throttle) into a seed window, samples older than seed_window_s dropped."""
         if self.seed_window_s <= 0 or not math.isfinite(throttle):
             return
-        o = self._own
-        if o and t < o[-1][0]:
-            o.clear()
-        o.append((float(t), float(throttle)))
-        while o[0][0] < t - self.seed_window_s:
-            o.popleft()
+        if window and t < window[-1][0]:
+            window.clear()  # time went back: another flight
+        window.append((float(t), float(throttle)))
+        while window[0][0] < t - self.seed_window_s:
+            window.popleft()
 
     def human_throttle_seed(self, human_sticks: Sticks) -> float:
         """The throttle the trim is seeded to at engage: the human's mean over the window
         (observe_human), or, with none observed, human_sticks' own."""
-        if not self._human:
-            return human_sticks.throttle
-        return sum(v for _, v in self._human) / len(self._human)
+        return _mean(self._human) if self._human else human_sticks.throttle
 
     def offset_seed(self) -> float | None:
         """stick: the trim at engage when the policy ran in shadow over the window: the human's
         mean throttle minus the policy's (None: either window empty; the bumpless seed then)."""
         if not (self._human and self._own):
             return None
-        return (sum(v for _, v in self._human) / len(self._human)) - (sum(v for _, v in self._own) / len(self._own))
+        return _mean(self._human) - _mean(self._own)
 
     def engage(self, human_sticks: Sticks, pose: Pose | None = None) -> None:
         seed, offset = self.human_throttle_seed(human_sticks), self.offset_seed()
@@ -145,8 +144,7 @@ class IntegralTrim:
         self._own.clear()
         if self.seed_from_human:
             if offset is not None:
-                lim = self.throttle_limit
-                self.throttle_trim = min(lim, max(-lim, offset))
+                self.throttle_trim = self._clamped(offset)
             else:
                 self._seed_throttle = seed
         self.inner.engage(human_sticks, pose)
@@ -163,9 +161,11 @@ class IntegralTrim:
 
     def _seed(self, throttle: float) -> None:
         if self._seed_throttle is not None and math.isfinite(throttle):
-            lim = self.throttle_limit
-            self.throttle_trim = min(lim, max(-lim, self._seed_throttle - throttle))
+            self.throttle_trim = self._clamped(self._seed_throttle - throttle)
             self._seed_throttle = None
+
+    def _clamped(self, trim: float) -> float:
+        return min(self.throttle_limit, max(-self.throttle_limit, trim))
 
     def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
         s = self.inner.compute(pose, self._moved(pose, setpoint, dt), dt)
