@@ -322,7 +322,7 @@ def flight_schedule(cfg: ImproveConfig, probe: dict | None) -> list[str]:
     per_mission; largest remainders first, ties in the suite's order), so that the data goes
     where the takeovers are; with every rate 0, in turn."""
     names = cfg.mission_names()
-    turns = [names[k % len(names)] for k in range(cfg.flights)]
+    turns = [_flight_mission(cfg, k) for k in range(cfg.flights)]
     if cfg.schedule == "turns" or not probe:
         return turns
     rate = {m: float(probe["per_mission"].get(m, {}).get("intervention_rate", 0.0)) for m in names}
@@ -383,11 +383,11 @@ def probe_interventions(model: str | Path | None, folder: Path, cfg: ImproveConf
     model = None if model is None else str(model)  # None: the PID expert in the seat (the supervisor's floor)
     flights = process_map(partial(_probe_one, model, Path(folder), cfg), list(range(cfg.probe_flights)),
                           cfg.workers)
-    human, cyber = sum(f["human_s"] for f in flights), sum(f["cyber_s"] for f in flights)
+    rate, human_minutes = _intervention_figures(Path(folder), flights)
+    cyber = sum(f["cyber_s"] for f in flights)
     takeovers = sum(f["takeovers"] for f in flights)
     return {"seeds": [cfg.probe_seed, cfg.probe_seed + cfg.probe_flights - 1],
-            "intervention_rate": human / (human + cyber) if human + cyber > 0 else 0.0,
-            "human_minutes": human / 60.0, "takeovers": takeovers,
+            "intervention_rate": rate, "human_minutes": human_minutes, "takeovers": takeovers,
             "takeovers_per_cyber_min": takeovers / (cyber / 60.0) if cyber > 0 else math.nan,
             "crashes": sum(int(f["crashed"]) for f in flights), "per_mission": per_mission_flights(flights),
             "flights": [{k: f[k] for k in PROBE_FLIGHT_KEYS} for f in flights]}
