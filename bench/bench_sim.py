@@ -15,15 +15,21 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
+import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 import sim  # noqa: F401
 from bench import peers
 from bench.common import Row, write_result
+from pilot import compiled
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 
@@ -211,6 +217,15 @@ def whole_stack(seconds: float | None) -> tuple[float, float, float]:
     return t_end / wall, sum(task.rate_hz for task in stack.tasks if task is not mid) + mid_steps, mid_steps
 
 
+def whole_stack_from_source(seconds: float | None) -> float:
+    """whole_stack's flight (x real time) in a fresh process with CYBERPILOT_COMPILED=0: the
+    on-board cores run from source (pilot.compiled), everything else as in this process."""
+    code = f"import json; from bench.bench_sim import whole_stack; print(json.dumps(whole_stack({seconds!r})[0]))"
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True,
+                       env={**os.environ, "CYBERPILOT_COMPILED": "0"})
+    return float(r.stdout.strip().splitlines()[-1])
+
+
 def task_costs(seconds: float | None) -> tuple[list[tuple[str, str, float, float]], float, float]:
     """Where the whole stack's time goes: the same flight as whole_stack with each task's step
     timed (perf_counter around every call). Returns ([(task, side, steps per sim s, wall us per
@@ -218,24 +233,21 @@ def task_costs(seconds: float | None) -> tuple[list[tuple[str, str, float, float
     measured on an empty step: included in every task's figure). side: "on board" for the code
     that flies on the drone (pilot's tasks, and the mid-level task around pilot's MidLevel core),
     "sim" for the rest. (pose and inertial read the sim's sensor models through
-    sim.sensor_sources, whose first read of a new sample converts it: that share is the sim's.)"""
+    sim.sensor_sources, whose first read of a new sample converts it: that share is the sim's.)
+    Each task is wrapped (_Timed), not patched: a compiled task's step is read-only."""
+    from sim.lockstep import CompiledLockstep
     from sim.stack import SimStack, StackConfig
 
     stack = SimStack(StackConfig(mission="circle", duration_s=seconds))
     clock = time.perf_counter
     spent: list[tuple[str, str, list]] = []
-    for task in stack.tasks:  # before the first run: the runner takes each step when it is built
+    timed = []
+    for task in stack.tasks:
         on_board = type(task).__module__.startswith("pilot.") or task is stack.midlevel_task
         acc = [0.0, 0]
         spent.append((task.name, "on board" if on_board else "sim", acc))
-
-        def timed(now: float, _step=task.step, _acc=acc) -> None:
-            t0 = clock()
-            _step(now)
-            _acc[0] += clock() - t0
-            _acc[1] += 1
-
-        task.step = timed
+        timed.append(_Timed(task, acc, clock))
+    stack._runner = CompiledLockstep(timed)  # (what SimStack.run builds from stack.tasks, with the wrappers)
     t_end = stack.default_duration() if seconds is None else seconds
     before = [(a[0], a[1]) for _, _, a in spent]  # (arming stepped the mid-level)
     t = clock()
@@ -255,6 +267,25 @@ def task_costs(seconds: float | None) -> tuple[list[tuple[str, str, float, float
     rows = [(name, side, (a[1] - n0) / t_end, 1e6 * (a[0] - w0) / max(1, a[1] - n0))
             for (name, side, a), (w0, n0) in zip(spent, before)]
     return rows, 1e3 * wall / t_end, 1e6 * acc[0] / acc[1]
+
+
+class _Timed:
+    """A task with its step timed (perf_counter around every call, summed into acc: [s, steps]);
+    the mid-level's wake rule is kept, so it is woken as in the real flight."""
+
+    def __init__(self, task, acc: list, clock):
+        self.name, self.rate_hz = task.name, task.rate_hz
+        wake = getattr(task, "wake", None)
+        if wake is not None:
+            self.wake = wake
+
+        def step(now: float, _step=task.step, _acc=acc, _clock=clock) -> None:
+            t0 = _clock()
+            _step(now)
+            _acc[0] += _clock() - t0
+            _acc[1] += 1
+
+        self.step = step
 
 
 class _Idle:
@@ -344,13 +375,16 @@ def main() -> None:
     ms = render_ms(int(100 * k))
     lat, alt, lon = turbulence_std_cm(15 * k)
     # the whole stack and its dispatch floor (ratios against this run's bare mj_step)
-    stacks, floors = [], []
+    stacks, sources, floors = [], [], []
     for _ in range(3):
         stack_rtf, steps_per_s, mid_steps_per_s = whole_stack(10.0 if args.quick else None)
         stacks.append(stack_rtf)
+        sources.append(whole_stack_from_source(10.0 if args.quick else None))
         floor_rtf, floor_steps = dispatch_floor(30 * k)
         floors.append(floor_rtf)
-    stack, floor = statistics.median(stacks), statistics.median(floors)
+    stack, source, floor = statistics.median(stacks), statistics.median(sources), statistics.median(floors)
+    cores = "the on-board cores compiled (pilot.compiled)" if compiled.active() else \
+        f"the on-board cores from source: {compiled.status()['reason']}"
     costs, costs_ms, timer_us = task_costs(10.0 if args.quick else None)
     cost_rows = _cost_rows(costs, costs_ms, timer_us)
     rows = [
@@ -364,9 +398,13 @@ def main() -> None:
         Row("the whole stack in lockstep (cyberpilot sim --mission circle --lockstep)", stack, "x real time",
             baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x and >= 0.3x bare mj_step",
             goal_met=stack >= 200 and stack >= 0.3 * bare,
-            notes=f"median of 3 {'10 s' if args.quick else 'whole-mission'} flights, {spread(stacks)}; "
+            notes=f"{cores}; median of 3 {'10 s' if args.quick else 'whole-mission'} flights, {spread(stacks)}; "
                   f"{steps_per_s:.0f} task steps per sim s (the mid-level woken {mid_steps_per_s:.0f} times of its "
                   f"1000 polls), {1e6 / (stack * steps_per_s):.2f} us per step"),
+        Row("the whole stack in lockstep, the on-board cores from source (CYBERPILOT_COMPILED=0)", source,
+            "x real time", baseline=stack, baseline_name="the same flights, this run's default (measured)",
+            notes=f"the same flights bit for bit (tests/test_compiled.py); median of 3, {spread(sources)}, "
+                  "each in its own process, interleaved with the default's"),
         Row("Python dispatch floor: the whole stack's schedule, every task's body empty", floor, "x real time",
             baseline=stack, baseline_name="the whole stack (measured)",
             notes=f"every task polled at its rate ({floor_steps:.0f} steps per sim s) through the same runner: "

@@ -27,7 +27,7 @@ class _SourceTask:
     def __init__(self, state: SharedState, source, rate_hz: float, name: str):
         self.state, self.source, self.rate_hz, self.name = state, source, rate_hz, name
         self.updates = 0
-        self._last = None
+        self._last: object = None  # the source's last reading (written once)
 
     def step(self, now: float) -> None:
         value = self.source.read()

@@ -23,6 +23,7 @@ import threading
 from dataclasses import dataclass
 from typing import Any, Callable, ContextManager, Generic, Mapping, NamedTuple, TypeVar
 
+from mypy_extensions import mypyc_attr
 import numpy as np
 
 from pilot.rc.channels import AETR, ChannelMap, put_sticks_us, us_to_normalized
@@ -256,6 +257,8 @@ def _checked_vec3(v, what: str) -> Vec3:
 # as before (tests/highlevel/test_shared.py).
 
 
+# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class Attitude:
     """The T265's tilt, the part of its orientation Pose.yaw leaves out (pilot.highlevel.frames,
@@ -285,6 +288,8 @@ class Attitude:
         d["roll"], d["pitch"], d["roll_rate"], d["pitch_rate"] = roll, pitch, roll_rate, pitch_rate
 
 
+# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class Pose:
     """Where the drone is, in the T265 frame (pilot.highlevel.frames: x right, y up, z back of the
@@ -315,6 +320,8 @@ class Pose:
         d["attitude"] = attitude
 
 
+# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class Setpoint:
     """The planner's output s_hl = [x_d, y_d, z_d, psi_d], T265 frame (same axes as Pose),
@@ -366,6 +373,8 @@ class Setpoint:
 _STICK_NAMES = ("roll", "pitch", "throttle", "yaw")
 
 
+# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class Sticks:
     """Stick values, normalized: -1 = 988 us, 0 = 1500 us, +1 = 2012 us (pilot.rc.channels).
@@ -419,6 +428,8 @@ class Sticks:
                    us_to_normalized(float(channels_us[m.throttle])), us_to_normalized(float(channels_us[m.yaw])))
 
 
+# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class Inertial:
     """IMU (and barometer) reading, body frame FLU (x forward, y left, z up).

@@ -26,7 +26,8 @@ import threading
 import time
 
 from pilot.midlevel.command_link import DEFAULT_COMMAND_PORT, LINK_QUALITY_UNKNOWN, CommandGate, CommandListener
-from pilot.midlevel.relay import MidLevel, SerialRelay
+from pilot.midlevel.relay import MidLevel
+from pilot.midlevel.serial_relay import SerialRelay
 from pilot.midlevel.switch import MidLevelSwitch, SwitchConfig
 from pilot.midlevel.telemetry import FlightModeConfig, TelemetryUplink
 from pilot.serial_port import PortError

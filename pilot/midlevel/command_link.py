@@ -34,6 +34,8 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 
+from mypy_extensions import mypyc_attr
+
 from pilot.rc import channels
 from pilot.rc.frame import NUM_CHANNELS
 from pilot.errors import MidLevelError
@@ -118,6 +120,8 @@ class LinkMessageError(MidLevelError, ValueError):
 # the generated frozen __init__'s setattr per field cost more than encoding them.
 
 
+# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class StickCommand:
     """What the high level wants on the wire.
@@ -137,6 +141,8 @@ class StickCommand:
         d["session"], d["seq"], d["t"], d["mask"], d["channels_us"] = session, seq, t, mask, channels_us
 
 
+# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class MidLevelStatus:
     session: int

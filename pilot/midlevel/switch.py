@@ -181,7 +181,7 @@ class MidLevelSwitch:
 
         mask = cfg.replace_mask
         fresh = command is not None and now - command.t <= cfg.stale_after_s and command.mask & mask == mask
-        if not fresh:
+        if not fresh or command is None:  # (fresh implies a command: this says so to the type checker)
             if not self._stale_reported:
                 self._stale_reported = True
                 age = "none" if command is None else f"{(now - command.t) * 1e3:.0f} ms old"

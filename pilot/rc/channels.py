@@ -15,7 +15,7 @@ All functions accept Python scalars or numpy arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, MutableSequence
 
 import numpy as np
 
@@ -115,7 +115,7 @@ def normalized_to_us(value):
     return US_MID + v * US_HALF_RANGE
 
 
-def put_sticks_us(channels_us: list, channel_map, roll, pitch, throttle, yaw) -> None:
+def put_sticks_us(channels_us: MutableSequence[float], channel_map, roll, pitch, throttle, yaw) -> None:
     """Write four normalized sticks ([-1, 1]) as microseconds (normalized_to_us) into their
     channels of channels_us (a list of 16 values, us) by channel_map (a ChannelMap)."""
     channels_us[channel_map.roll] = normalized_to_us(roll)

@@ -6,9 +6,13 @@ import math
 from dataclasses import dataclass, replace
 from typing import Iterable, Mapping
 
+from mypy_extensions import mypyc_attr
+
 NUM_CHANNELS = 16
 
 
+# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class RcFrame:
     """One RC frame: 16 proportional channels in microseconds plus the SBUS flags.

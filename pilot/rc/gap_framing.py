@@ -9,10 +9,19 @@ the buffered bytes: decide what they hold, appending frames to out).
 
 from __future__ import annotations
 
+from typing import Any
+
 from pilot.rc.frame import Received
+from pilot.rc.line_timing import LineTiming
 
 
 class GapFramedParser:
+    # what a subclass keeps (declared here, so the methods below type-check and compile)
+    _buf: bytearray
+    _timing: LineTiming | None
+    _last_end_t: float | None
+    stats: Any  # the subclass's own counters (pilot.rc.sbus.ParserStats, pilot.rc.crsf.CrsfStats)
+
     def decided_by(self) -> float | None:
         """s (the reads' clock) by which line_idle decides what is buffered (a frame waiting for
         the byte after it, or a partial one), if no byte comes; None: nothing is waiting. The
@@ -37,3 +46,9 @@ class GapFramedParser:
         """Discard n bytes while searching for a frame start (counted)."""
         self.stats.skipped_bytes += n
         self._consume(n)
+
+    def _consume(self, n: int) -> None:
+        raise NotImplementedError  # the subclass's: drop the first n buffered bytes
+
+    def _on_gap(self, out: list[Received]) -> None:
+        raise NotImplementedError  # the subclass's: decide what the buffered bytes hold

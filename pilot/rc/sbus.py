@@ -239,7 +239,7 @@ def decode_many(frames: np.ndarray | bytes) -> DecodedFrames:
         # Zero-copy strided views (no gather): for channel j of both groups, the 32-bit word at
         # its first byte in every frame; the last one read ends at byte 24 of the last frame.
         for j in range(_GROUP):
-            word = np.ndarray(
+            word: np.ndarray = np.ndarray(
                 (n, 2), dtype="<u4", buffer=arr, offset=int(_BYTE0[j]), strides=(FRAME_LEN, _GROUP_STRIDE)
             )
             raw[:, :, j] = (word >> _SHIFT[j]) & _CHANNEL_MASK
@@ -597,9 +597,11 @@ class SbusParser(GapFramedParser):
         return Received(self._decode(raw), raw, t)
 
     def _decode(self, raw: bytes) -> RcFrame:
-        if raw != self._last_raw:
-            self._last_raw, self._last_frame = raw, _frame_of(raw)  # validated by is_valid_frame
-        return self._last_frame
+        frame = self._last_frame
+        if raw != self._last_raw or frame is None:
+            frame = _frame_of(raw)  # validated by is_valid_frame
+            self._last_raw, self._last_frame = raw, frame
+        return frame
 
     def _take_frame(self) -> Received:
         raw = bytes(self._buf[:FRAME_LEN])

@@ -190,7 +190,8 @@ def test_a_relay_preempted_in_a_write_keeps_its_port(ptys, monkeypatch):
     scheduled for 50 ms inside the call (all bytes written); the relay closed the port, and
     reopening a pty raised termios.error, which killed the process. Now the write is timed
     only while it waits for the port, and a failed reopen is a PortError (retried)."""
-    from pilot.midlevel.relay import MidLevel, SerialRelay
+    from pilot.midlevel.relay import MidLevel
+    from pilot.midlevel.serial_relay import SerialRelay
     from pilot.serial_port import PortError, open_port
 
     rx, fc = ptys
@@ -220,7 +221,7 @@ def test_a_backed_up_port_skips_frames_and_a_stuck_one_is_an_error(ptys):
     """Nobody reads the flight controller's port: frames go in whole until it is full; then a
     frame is skipped (nothing of it written), or, if only part of it fit and no room comes
     within the wait, the port counts as dead (TimeoutError: the relay closes it)."""
-    from pilot.midlevel.relay import _write_whole
+    from pilot.midlevel.serial_relay import _write_whole
 
     _, fc = ptys
     fd = os.open(fc.slave_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)

@@ -268,8 +268,9 @@ class _Waypoints:
         velocity = np.zeros(3)
         if self.index < len(self.points):
             target = self.points[self.index]
-            if self.yaws[self.index] is not None:
-                self.yaw = self.yaws[self.index]
+            yaw = self.yaws[self.index]
+            if yaw is not None:
+                self.yaw = yaw
             gap = target - self.carrot
             dist = float(np.linalg.norm(gap))
             step = self.m.speed_m_s * dt
@@ -285,7 +286,9 @@ class _Waypoints:
                 self.index += 1
                 if self.index == len(self.points):
                     self.t_done = t
-        return Setpoint(tuple(self.carrot), self.yaw, tuple(velocity))
+        x, y, z = self.carrot.tolist()
+        vx, vy, vz = velocity.tolist()
+        return Setpoint((x, y, z), self.yaw, (vx, vy, vz))
 
     def done(self, t: float, pose: Pose | None) -> bool:
         return self.t_done is not None and t >= self.t_done + self.m.hold_s
