@@ -35,9 +35,11 @@ GROUP = "cyberpilot_onboard"  # mypyc's shared library: GROUP + "__mypyc"
 
 # the modules compiled, by import name: the ones every tick runs through (bench_sim's task costs)
 MODULES = (
+    "pilot.frozen",
     "pilot.rc.frame",
     "pilot.rc.channels",
     "pilot.rc.gap_framing",
+    "pilot.rc.line_timing",
     "pilot.rc.sbus",
     "pilot.rc.crsf",
     "pilot.midlevel.switch",

@@ -21,17 +21,21 @@ import math
 from math import isfinite
 import threading
 from dataclasses import dataclass
-from typing import Any, Callable, ContextManager, Generic, Mapping, NamedTuple, TypeVar
+from typing import Any, Callable, ContextManager, Generic, Mapping, NamedTuple, Sequence, TypeVar, Union
 
 from mypy_extensions import mypyc_attr
 import numpy as np
 
+from pilot.frozen import Frozen
 from pilot.rc.channels import AETR, ChannelMap, put_sticks_us, us_to_normalized
 from pilot.rc.frame import NUM_CHANNELS
 
 T = TypeVar("T")
 
 Vec3 = tuple[float, float, float]
+# what the records' __init__ take for a vector: any 3 numbers (_checked_vec3 converts and checks
+# them); wider than Vec3 because compiled (pilot.compiled) an argument's annotation is enforced
+Vec3Like = Union[Vec3, Sequence[float], np.ndarray]
 
 
 class _Guard:
@@ -228,25 +232,29 @@ class SharedState:
 # --- the high level's records ------------------------------------------------------------
 
 
-def _vec3(v, what: str) -> Vec3:
+# (_vec3 and _checked_vec3 return `same`, not v: compiled (pilot.compiled), v narrowed to a
+# 3-tuple is unpacked, and returning it would pack a new tuple where v itself is kept from source)
+def _vec3(v, what: str) -> tuple:
     """v as a tuple of 3 finite floats (v itself when it is one already: the hot path)."""
+    same = v
     if type(v) is tuple and len(v) == 3:
         x, y, z = v
         if type(x) is float and type(y) is float and type(z) is float and isfinite(x) and isfinite(y) and isfinite(z):
-            return v
+            return same
     t = tuple(float(x) for x in v)
     if len(t) != 3 or not all(isfinite(x) for x in t):
         raise ValueError(f"{what} must be 3 finite numbers, got {v!r}")
-    return t  # type: ignore[return-value]
+    return t
 
 
-def _checked_vec3(v, what: str) -> Vec3:
+def _checked_vec3(v, what: str) -> tuple:
     """v as stored: 3 floats, validated. A tuple of 3 floats with a finite sum is one already
     (the hot path: one test); a huge finite sum overflows: _vec3 decides then."""
+    same = v
     if type(v) is tuple and len(v) == 3:
         x, y, z = v
         if type(x) is float and type(y) is float and type(z) is float and isfinite(x + y + z):
-            return v
+            return same
     return _vec3(v, what)
 
 
@@ -307,8 +315,8 @@ class Pose:
     yaw_rate: float = 0.0
     attitude: Attitude | None = None
 
-    def __init__(self, position: Vec3, velocity: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0,
-                 yaw_rate: float = 0.0, attitude: Attitude | None = None) -> None:
+    def __init__(self, position: Vec3Like, velocity: Vec3Like = (0.0, 0.0, 0.0), yaw: float = 0.0,
+                 yaw_rate: float = 0.0, attitude: object = None) -> None:  # attitude: an Attitude or None, checked
         d = self.__dict__
         d["position"] = _checked_vec3(position, "Pose.position")
         d["velocity"] = _checked_vec3(velocity, "Pose.velocity")
@@ -337,8 +345,8 @@ class Setpoint:
     # m/s^2: acceleration feed-forward (the trajectory's curvature), T265 frame
     acceleration: Vec3 = (0.0, 0.0, 0.0)
 
-    def __init__(self, position: Vec3, yaw: float = 0.0, velocity: Vec3 = (0.0, 0.0, 0.0), yaw_rate: float = 0.0,
-                 acceleration: Vec3 = (0.0, 0.0, 0.0)) -> None:
+    def __init__(self, position: Vec3Like, yaw: float = 0.0, velocity: Vec3Like = (0.0, 0.0, 0.0), yaw_rate: float = 0.0,
+                 acceleration: Vec3Like = (0.0, 0.0, 0.0)) -> None:
         d = self.__dict__
         d["position"] = _checked_vec3(position, "Setpoint.position")
         d["yaw"] = yaw
@@ -443,13 +451,14 @@ class Inertial:
     baro_altitude: float = math.nan
     t_sample: float = math.nan
 
-    def __init__(self, gyro: Vec3, accel: Vec3, baro_altitude: float = math.nan, t_sample: float = math.nan) -> None:
+    def __init__(self, gyro: Vec3Like, accel: Vec3Like, baro_altitude: float = math.nan,
+                 t_sample: float = math.nan) -> None:
         d = self.__dict__  # (one per IMU sample: see Pose)
         d["gyro"], d["accel"], d["baro_altitude"], d["t_sample"] = gyro, accel, baro_altitude, t_sample
 
 
 @dataclass(frozen=True)
-class GnssFix:
+class GnssFix(Frozen):
     """A GNSS fix (WGS84): lat/lon deg, alt m; fix False = no solution (e.g. indoors)."""
 
     fix: bool

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Callable, Literal, Union
 
 
+from pilot.frozen import Frozen
 from pilot.midlevel.command_link import (
     LINK_QUALITY_UNKNOWN,
     Authority,
@@ -40,7 +41,7 @@ from pilot.rc.frame import RcFrame, Received
 
 
 @dataclass(frozen=True)
-class FrameRecord:
+class FrameRecord(Frozen):
     """One frame on one wire, as offered to the recorder.
 
     t: s, caller's clock. wire: "rx" (from the receiver) or "fc" (to the flight controller).
@@ -60,7 +61,7 @@ class FrameRecord:
 
 
 @dataclass(frozen=True)
-class TelemetryRecord:
+class TelemetryRecord(Frozen):
     """A non-RC CRSF frame on the telemetry path, as offered to the recorder.
 
     t: s, caller's clock. direction: "fc_to_rx" (FC telemetry towards the transmitter, ours

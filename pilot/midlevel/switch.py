@@ -29,6 +29,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple, Sequence
 
+from pilot.frozen import Frozen
 from pilot.midlevel.command_link import ALL_MASK, STICK_MASK, Authority, StickCommand
 from pilot.rc.frame import NUM_CHANNELS, RcFrame
 
@@ -45,14 +46,14 @@ class EventKind(enum.Enum):
 
 
 @dataclass(frozen=True)
-class SwitchEvent:
+class SwitchEvent(Frozen):
     t: float  # s, caller's clock
     kind: EventKind
     detail: str = ""
 
 
 @dataclass(frozen=True)
-class SwitchConfig:
+class SwitchConfig(Frozen):
     # 1-based channel number of the human's engage switch (the paper's channel 8).
     engage_channel: int = 8
     # us; the engage channel must read above this to count as high (aux "high", ArduPilot).

@@ -19,6 +19,8 @@ from typing import Literal, MutableSequence
 
 import numpy as np
 
+from pilot.frozen import Frozen
+
 RAW_MAX = 0x7FF  # 11-bit channel field
 US_MIN = 988.0  # us, full low stick
 US_MID = 1500.0  # us, centre
@@ -130,7 +132,7 @@ STICKS = ("roll", "pitch", "throttle", "yaw")  # the paper's first four channels
 
 
 @dataclass(frozen=True)
-class ChannelMap:
+class ChannelMap(Frozen):
     """Which RC channel (0-based index) carries each stick.
 
     AETR (aileron=roll, elevator=pitch, throttle, rudder=yaw) is the default of FrSky,

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Iterable, Mapping
+from typing import TYPE_CHECKING, Iterable, Mapping, Sequence
 
 from mypy_extensions import mypyc_attr
+
+if TYPE_CHECKING:
+    import numpy as np
 
 NUM_CHANNELS = 16
 
@@ -31,8 +34,10 @@ class RcFrame:
     frame_lost: bool = False
     failsafe: bool = False
 
-    def __init__(self, channels_us: tuple[float, ...], ch17: bool = False, ch18: bool = False,
-                 frame_lost: bool = False, failsafe: bool = False) -> None:
+    # (the arguments' types are wider than the fields': decoders pass numpy's bools, callers
+    # sequences; compiled by mypyc an argument's annotation is enforced, pilot.compiled)
+    def __init__(self, channels_us: Sequence[float], ch17: bool | np.bool_ = False, ch18: bool | np.bool_ = False,
+                 frame_lost: bool | np.bool_ = False, failsafe: bool | np.bool_ = False) -> None:
         # the generated frozen __init__ and its checks in one, the fields written into the
         # instance dict: frames are made several times per SBUS period, and the generated one's
         # setattr per field cost more than the checks (same values, same errors)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pilot.frozen import Frozen
 from pilot.rc import channels, native
 from pilot.rc.frame import NUM_CHANNELS, RcFrame, Received
 from pilot.rc.gap_framing import GapFramedParser
@@ -107,7 +108,7 @@ def decode_raw(data: bytes) -> tuple[list[int], int]:
 
 def _unpack(data: bytes) -> tuple[list[int], int]:
     """Channels and flags of a frame already known to be valid."""
-    packed = int.from_bytes(data[_PAYLOAD], "little")
+    packed = int.from_bytes(data[1:23], "little")  # (_PAYLOAD: mypyc indexes bytes by a slice constant as by an int)
     return [(packed >> shift) & _CHANNEL_MASK for shift in _FIELD_SHIFTS], data[23]
 
 
@@ -201,7 +202,7 @@ _IS_FOOTER[sorted(VALID_FOOTERS)] = True
 
 
 @dataclass(frozen=True)
-class DecodedFrames:
+class DecodedFrames(Frozen):
     """Many frames decoded at once. raw: (N, 16) uint16 counts; flags: (N,) uint8;
     valid: (N,) bool (header, footer and reserved bits checked; invalid rows hold garbage)."""
 

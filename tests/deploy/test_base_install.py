@@ -1,9 +1,10 @@
 """The on-board install as a user makes it: `cyberpilot` with no extras (numpy, pyserial, mcap,
-onnxruntime only) in a fresh venv, built from a copy of the source. The on-board commands run;
+onnxruntime and mypy_extensions only) in a fresh venv, built from a copy of the source (no
+compiled build: it runs from source, pilot.compiled). The on-board commands run;
 the commands of the sim and train extras say which extra to install and exit 2 (no traceback).
 
 Needs uv (the .venv's, as scripts/setup.sh installs it, or one on PATH) and its cache or the
-network for the four dependencies; skipped with the reason when either is missing.
+network for the five dependencies; skipped with the reason when either is missing.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pilot.rc import sbus
 from pilot.rc.frame import RcFrame
 
 REPO = Path(__file__).resolve().parents[2]
-BASE = ("numpy", "pyserial", "mcap", "onnxruntime")
+BASE = ("numpy", "pyserial", "mcap", "onnxruntime", "mypy_extensions")
 SOURCES = ("pyproject.toml", "README.md", "pilot", "sim", "train", "deploy")  # what a build needs
 
 
@@ -46,14 +47,14 @@ def base_install(tmp_path_factory) -> Path:
     src.mkdir()
     for name in SOURCES:  # a clean copy: no .venv, no build/ or egg-info left in the worktree
         if (REPO / name).is_dir():
-            shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "_build"))
+            shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "_build", "_compiled"))
         else:
             shutil.copy2(REPO / name, src / name)
     venv = tmp / "venv"
     out = uv("venv", "--quiet", "--python", sys.executable, str(venv))
     assert out.returncode == 0, out.stderr
     py = str(venv / "bin" / "python")
-    # the versions this environment has (so the cache serves them offline), for the four only
+    # the versions this environment has (so the cache serves them offline), for the five only
     versions: dict[str, str] = {}
     for d in importlib.metadata.distributions():  # the first on sys.path wins, as for imports
         name = (d.metadata["Name"] or "").lower()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -169,7 +170,7 @@ def test_anti_windup_after_the_drone_was_held_down():
 
     def run(bound):
         vv = CascadeConfig().velocity_vertical
-        cfg = CascadeConfig(velocity_vertical=PidConfig(**{**vv.__dict__, "integral_min": -bound, "integral_max": bound}))
+        cfg = CascadeConfig(velocity_vertical=dataclasses.replace(vv, integral_min=-bound, integral_max=bound))
         m = PointMass(position=np.array([0.0, 1.0, 0.0]), held=True)
         c = CascadePid(cfg)
         c.engage(Sticks(throttle=-0.1), m.pose())

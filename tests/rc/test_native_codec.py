@@ -72,7 +72,8 @@ def test_encode_and_decode_random_frames_as_the_reference(codec):
         values, flags = sbus._unpack(raw)
         ref = sbus._frame_from_raw(values, flags)
         got = codec.us_of(raw, SBUS_US_OF_RAW)
-        assert got == ref.channels_us and all(a is b for a, b in zip(got, ref.channels_us))
+        # the same values, and the table's own float objects (no new float per channel)
+        assert got == ref.channels_us and all(a is SBUS_US_OF_RAW[v] for a, v in zip(got, values))
         assert sbus.decode_frame(raw) == ref
 
 

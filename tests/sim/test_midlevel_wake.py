@@ -107,15 +107,27 @@ def _faults(stack):
     rx.add_fault(ReceiverFault("unplugged", 4.5, 0.2))
 
 
+class _LateTimer:
+    """The mid-level core as the stack's mid-level task sees it, its receiver timer late_s late
+    (a wrapper: the compiled core's methods cannot be replaced, pilot.compiled)."""
+
+    def __init__(self, core, late_s: float):
+        self._core, self._late_s = core, late_s
+
+    def __getattr__(self, name):
+        return getattr(self._core, name)
+
+    def rx_timeout_after_s(self) -> float:
+        return self._core.rx_timeout_after_s() + self._late_s
+
+
 def _fly(reference: bool, timer_late_s: float = 0.0):
     """circle with the receiver unplugged twice and a link loss, the high level gone at 5 s:
     the log, the switch events, every mid-level record, the mid-level's counters."""
     records = []
     stack = SimStack(StackConfig(mission="circle", duration_s=6.0, engage_at_s=0.5), hook=records.append)
     if timer_late_s:  # a mid-level whose timer comes late: what the test must catch
-        core = stack.midlevel
-        plain = core.rx_timeout_after_s
-        core.rx_timeout_after_s = lambda: plain() + timer_late_s
+        stack.midlevel_task.core = _LateTimer(stack.midlevel_task.core, timer_late_s)
     if reference:
         stack._runner = LockstepScheduler(stack.tasks)
     _faults(stack)

@@ -26,7 +26,9 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
+from pilot.frozen import Frozen
 from pilot.checks import require_positive
 from pilot.highlevel.control.pid import Pid, PidConfig
 from pilot.highlevel.frames import heading_to_t265, wrap_angle
@@ -48,7 +50,7 @@ def _vel_vertical() -> PidConfig:
 
 
 @dataclass(frozen=True)
-class CascadeConfig:
+class CascadeConfig(Frozen):
     # 1/s: horizontal position error -> velocity setpoint
     position_kp_horizontal: float = 2.0
     # 1/s: altitude error -> vertical velocity setpoint
@@ -100,6 +102,8 @@ def _libm_hypot(x: float, y: float) -> float:
         return float(np.hypot(x, y))
 
 
+# users subclass it (a PID with a fault, a biased expert): allowed where it is compiled (pilot.compiled)
+@mypyc_attr(allow_interpreted_subclasses=True)
 class CascadePid:
     """The paper's PID pilot, behind the Controller interface (reset / engage / compute)."""
 

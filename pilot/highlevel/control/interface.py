@@ -19,7 +19,7 @@ class Controller(Protocol):
         """The cyber pilot takes over now from a human holding human_sticks at pose."""
         ...
 
-    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks:
+    def compute(self, pose: Pose, setpoint: Setpoint, dt: float) -> Sticks | None:
         """Sticks for this period (dt: s since the last call). None = send nothing this period
         (the mid-level's stale-command rule then gives the human the sticks)."""
         ...

@@ -15,11 +15,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from pilot.frozen import Frozen
 from pilot.checks import require_non_negative
 
 
 @dataclass(frozen=True)
-class PidConfig:
+class PidConfig(Frozen):
     # output per unit error
     kp: float = 1.0
     # output per (unit error * s)

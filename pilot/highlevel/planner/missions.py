@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 
+from pilot.frozen import Frozen
 from pilot.errors import HighLevelError
 from pilot.highlevel.frames import heading_axes
 from pilot.highlevel.planner.profiles import trapezoid, trapezoid_duration
@@ -42,7 +43,7 @@ def _optional_positive(name: str, value: float | None) -> None:
 
 
 @dataclass(frozen=True)
-class HoverMission:
+class HoverMission(Frozen):
     """Hold the start position and heading."""
 
     # s: how long (None: forever)
@@ -68,7 +69,7 @@ class _Hover:
 
 
 @dataclass(frozen=True)
-class CircleMission:
+class CircleMission(Frozen):
     """The paper's circle: in the vertical plane orthogonal to the start heading (lateral x,
     altitude y of the T265 at yaw 0), through the start position, heading held fixed.
     The centre is radius_m to the LEFT of the start, so the circle begins at its rightmost
@@ -124,7 +125,7 @@ class _Circle:
 
 
 @dataclass(frozen=True)
-class FigureEightMission:
+class FigureEightMission(Frozen):
     """A figure eight (Lissajous 1:2) in the same vertical plane as the circle, centred on the
     start: lateral = width/2 sin(theta), altitude = height/2 sin(2 theta), theta = w t at
     cruise (w = 2 pi / period_s); heading held. With ramp_s > 0 theta follows a trapezoidal
@@ -212,7 +213,7 @@ class _FigureEight:
 
 
 @dataclass(frozen=True)
-class WaypointsMission:
+class WaypointsMission(Frozen):
     """Fly through waypoints in order: the setpoint slides along each leg at speed_m_s; the
     next leg starts when the drone is within acceptance_radius_m of the waypoint.
 
@@ -221,7 +222,7 @@ class WaypointsMission:
     T265 yaw (deg, + = nose left); without it the heading stays as it is.
     """
 
-    waypoints: tuple[tuple[float, ...], ...] = ()
+    waypoints: Sequence[Sequence[float]] = ()  # stored as a tuple of float tuples (__post_init__)
     # m/s: speed limit of the setpoint along a leg
     speed_m_s: float = 0.3
     # m: distance from a waypoint that counts as reached
@@ -295,7 +296,7 @@ class _Waypoints:
 
 
 @dataclass(frozen=True)
-class TakeoffMission:
+class TakeoffMission(Frozen):
     """Climb height_m straight up from the start (trapezoidal speed), then hold."""
 
     # m: climb above the start altitude
@@ -319,7 +320,7 @@ class TakeoffMission:
 
 
 @dataclass(frozen=True)
-class LandingMission:
+class LandingMission(Frozen):
     """Descend to the ground: descent_speed_m_s down to flare_height_m above the ground, then
     touchdown_speed_m_s to overshoot_m below it (so the drone settles on the ground and the
     thrust integrator winds down), then done."""
@@ -388,11 +389,11 @@ class _Vertical:
             return False
         if self.tolerance_m is None or pose is None:
             return True
-        return abs(pose.position[1] - self.target_y) <= self.tolerance_m
+        return bool(abs(pose.position[1] - self.target_y) <= self.tolerance_m)  # (target_y may be numpy's)
 
 
 @dataclass(frozen=True)
-class SequenceMission:
+class SequenceMission(Frozen):
     """Missions one after the other; each starts at the previous one's last setpoint."""
 
     steps: tuple[Any, ...] = ()
