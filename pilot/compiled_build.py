@@ -20,12 +20,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from pilot.errors import CyberpilotError
 from pilot.compiled import BUILD_DIR, GROUP, MODULES, ROOT, _extension, build_key, source_of, status
 
 MYPY_VERSION = "2.0.0"
 
 
-class CompileError(RuntimeError):
+class CompileError(CyberpilotError, RuntimeError):
     """The on-board modules could not be compiled (the message says why)."""
 
 

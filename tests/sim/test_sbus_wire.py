@@ -28,10 +28,18 @@ HAVE_CC = native._compiler() is not None and shutil.which(shlex.split(native._co
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler: the native core cannot be built here")
 
 
+def _fields(obj) -> dict:
+    """An object's attributes: its __dict__, or compiled (pilot.compiled, a native class without
+    one) the attributes mypyc lists for it."""
+    if hasattr(obj, "__dict__"):
+        return dict(vars(obj))
+    return {k: getattr(obj, k) for k in type(obj).__mypyc_attrs__ if hasattr(obj, k)}
+
+
 def _parser_state(p: sbus.SbusParser) -> dict:
-    state = {k: v for k, v in vars(p).items() if k not in ("_clock", "_timing", "_last_frame", "stats", "_gaps")}
+    state = {k: v for k, v in _fields(p).items() if k not in ("_clock", "_timing", "_last_frame", "stats", "_gaps")}
     state["_gaps"] = list(p._gaps)
-    state["stats"] = vars(p.stats).copy()
+    state["stats"] = _fields(p.stats)
     state["clock"] = vars(p._clock).copy() if hasattr(p._clock, "__dict__") else None
     state["last_frame"] = p._last_frame
     return state
@@ -80,7 +88,7 @@ def _wire_flight(native_core: bool, seconds: float, cfg: SimConfig, events=()):
         rows.append([*s.physics.data.qpos, *s.physics.motor_commands, fc.roll_sp, fc.pitch_sp, fc.yaw_rate_sp,
                      fc.throttle, float(fc.armed), float(fc.failsafe), fc.failsafe_events,
                      -1.0 if fc.last_valid_t is None else fc.last_valid_t, fc.frames, rx.frames_sent, rx.frames_lost,
-                     float(rx.in_failsafe), s.link.bytes_written, *vars(fc.parser.stats).values()])
+                     float(rx.in_failsafe), s.link.bytes_written, *_fields(fc.parser.stats).values()])
         frames.append(fc.last_frame)
     return np.array(rows), frames, s
 
@@ -142,7 +150,7 @@ def test_wire_hands_a_split_frame_to_the_parser():
             else:
                 link.write_at(frame, t + 0.003, t)
             s.fc.step(t + 0.0035)
-            log.append((s.fc.frames, vars(s.fc.parser.stats).copy(), s.fc.last_valid_t))
+            log.append((s.fc.frames, _fields(s.fc.parser.stats), s.fc.last_valid_t))
         out.append((log, _parser_state(s.fc.parser)))
     assert out[0] == out[1]
     assert out[1][0][-1][1]["dropped"] + out[1][0][-1][1]["skipped_bytes"] > 0

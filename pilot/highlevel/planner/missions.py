@@ -433,3 +433,11 @@ class _Sequence:
 
 
 Mission = HoverMission | CircleMission | FigureEightMission | WaypointsMission | TakeoffMission | LandingMission | SequenceMission
+
+
+class Plan(Protocol):
+    """What the planner task flies: a Mission, or any object that builds a Segment from the hold
+    setpoint where it starts (the vision task's marker missions, the supervisor's hand-over
+    missions); one with `bind(state)` is bound to the shared state first."""
+
+    def build(self, start: Setpoint) -> Segment: ...

@@ -6,7 +6,7 @@ the setpoint follows the human and the engage is bumpless."""
 from __future__ import annotations
 
 from pilot.highlevel.frames import wrap_angle
-from pilot.highlevel.planner.missions import Mission, Segment
+from pilot.highlevel.planner.missions import Plan, Segment
 from pilot.highlevel.shared import Setpoint, SharedState
 
 
@@ -17,7 +17,7 @@ class PlannerTask:
     wait_for_engage=False starts the mission at the first pose (lockstep runs without a
     mid-level). `done` says the mission has finished (the last setpoint is held)."""
 
-    def __init__(self, state: SharedState, mission: Mission, rate_hz: float = 20.0, name: str = "planner",
+    def __init__(self, state: SharedState, mission: Plan, rate_hz: float = 20.0, name: str = "planner",
                  wait_for_engage: bool = True):
         if hasattr(mission, "bind"):
             mission = mission.bind(state)  # it reads shared variables (marker detections)
