@@ -138,3 +138,8 @@ def status() -> dict:
     else:
         reason = "built after this process started: a new process uses it"
     return {"active": False, "reason": reason, "modules": list(MODULES)}
+
+
+def is_compiled(module_file: str) -> bool:
+    """Is the module whose __file__ this is running compiled (a C extension), not from source?"""
+    return module_file.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES))

@@ -23,9 +23,9 @@ import threading
 from dataclasses import dataclass
 from typing import Any, Callable, ContextManager, Generic, Mapping, NamedTuple, Sequence, TypeVar, Union
 
-from mypy_extensions import mypyc_attr
 import numpy as np
 
+from pilot.compiled import is_compiled
 from pilot.frozen import Frozen
 from pilot.rc.channels import AETR, ChannelMap, put_sticks_us, us_to_normalized
 from pilot.rc.frame import NUM_CHANNELS
@@ -260,15 +260,17 @@ def _checked_vec3(v, what: str) -> tuple:
 
 # The records below are frozen dataclasses with their own __init__: the generated one's
 # object.__setattr__ per field (then __post_init__'s checks) cost more than the rest of a
-# pose task's step, so __init__ checks and writes the fields into the instance dict itself.
-# The same values, the same errors in the same order; frozen, fields, eq, repr and replace
-# as before (tests/highlevel/test_shared.py).
+# pose task's step, so __init__ checks and writes the fields itself: from source into the
+# instance dict; compiled (pilot.compiled, _NATIVE) straight into the native class's fields,
+# which the frozen check (a Python-level __setattr__) does not see. The same values, the same
+# errors in the same order; frozen, fields, eq, repr, replace and pickle as before
+# (tests/highlevel/test_shared.py). Vectors are stored as tuple[float, ...] (3 floats): compiled,
+# a Vec3 field would be unpacked and each read would build a new tuple.
+_NATIVE = is_compiled(__file__)
 
 
-# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
-@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
-class Attitude:
+class Attitude(Frozen):
     """The T265's tilt, the part of its orientation Pose.yaw leaves out (pilot.highlevel.frames,
     `t265_attitude_from_quaternion`: T265 frame x right, y up, z back).
 
@@ -292,14 +294,15 @@ class Attitude:
                 isfinite(roll) and isfinite(pitch) and isfinite(roll_rate) and isfinite(pitch_rate)):
             raise ValueError(f"Attitude roll {roll}, pitch {pitch}, roll_rate {roll_rate} and pitch_rate "
                              f"{pitch_rate} must be finite")
-        d = self.__dict__
-        d["roll"], d["pitch"], d["roll_rate"], d["pitch_rate"] = roll, pitch, roll_rate, pitch_rate
+        if _NATIVE:
+            self.roll, self.pitch, self.roll_rate, self.pitch_rate = roll, pitch, roll_rate, pitch_rate  # type: ignore[misc]
+        else:
+            d = self.__dict__
+            d["roll"], d["pitch"], d["roll_rate"], d["pitch_rate"] = roll, pitch, roll_rate, pitch_rate
 
 
-# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
-@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
-class Pose:
+class Pose(Frozen):
     """Where the drone is, in the T265 frame (pilot.highlevel.frames: x right, y up, z back of the
     initial heading; origin where the sensor started).
 
@@ -309,52 +312,55 @@ class Pose:
     None where the source gives none (a pose without orientation, the sim's truth).
     """
 
-    position: Vec3
-    velocity: Vec3 = (0.0, 0.0, 0.0)
+    position: tuple[float, ...]  # 3 floats (a Vec3: see above)
+    velocity: tuple[float, ...] = (0.0, 0.0, 0.0)
     yaw: float = 0.0
     yaw_rate: float = 0.0
     attitude: Attitude | None = None
 
     def __init__(self, position: Vec3Like, velocity: Vec3Like = (0.0, 0.0, 0.0), yaw: float = 0.0,
                  yaw_rate: float = 0.0, attitude: object = None) -> None:  # attitude: an Attitude or None, checked
-        d = self.__dict__
-        d["position"] = _checked_vec3(position, "Pose.position")
-        d["velocity"] = _checked_vec3(velocity, "Pose.velocity")
-        d["yaw"], d["yaw_rate"] = yaw, yaw_rate
+        p = _checked_vec3(position, "Pose.position")
+        v = _checked_vec3(velocity, "Pose.velocity")
         if not (isfinite(yaw) and isfinite(yaw_rate)):
             raise ValueError(f"Pose yaw {yaw} and yaw_rate {yaw_rate} must be finite")
         if attitude is not None and type(attitude) is not Attitude:
             raise ValueError(f"Pose attitude must be an Attitude or None, got {type(attitude).__name__}")
-        d["attitude"] = attitude
+        if _NATIVE:
+            self.position, self.velocity, self.yaw, self.yaw_rate = p, v, yaw, yaw_rate  # type: ignore[misc]
+            self.attitude = attitude  # type: ignore[misc,assignment]
+        else:
+            d = self.__dict__
+            d["position"], d["velocity"], d["yaw"], d["yaw_rate"], d["attitude"] = p, v, yaw, yaw_rate, attitude
 
 
-# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
-@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
-class Setpoint:
+class Setpoint(Frozen):
     """The planner's output s_hl = [x_d, y_d, z_d, psi_d], T265 frame (same axes as Pose),
     with optional feed-forward.
 
     position: m. yaw: rad. velocity: m/s feed-forward. yaw_rate: rad/s feed-forward.
     """
 
-    position: Vec3
+    position: tuple[float, ...]  # 3 floats each, as Pose's
     yaw: float = 0.0
-    velocity: Vec3 = (0.0, 0.0, 0.0)
+    velocity: tuple[float, ...] = (0.0, 0.0, 0.0)
     yaw_rate: float = 0.0
     # m/s^2: acceleration feed-forward (the trajectory's curvature), T265 frame
-    acceleration: Vec3 = (0.0, 0.0, 0.0)
+    acceleration: tuple[float, ...] = (0.0, 0.0, 0.0)
 
     def __init__(self, position: Vec3Like, yaw: float = 0.0, velocity: Vec3Like = (0.0, 0.0, 0.0), yaw_rate: float = 0.0,
                  acceleration: Vec3Like = (0.0, 0.0, 0.0)) -> None:
-        d = self.__dict__
-        d["position"] = _checked_vec3(position, "Setpoint.position")
-        d["yaw"] = yaw
-        d["velocity"] = _checked_vec3(velocity, "Setpoint.velocity")
-        d["yaw_rate"] = yaw_rate
-        d["acceleration"] = _checked_vec3(acceleration, "Setpoint.acceleration")
+        p = _checked_vec3(position, "Setpoint.position")
+        v = _checked_vec3(velocity, "Setpoint.velocity")
+        a = _checked_vec3(acceleration, "Setpoint.acceleration")
         if not (isfinite(yaw) and isfinite(yaw_rate)):
             raise ValueError(f"Setpoint yaw {yaw} and yaw_rate {yaw_rate} must be finite")
+        if _NATIVE:
+            self.position, self.yaw, self.velocity, self.yaw_rate, self.acceleration = p, yaw, v, yaw_rate, a  # type: ignore[misc]
+        else:
+            d = self.__dict__
+            d["position"], d["yaw"], d["velocity"], d["yaw_rate"], d["acceleration"] = p, yaw, v, yaw_rate, a
 
     def ahead(self, dt: float) -> "Setpoint":
         """The trajectory dt s later, by its feed-forward: the planner samples at 20 Hz, the
@@ -381,10 +387,8 @@ class Setpoint:
 _STICK_NAMES = ("roll", "pitch", "throttle", "yaw")
 
 
-# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
-@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
-class Sticks:
+class Sticks(Frozen):
     """Stick values, normalized: -1 = 988 us, 0 = 1500 us, +1 = 2012 us (pilot.rc.channels).
 
     Signs as a stabilize-mode flight controller reads them (body frame): roll + = roll right
@@ -399,20 +403,22 @@ class Sticks:
     yaw: float = 0.0
 
     def __init__(self, roll: float = 0.0, pitch: float = 0.0, throttle: float = -1.0, yaw: float = 0.0) -> None:
-        d = self.__dict__
-        d["roll"], d["pitch"], d["throttle"], d["yaw"] = r, p, t, y = roll, pitch, throttle, yaw
+        r, p, t, y = roll, pitch, throttle, yaw
         # floats already in [-1, 1] (the hot path: NaN fails the test) stay as they are: the
         # check and the clip would not change them
-        if (type(r) is float and type(p) is float and type(t) is float and type(y) is float
+        if not (type(r) is float and type(p) is float and type(t) is float and type(y) is float
                 and -1.0 <= r <= 1.0 and -1.0 <= p <= 1.0 and -1.0 <= t <= 1.0 and -1.0 <= y <= 1.0):
-            return
-        if not (isfinite(r) and isfinite(p) and isfinite(t) and isfinite(y)):
-            for name, v in zip(_STICK_NAMES, (r, p, t, y)):
-                if not isfinite(v):
-                    raise ValueError(f"Sticks.{name} must be finite, got {v}")
-        for name, v in zip(_STICK_NAMES, (r, p, t, y)):
-            if type(v) is not float or not -1.0 <= v <= 1.0:
-                d[name] = min(1.0, max(-1.0, float(v)))
+            if not (isfinite(r) and isfinite(p) and isfinite(t) and isfinite(y)):
+                for name, v in zip(_STICK_NAMES, (r, p, t, y)):
+                    if not isfinite(v):
+                        raise ValueError(f"Sticks.{name} must be finite, got {v}")
+            r, p, t, y = [v if type(v) is float and -1.0 <= v <= 1.0 else min(1.0, max(-1.0, float(v)))
+                          for v in (r, p, t, y)]
+        if _NATIVE:
+            self.roll, self.pitch, self.throttle, self.yaw = r, p, t, y  # type: ignore[misc]
+        else:
+            d = self.__dict__
+            d["roll"], d["pitch"], d["throttle"], d["yaw"] = r, p, t, y
 
     @property
     def s_ll(self) -> np.ndarray:
@@ -436,25 +442,26 @@ class Sticks:
                    us_to_normalized(float(channels_us[m.throttle])), us_to_normalized(float(channels_us[m.yaw])))
 
 
-# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
-@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
-class Inertial:
+class Inertial(Frozen):
     """IMU (and barometer) reading, body frame FLU (x forward, y left, z up).
 
     gyro: rad/s. accel: m/s^2, specific force (reads +9.81 on z at rest). baro_altitude: m
     above the start, NaN without a barometer. t_sample: s, when the IMU sampled (sensor clock).
     """
 
-    gyro: Vec3
-    accel: Vec3
+    gyro: tuple[float, ...]  # 3 floats each, as Pose's
+    accel: tuple[float, ...]
     baro_altitude: float = math.nan
     t_sample: float = math.nan
 
     def __init__(self, gyro: Vec3Like, accel: Vec3Like, baro_altitude: float = math.nan,
                  t_sample: float = math.nan) -> None:
-        d = self.__dict__  # (one per IMU sample: see Pose)
-        d["gyro"], d["accel"], d["baro_altitude"], d["t_sample"] = gyro, accel, baro_altitude, t_sample
+        if _NATIVE:  # (one per IMU sample: see Pose)
+            self.gyro, self.accel, self.baro_altitude, self.t_sample = gyro, accel, baro_altitude, t_sample  # type: ignore[misc,assignment]
+        else:
+            d = self.__dict__
+            d["gyro"], d["accel"], d["baro_altitude"], d["t_sample"] = gyro, accel, baro_altitude, t_sample
 
 
 @dataclass(frozen=True)

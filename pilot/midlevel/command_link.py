@@ -34,8 +34,8 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 
-from mypy_extensions import mypyc_attr
-
+from pilot.compiled import is_compiled
+from pilot.frozen import Frozen
 from pilot.rc import channels
 from pilot.rc.frame import NUM_CHANNELS
 from pilot.errors import MidLevelError
@@ -116,14 +116,14 @@ class LinkMessageError(MidLevelError, ValueError):
 
 
 # StickCommand and MidLevelStatus are frozen dataclasses with their own __init__, writing the
-# fields into the instance dict: two commands and one or two statuses are made per 10 ms, and
-# the generated frozen __init__'s setattr per field cost more than encoding them.
+# fields directly (from source into the instance dict, compiled into the native fields,
+# pilot.compiled): two commands and one or two statuses are made per 10 ms, and the generated
+# frozen __init__'s setattr per field cost more than encoding them.
+_NATIVE = is_compiled(__file__)
 
 
-# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
-@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
-class StickCommand:
+class StickCommand(Frozen):
     """What the high level wants on the wire.
 
     channels_us: 16 values in us (only those in `mask` are used; others may be anything finite).
@@ -137,14 +137,15 @@ class StickCommand:
     channels_us: tuple[float, ...]
 
     def __init__(self, session: int, seq: int, t: float, mask: int, channels_us: tuple[float, ...]) -> None:
-        d = self.__dict__
-        d["session"], d["seq"], d["t"], d["mask"], d["channels_us"] = session, seq, t, mask, channels_us
+        if _NATIVE:
+            self.session, self.seq, self.t, self.mask, self.channels_us = session, seq, t, mask, channels_us  # type: ignore[misc]
+        else:
+            d = self.__dict__
+            d["session"], d["seq"], d["t"], d["mask"], d["channels_us"] = session, seq, t, mask, channels_us
 
 
-# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
-@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
-class MidLevelStatus:
+class MidLevelStatus(Frozen):
     session: int
     seq: int
     t: float
@@ -163,11 +164,17 @@ class MidLevelStatus:
     def __init__(self, session: int, seq: int, t: float, authority: Authority, flags: StatusFlag,
                  last_command_seq: int, channels_us: tuple[float, ...], frames_in: int, frames_out: int,
                  commands_rejected: int, link_quality_pct: int = LINK_QUALITY_UNKNOWN, rssi_dbm: int = 0) -> None:
-        d = self.__dict__
-        d["session"], d["seq"], d["t"], d["authority"], d["flags"] = session, seq, t, authority, flags
-        d["last_command_seq"], d["channels_us"], d["frames_in"] = last_command_seq, channels_us, frames_in
-        d["frames_out"], d["commands_rejected"] = frames_out, commands_rejected
-        d["link_quality_pct"], d["rssi_dbm"] = link_quality_pct, rssi_dbm
+        if _NATIVE:
+            self.session, self.seq, self.t, self.authority, self.flags = session, seq, t, authority, flags  # type: ignore[misc]
+            self.last_command_seq, self.channels_us, self.frames_in = last_command_seq, channels_us, frames_in  # type: ignore[misc]
+            self.frames_out, self.commands_rejected = frames_out, commands_rejected  # type: ignore[misc]
+            self.link_quality_pct, self.rssi_dbm = link_quality_pct, rssi_dbm  # type: ignore[misc]
+        else:
+            d = self.__dict__
+            d["session"], d["seq"], d["t"], d["authority"], d["flags"] = session, seq, t, authority, flags
+            d["last_command_seq"], d["channels_us"], d["frames_in"] = last_command_seq, channels_us, frames_in
+            d["frames_out"], d["commands_rejected"] = frames_out, commands_rejected
+            d["link_quality_pct"], d["rssi_dbm"] = link_quality_pct, rssi_dbm
 
 
 def _seal(body: bytes) -> bytes:

@@ -6,18 +6,18 @@ import math
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Iterable, Mapping, Sequence
 
-from mypy_extensions import mypyc_attr
+from pilot.compiled import is_compiled
+from pilot.frozen import Frozen
 
 if TYPE_CHECKING:
     import numpy as np
 
 NUM_CHANNELS = 16
+_NATIVE = is_compiled(__file__)  # RcFrame.__init__ writes the fields itself
 
 
-# not a mypyc native class (pilot.compiled): its __init__ writes __dict__, the frozen dataclass's fast path
-@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
-class RcFrame:
+class RcFrame(Frozen):
     """One RC frame: 16 proportional channels in microseconds plus the SBUS flags.
 
     channels_us: channel 1..16 at index 0..15, in us (988..2012 is full stick travel; the
@@ -38,17 +38,23 @@ class RcFrame:
     # sequences; compiled by mypyc an argument's annotation is enforced, pilot.compiled)
     def __init__(self, channels_us: Sequence[float], ch17: bool | np.bool_ = False, ch18: bool | np.bool_ = False,
                  frame_lost: bool | np.bool_ = False, failsafe: bool | np.bool_ = False) -> None:
-        # the generated frozen __init__ and its checks in one, the fields written into the
-        # instance dict: frames are made several times per SBUS period, and the generated one's
-        # setattr per field cost more than the checks (same values, same errors)
-        d = self.__dict__
-        d["channels_us"], d["ch17"], d["ch18"], d["frame_lost"], d["failsafe"] = \
-            channels_us, ch17, ch18, frame_lost, failsafe
+        # the generated frozen __init__ and its checks in one, the fields written directly:
+        # frames are made several times per SBUS period, and the generated one's setattr per
+        # field cost more than the checks (same values, same errors). From source into the
+        # instance dict; compiled (pilot.compiled) into the native fields (flags as bools)
         if len(channels_us) != NUM_CHANNELS:
             raise ValueError(f"RcFrame needs {NUM_CHANNELS} channels, got {len(channels_us)}")
         # One sum is NaN or infinite exactly when some value is (the values are far from overflow).
         if not math.isfinite(sum(channels_us)):
             raise ValueError(f"RcFrame channels must be finite, got {channels_us}")
+        if _NATIVE:
+            self.channels_us = channels_us  # type: ignore[misc,assignment]
+            self.ch17, self.ch18 = bool(ch17), bool(ch18)  # type: ignore[misc]
+            self.frame_lost, self.failsafe = bool(frame_lost), bool(failsafe)  # type: ignore[misc]
+        else:
+            d = self.__dict__
+            d["channels_us"], d["ch17"], d["ch18"], d["frame_lost"], d["failsafe"] = \
+                channels_us, ch17, ch18, frame_lost, failsafe
 
     def channel(self, number: int) -> float:
         """Channel by its 1-based number, as printed on transmitters."""

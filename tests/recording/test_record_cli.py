@@ -3,6 +3,7 @@ one of them, then `cyberpilot convert` of both."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -15,7 +16,7 @@ from pilot.highlevel.shared import Sticks
 
 def _rx_sticks(path):
     rec = read_recording(path)
-    return np.array([[*vars(Sticks.from_channels_us(m["channels_us"], AETR)).values()]
+    return np.array([list(dataclasses.astuple(Sticks.from_channels_us(m["channels_us"], AETR)))
                      for _, m in rec.topic("/rc/rx")])
 
 
