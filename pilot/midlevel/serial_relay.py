@@ -200,13 +200,17 @@ class SerialRelay:
                 self._reply()
         self.core.check_rx_timeout(self.clock())
 
-    def _relay(self, t_read: float) -> None:
-        port = self.rx.port
+    def _read(self, managed: _ManagedPort) -> bytes:
+        """What a ready port holds (up to 4096 bytes); b"" after a failure (the port is failed,
+        and reopened later)."""
         try:
-            data = port.read(4096)
+            return managed.port.read(4096)
         except (serial.SerialException, OSError) as e:
-            self._fail(self.rx, e)
-            return
+            self._fail(managed, e)
+            return b""
+
+    def _relay(self, t_read: float) -> None:
+        data = self._read(self.rx)
         if not data:
             return
         t_done = self.clock()  # with t_read, brackets the read for the parser's gap inference
@@ -217,12 +221,7 @@ class SerialRelay:
 
     def _telemetry(self, t_read: float) -> None:
         """FC telemetry -> receiver: whole frames only (the uplink splits the stream)."""
-        port = self.tlm.port
-        try:
-            data = port.read(4096)
-        except (serial.SerialException, OSError) as e:
-            self._fail(self.tlm, e)
-            return
+        data = self._read(self.tlm)
         if data:
             out = self.core.on_fc_bytes(data, t_read)
             if out:
