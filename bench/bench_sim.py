@@ -14,6 +14,7 @@ HoverAviary: that was never a measurement here).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import statistics
@@ -217,13 +218,17 @@ def whole_stack(seconds: float | None) -> tuple[float, float, float]:
     return t_end / wall, sum(task.rate_hz for task in stack.tasks if task is not mid) + mid_steps, mid_steps
 
 
-def whole_stack_from_source(seconds: float | None) -> float:
-    """whole_stack's flight (x real time) in a fresh process with CYBERPILOT_COMPILED=0: the
-    on-board cores run from source (pilot.compiled), everything else as in this process."""
-    code = f"import json; from bench.bench_sim import whole_stack; print(json.dumps(whole_stack({seconds!r})[0]))"
-    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True,
-                       env={**os.environ, "CYBERPILOT_COMPILED": "0"})
-    return float(r.stdout.strip().splitlines()[-1])
+def whole_stack_in_a_process(seconds: float | None, compiled: bool) -> tuple[float, float, float, bool]:
+    """whole_stack in a fresh process, as `cyberpilot sim` runs it (this one's heap, grown by
+    the envs measured before, would slow it: the garbage collector walks every object), with
+    the on-board cores compiled where built (pilot.compiled) or from source
+    (CYBERPILOT_COMPILED=0). Returns whole_stack's figures and whether the cores ran compiled."""
+    code = ("import json; from bench.bench_sim import whole_stack; from pilot import compiled; "
+            f"print(json.dumps([*whole_stack({seconds!r}), compiled.active()]))")
+    env = {**os.environ, "CYBERPILOT_COMPILED": "1" if compiled else "0"}
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True, env=env)
+    rtf, steps, mid_steps, active = json.loads(r.stdout.strip().splitlines()[-1])
+    return rtf, steps, mid_steps, active
 
 
 def task_costs(seconds: float | None) -> tuple[list[tuple[str, str, float, float]], float, float]:
@@ -377,13 +382,14 @@ def main() -> None:
     # the whole stack and its dispatch floor (ratios against this run's bare mj_step)
     stacks, sources, floors = [], [], []
     for _ in range(3):
-        stack_rtf, steps_per_s, mid_steps_per_s = whole_stack(10.0 if args.quick else None)
+        stack_rtf, steps_per_s, mid_steps_per_s, was_compiled = whole_stack_in_a_process(
+            10.0 if args.quick else None, compiled=True)
         stacks.append(stack_rtf)
-        sources.append(whole_stack_from_source(10.0 if args.quick else None))
+        sources.append(whole_stack_in_a_process(10.0 if args.quick else None, compiled=False)[0])
         floor_rtf, floor_steps = dispatch_floor(30 * k)
         floors.append(floor_rtf)
     stack, source, floor = statistics.median(stacks), statistics.median(sources), statistics.median(floors)
-    cores = "the on-board cores compiled (pilot.compiled)" if compiled.active() else \
+    cores = "the on-board cores compiled (pilot.compiled)" if was_compiled else \
         f"the on-board cores from source: {compiled.status()['reason']}"
     costs, costs_ms, timer_us = task_costs(10.0 if args.quick else None)
     cost_rows = _cost_rows(costs, costs_ms, timer_us)
@@ -398,13 +404,14 @@ def main() -> None:
         Row("the whole stack in lockstep (cyberpilot sim --mission circle --lockstep)", stack, "x real time",
             baseline=bare, baseline_name="bare mj_step (measured)", goal=">= 200x and >= 0.3x bare mj_step",
             goal_met=stack >= 200 and stack >= 0.3 * bare,
-            notes=f"{cores}; median of 3 {'10 s' if args.quick else 'whole-mission'} flights, {spread(stacks)}; "
+            notes=f"{cores}; median of 3 {'10 s' if args.quick else 'whole-mission'} flights, each in its own "
+                  f"process, {spread(stacks)}; "
                   f"{steps_per_s:.0f} task steps per sim s (the mid-level woken {mid_steps_per_s:.0f} times of its "
                   f"1000 polls), {1e6 / (stack * steps_per_s):.2f} us per step"),
         Row("the whole stack in lockstep, the on-board cores from source (CYBERPILOT_COMPILED=0)", source,
-            "x real time", baseline=stack, baseline_name="the same flights, this run's default (measured)",
+            "x real time", baseline=stack, baseline_name="the same flights, the cores compiled (measured)",
             notes=f"the same flights bit for bit (tests/test_compiled.py); median of 3, {spread(sources)}, "
-                  "each in its own process, interleaved with the default's"),
+                  "each in its own process, interleaved with the compiled ones"),
         Row("Python dispatch floor: the whole stack's schedule, every task's body empty", floor, "x real time",
             baseline=stack, baseline_name="the whole stack (measured)",
             notes=f"every task polled at its rate ({floor_steps:.0f} steps per sim s) through the same runner: "
