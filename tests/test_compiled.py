@@ -111,3 +111,19 @@ def test_the_compiled_cores_fly_the_same_flights_bit_for_bit():
     assert flight_c == flight_s
     assert wires_c == wires_s
     assert hashlib.sha256(b"").hexdigest() != wires_c  # the hook saw frames
+
+
+LISTS = """
+from pilot.rc.frame import RcFrame
+from pilot.highlevel.shared import Inertial
+f = RcFrame([1500.0] * 16)
+i = Inertial([0.0, 0.0, 0.1], [0.0, 0.0, 9.81])
+print(type(f.channels_us).__name__, f.channels_us == (1500.0,) * 16, type(i.gyro).__name__, i.accel == (0.0, 0.0, 9.81))
+"""
+
+
+def test_records_given_lists_store_tuples_compiled_and_from_source():
+    """A list where a record keeps a vector is accepted the same way in both modes (compiled, a
+    field's annotation is enforced: the record converts before it stores)."""
+    for env in ({"CYBERPILOT_COMPILED": "1"}, {"CYBERPILOT_COMPILED": "0"}):
+        assert _run(LISTS, **env).split() == ["tuple", "True", "tuple", "True"], env

@@ -457,11 +457,13 @@ class Inertial(Frozen):
 
     def __init__(self, gyro: Vec3Like, accel: Vec3Like, baro_altitude: float = math.nan,
                  t_sample: float = math.nan) -> None:
-        if _NATIVE:  # (one per IMU sample: see Pose)
-            self.gyro, self.accel, self.baro_altitude, self.t_sample = gyro, accel, baro_altitude, t_sample  # type: ignore[misc,assignment]
+        g = gyro if type(gyro) is tuple else tuple(gyro)  # (one per IMU sample: see Pose; a list: stored as a tuple)
+        a = accel if type(accel) is tuple else tuple(accel)
+        if _NATIVE:
+            self.gyro, self.accel, self.baro_altitude, self.t_sample = g, a, baro_altitude, t_sample  # type: ignore[misc]
         else:
             d = self.__dict__
-            d["gyro"], d["accel"], d["baro_altitude"], d["t_sample"] = gyro, accel, baro_altitude, t_sample
+            d["gyro"], d["accel"], d["baro_altitude"], d["t_sample"] = g, a, baro_altitude, t_sample
 
 
 @dataclass(frozen=True)

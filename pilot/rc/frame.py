@@ -47,14 +47,14 @@ class RcFrame(Frozen):
         # One sum is NaN or infinite exactly when some value is (the values are far from overflow).
         if not math.isfinite(sum(channels_us)):
             raise ValueError(f"RcFrame channels must be finite, got {channels_us}")
+        ch = channels_us if type(channels_us) is tuple else tuple(channels_us)  # (a list: stored as a tuple)
         if _NATIVE:
-            self.channels_us = channels_us  # type: ignore[misc,assignment]
+            self.channels_us = ch  # type: ignore[misc]
             self.ch17, self.ch18 = bool(ch17), bool(ch18)  # type: ignore[misc]
             self.frame_lost, self.failsafe = bool(frame_lost), bool(failsafe)  # type: ignore[misc]
         else:
             d = self.__dict__
-            d["channels_us"], d["ch17"], d["ch18"], d["frame_lost"], d["failsafe"] = \
-                channels_us, ch17, ch18, frame_lost, failsafe
+            d["channels_us"], d["ch17"], d["ch18"], d["frame_lost"], d["failsafe"] = ch, ch17, ch18, frame_lost, failsafe
 
     def channel(self, number: int) -> float:
         """Channel by its 1-based number, as printed on transmitters."""
