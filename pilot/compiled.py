@@ -29,6 +29,8 @@ import os
 import sys
 from pathlib import Path
 
+from pilot import native_build
+
 ROOT = Path(__file__).resolve().parent.parent  # the folder that holds the pilot package
 BUILD_DIR = Path(__file__).resolve().parent / "_compiled"
 GROUP = "cyberpilot_onboard"  # mypyc's shared library: GROUP + "__mypyc"
@@ -70,13 +72,17 @@ def build_key() -> str:
     return h.hexdigest()[:16]
 
 
-def _extension(folder: Path, module: str) -> Path:
-    return folder.joinpath(*module.split(".")).with_name(module.rsplit(".", 1)[-1]
-                                                          + importlib.machinery.EXTENSION_SUFFIXES[0])
+def extension_files(folder: Path) -> dict[str, Path]:
+    """Where a build in folder keeps each of MODULES, and mypyc's shared library, by import name."""
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    files = {m: folder.joinpath(*m.split(".")).with_name(m.rsplit(".", 1)[-1] + suffix) for m in MODULES}
+    files[GROUP + "__mypyc"] = folder / (GROUP + "__mypyc" + suffix)
+    return files
 
 
 def disabled_by_env() -> bool:
-    return os.environ.get("CYBERPILOT_COMPILED", "") == "0" or os.environ.get("CYBERPILOT_NATIVE", "") == "0"
+    """CYBERPILOT_COMPILED=0, or CYBERPILOT_NATIVE=0 (pilot.native_build's: every Python reference)."""
+    return os.environ.get("CYBERPILOT_COMPILED", "") == "0" or native_build.disabled_by_env()
 
 
 def current_build() -> Path | None:
@@ -90,8 +96,7 @@ class _CompiledFinder(importlib.abc.MetaPathFinder):
 
     def __init__(self, folder: Path):
         self.folder = folder
-        self.files = {m: _extension(folder, m) for m in MODULES}
-        self.files[GROUP + "__mypyc"] = folder / (GROUP + "__mypyc" + importlib.machinery.EXTENSION_SUFFIXES[0])
+        self.files = extension_files(folder)
 
     def find_spec(self, fullname, path=None, target=None):
         file = self.files.get(fullname)

@@ -10,7 +10,6 @@ of earlier sources are removed: they would never load again.
 from __future__ import annotations
 
 import argparse
-import importlib.machinery
 import json
 import os
 import shutil
@@ -21,7 +20,7 @@ import time
 from pathlib import Path
 
 from pilot.errors import CyberpilotError
-from pilot.compiled import BUILD_DIR, GROUP, MODULES, ROOT, _extension, build_key, source_of, status
+from pilot.compiled import BUILD_DIR, GROUP, MODULES, ROOT, build_key, extension_files, source_of, status
 
 MYPY_VERSION = "2.0.0"
 
@@ -41,7 +40,7 @@ setup(name="cyberpilot_onboard", script_args=["build_ext", "--build-lib", build_
 """ % GROUP
 
 
-def build(force: bool = False, log=None) -> Path:
+def build(force: bool = False) -> Path:
     """Compile MODULES for the current sources into BUILD_DIR/<key>/ (nothing to do if that
     build exists, unless force). Raises CompileError saying why when mypyc is missing, the
     sources do not type-check, or the C compiler fails."""
@@ -63,14 +62,11 @@ def build(force: bool = False, log=None) -> Path:
         r = subprocess.run([sys.executable, "-c", _SETUP, ",".join(files), str(work / "lib"), str(work / "tmp")],
                            cwd=ROOT, capture_output=True, text=True, check=False,
                            env={**os.environ, "MYPY_CACHE_DIR": str(work / "mypy_cache")})
-        if log is not None:
-            log.write(r.stdout + r.stderr)
         if r.returncode != 0:
             tail = "\n".join((r.stdout + r.stderr).strip().splitlines()[-15:])
             raise CompileError(f"mypyc failed (exit {r.returncode}):\n{tail}")
         lib = work / "lib"
-        for m in (*MODULES, GROUP + "__mypyc"):
-            f = _extension(lib, m) if m in MODULES else lib / (m + importlib.machinery.EXTENSION_SUFFIXES[0])
+        for f in extension_files(lib).values():
             if not f.is_file():
                 raise CompileError(f"mypyc made no {f.relative_to(lib)}")
         if key != build_key():
